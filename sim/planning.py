@@ -1,0 +1,89 @@
+"""Solvability and shortest collision-free path on an occupancy grid with the hull's clearance.
+
+The grid marks a cell free when its centre lies farther than ``clearance_m`` from every obstacle and
+from the bounds (Euclidean distance transform, scipy). Reachability is a connected-component test;
+the path length is Dijkstra over 16-connected moves (metric error below 3 % against the continuous
+shortest path, against 8 % for 8-connected moves).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from matplotlib.path import Path
+from scipy import ndimage
+from scipy.sparse import csr_matrix
+from scipy.sparse.csgraph import dijkstra
+
+from sim.world import World
+
+_MOVES = [(1, 0), (0, 1), (1, 1), (1, -1), (2, 1), (1, 2), (2, -1), (1, -2)]
+
+
+def free_space_grid(world: World, clearance_m: float, cell_m: float = 0.5) -> tuple[np.ndarray, float, float]:
+    """Boolean grid (rows north, cols east) of free cells, and the grid origin (north, east)."""
+    (n0, n1), (e0, e1) = world.north_bounds_m, world.east_bounds_m
+    rows, cols = int(np.ceil((n1 - n0) / cell_m)), int(np.ceil((e1 - e0) / cell_m))
+    cn = n0 + (np.arange(rows) + 0.5) * cell_m
+    ce = e0 + (np.arange(cols) + 0.5) * cell_m
+    occ = np.zeros((rows, cols), dtype=bool)
+    for north, east, radius in world.circles.reshape(-1, 3):
+        r0, r1 = np.searchsorted(cn, [north - radius, north + radius])
+        c0, c1 = np.searchsorted(ce, [east - radius, east + radius])
+        sub_n, sub_e = np.meshgrid(cn[r0:r1], ce[c0:c1], indexing="ij")
+        occ[r0:r1, c0:c1] |= (sub_n - north) ** 2 + (sub_e - east) ** 2 <= radius ** 2
+    for poly in world.polygons:
+        r0, r1 = np.searchsorted(cn, [poly[:, 0].min() - cell_m, poly[:, 0].max() + cell_m])
+        c0, c1 = np.searchsorted(ce, [poly[:, 1].min() - cell_m, poly[:, 1].max() + cell_m])
+        sub_n, sub_e = np.meshgrid(cn[r0:r1], ce[c0:c1], indexing="ij")
+        pts = np.stack([sub_n.ravel(), sub_e.ravel()], axis=1)
+        inside = Path(poly).contains_points(pts, radius=cell_m * 1.5).reshape(sub_n.shape)
+        occ[r0:r1, c0:c1] |= inside
+        inside = Path(poly).contains_points(pts, radius=-cell_m * 1.5).reshape(sub_n.shape)
+        occ[r0:r1, c0:c1] |= inside  # matplotlib's radius sign depends on orientation: take both
+    padded = np.pad(~occ, 1, constant_values=False)  # the bounds are obstacles too
+    dist_m = ndimage.distance_transform_edt(padded)[1:-1, 1:-1] * cell_m
+    return dist_m > clearance_m, n0, e0
+
+
+def _cell(grid: np.ndarray, origin: tuple[float, float], point_ne_m: np.ndarray, cell_m: float) -> tuple[int, int]:
+    r = int(np.clip((point_ne_m[0] - origin[0]) // cell_m, 0, grid.shape[0] - 1))
+    c = int(np.clip((point_ne_m[1] - origin[1]) // cell_m, 0, grid.shape[1] - 1))
+    return r, c
+
+
+def is_solvable(world: World, clearance_m: float, cell_m: float = 0.5) -> bool:
+    """True if start and goal lie in one connected free region (8-connected)."""
+    free, n0, e0 = free_space_grid(world, clearance_m, cell_m)
+    labels, _ = ndimage.label(free, structure=np.ones((3, 3)))
+    s = _cell(free, (n0, e0), world.start_ne_m, cell_m)
+    g = _cell(free, (n0, e0), world.goal_ne_m, cell_m)
+    return bool(labels[s] and labels[s] == labels[g])
+
+
+def shortest_path_m(world: World, clearance_m: float, cell_m: float = 0.5) -> float:
+    """Length (m) of the shortest path from start to goal keeping ``clearance_m``; inf if none."""
+    free, n0, e0 = free_space_grid(world, clearance_m, cell_m)
+    rows, cols = free.shape
+    index = np.arange(rows * cols).reshape(rows, cols)
+    src, dst, cost = [], [], []
+    for dr, dc in _MOVES:
+        a = free[max(0, -dr): rows - max(0, dr), max(0, -dc): cols - max(0, dc)]
+        b = free[max(0, dr): rows - max(0, -dr) or None, max(0, dc): cols - max(0, -dc) or None]
+        ok = a & b
+        if abs(dr) + abs(dc) == 3:  # knight move: both cells it passes over must be free
+            mr, mc = (np.sign(dr), 0) if abs(dr) == 2 else (0, np.sign(dc))
+            mid = np.roll(np.roll(free, -mr, axis=0), -mc, axis=1)
+            ok &= mid[max(0, -dr): rows - max(0, dr), max(0, -dc): cols - max(0, dc)]
+        ia = index[max(0, -dr): rows - max(0, dr), max(0, -dc): cols - max(0, dc)][ok]
+        ib = index[max(0, dr): rows - max(0, -dr) or None, max(0, dc): cols - max(0, -dc) or None][ok]
+        src.append(ia)
+        dst.append(ib)
+        cost.append(np.full(ia.size, np.hypot(dr, dc) * cell_m))
+    graph = csr_matrix((np.concatenate(cost), (np.concatenate(src), np.concatenate(dst))),
+                       shape=(rows * cols, rows * cols))
+    s = index[_cell(free, (n0, e0), world.start_ne_m, cell_m)]
+    g = index[_cell(free, (n0, e0), world.goal_ne_m, cell_m)]
+    if not (free.flat[s] and free.flat[g]):
+        return float("inf")
+    dist = dijkstra(graph, directed=False, indices=s)
+    return float(dist[g])

@@ -1,0 +1,331 @@
+"""Scenario files (TOML): loading, validation with clear errors, and seeded map generation.
+
+The format is documented in ``docs/scenarios.md``. A numeric field may be a number or a ``[low, high]``
+pair that is drawn uniformly per episode (integers for counts). Shipped scenarios live in
+``sim/scenarios/`` and are named by their file stem.
+"""
+
+from __future__ import annotations
+
+import copy
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim.boat import BoatParams
+from sim.geometry import hull_collides, point_segment_distance_m, polygon_segments
+from sim.planning import is_solvable, shortest_path_m
+from sim.world import World
+
+SCENARIO_DIR = Path(__file__).parent / "scenarios"
+HULL_CLEARANCE_MARGIN_M = 0.5
+"""Clearance kept around obstacles by the solvability check, beyond the hull's half-beam."""
+
+@dataclass(frozen=True)
+class TableArray:
+    """Schema of an array of tables (``[[name]]``): each entry needs every key of ``item``."""
+
+    item: dict
+
+
+# Every key a scenario may hold, with its default. A nested dict is a table.
+SCHEMA: dict[str, Any] = {
+    "name": "",
+    "description": "",
+    "step_limit": 300,
+    "bounds": {"north_m": [0.0, 150.0], "east_m": [0.0, 150.0]},
+    "start": {"north_m": 20.0, "east_m": 20.0, "heading_deg": "goal", "heading_jitter_deg": 0.0},
+    "goal": {"north_m": 119.0, "east_m": 119.0, "radius_m": 5.0,
+             "min_distance_m": 0.0, "max_distance_m": 1.0e9},
+    "obstacles": {
+        "circles": TableArray({"north_m": 0.0, "east_m": 0.0, "radius_m": 1.0}),
+        "polygons": TableArray({"vertices_ne_m": []}),
+    },
+    "procedural": {
+        "region_north_m": None,
+        "region_east_m": None,
+        "clearance_start_m": 15.0,
+        "clearance_goal_m": 8.0,
+        "circles": {"count": 0, "radius_m": [2.0, 6.0]},
+        "polygons": {"count": 0, "radius_m": [3.0, 8.0], "vertices": [3, 6]},
+        "walls": {"count": 0, "gap_m": [8.0, 12.0], "thickness_m": 1.5, "along_frac": [0.3, 0.7]},
+        "traps": {"count": 0, "width_m": [14.0, 20.0], "depth_m": [8.0, 12.0], "thickness_m": 1.5,
+                  "along_frac": [0.35, 0.6], "lateral_m": [-4.0, 4.0]},
+    },
+    "current": {"speed_mps": 0.0, "direction_deg": [0.0, 360.0], "variation_std_mps": 0.0,
+                "time_constant_s": 60.0},
+    "disturbance": {"surge_std_n": 0.0, "sway_std_n": 0.0, "yaw_std_nm": 0.0, "time_constant_s": 5.0},
+    "sensors": {"laser_rays": 13, "laser_span_deg": 180.0, "laser_range_m": 30.0,
+                "laser_noise_std_m": 0.0, "laser_dropout_prob": 0.0,
+                "gnss_noise_std_m": 0.0, "compass_noise_std_deg": 0.0},
+}
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used; the message says what to change."""
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A validated scenario: the merged table of values plus where it came from."""
+
+    name: str
+    source: str
+    spec: dict
+
+    def __getitem__(self, key: str) -> Any:
+        return self.spec[key]
+
+    @property
+    def step_limit(self) -> int:
+        return int(self.spec["step_limit"])
+
+
+def available_scenarios() -> list[str]:
+    return sorted(p.stem for p in SCENARIO_DIR.glob("*.toml"))
+
+
+def load_scenario(name_or_path: str | Path | Scenario) -> Scenario:
+    """Load a shipped scenario by name (``primary``) or any TOML file by path."""
+    if isinstance(name_or_path, Scenario):
+        return name_or_path
+    text = str(name_or_path)
+    path = Path(text)
+    if not text.endswith(".toml") and not path.exists():
+        path = SCENARIO_DIR / f"{text}.toml"
+        if not path.exists():
+            raise ScenarioError(f"unknown scenario {text!r}: use one of {available_scenarios()} "
+                                "or the path of a .toml file")
+    if not path.is_file():
+        raise ScenarioError(f"scenario file {path} does not exist")
+    try:
+        raw = tomllib.loads(path.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ScenarioError(f"{path}: not valid TOML ({exc}); see docs/scenarios.md") from exc
+    spec = _merge(SCHEMA, raw, where=str(path))
+    spec["name"] = spec["name"] or path.stem
+    scenario = Scenario(spec["name"], str(path), spec)
+    _validate(scenario)
+    return scenario
+
+
+def _defaults(schema: dict) -> dict:
+    return {k: _defaults(v) if isinstance(v, dict) else [] if isinstance(v, TableArray) else copy.deepcopy(v)
+            for k, v in schema.items()}
+
+
+def _merge(schema: dict, raw: dict, where: str, prefix: str = "") -> dict:
+    out = _defaults(schema)
+    for key, value in raw.items():
+        name = f"{prefix}{key}"
+        if key not in schema:
+            raise ScenarioError(f"{where}: unknown key {name!r}; allowed here: {sorted(schema)}")
+        default = schema[key]
+        if isinstance(default, dict):
+            if not isinstance(value, dict):
+                raise ScenarioError(f"{where}: {name!r} must be a table ([{name}])")
+            out[key] = _merge(default, value, where, f"{name}.")
+        elif isinstance(default, TableArray):
+            if not isinstance(value, list) or not all(isinstance(v, dict) for v in value):
+                raise ScenarioError(f"{where}: {name!r} must be an array of tables ([[{name}]])")
+            out[key] = [_merge(default.item, v, where, f"{name}[{i}].") for i, v in enumerate(value)]
+            for i, given in enumerate(value):
+                missing = set(default.item) - set(given)
+                if missing:
+                    raise ScenarioError(f"{where}: {name}[{i}] lacks {sorted(missing)}")
+        else:
+            _check_value(value, default, where, name)
+            out[key] = value
+    return out
+
+
+def _check_value(value: Any, default: Any, where: str, name: str) -> None:
+    numeric = (int, float)
+    if isinstance(default, str) or default is None:
+        if default == "goal" and not isinstance(value, (str, *numeric)):
+            raise ScenarioError(f"{where}: {name!r} must be a number of degrees or \"goal\"")
+        return
+    if isinstance(default, numeric) or isinstance(default, list):
+        ok = isinstance(value, numeric) or (isinstance(value, list) and (
+            len(value) == 2 and all(isinstance(v, numeric) for v in value) and value[0] <= value[1]
+            or name.endswith("vertices_ne_m")))
+        if not ok or isinstance(value, bool):
+            raise ScenarioError(f"{where}: {name!r} must be a number or a [low, high] pair, got {value!r}")
+
+
+def _validate(s: Scenario) -> None:
+    where = s.source
+    sp = s.spec
+    for axis in ("north_m", "east_m"):
+        lo, hi = sp["bounds"][axis]
+        if not hi > lo:
+            raise ScenarioError(f"{where}: bounds.{axis} must be [low, high] with high > low")
+    if sp["step_limit"] <= 0:
+        raise ScenarioError(f"{where}: step_limit must be positive")
+    if sp["sensors"]["laser_rays"] < 1 or sp["sensors"]["laser_range_m"] <= 0:
+        raise ScenarioError(f"{where}: sensors need laser_rays >= 1 and laser_range_m > 0")
+    for i, poly in enumerate(sp["obstacles"]["polygons"]):
+        v = np.asarray(poly["vertices_ne_m"], dtype=float)
+        if v.ndim != 2 or v.shape[1] != 2 or len(v) < 3:
+            raise ScenarioError(f"{where}: obstacles.polygons[{i}].vertices_ne_m needs >= 3 [north, east] pairs")
+    start = _fixed_point(sp["start"])
+    if start is not None:
+        fixed = _fixed_world(sp, start, 0.0, np.array(start))
+        half = 0.5 * np.hypot(BoatParams().length_m, BoatParams().beam_m)
+        clear = _distance_to_obstacles(fixed, np.array(start))
+        if clear < half:
+            raise ScenarioError(f"{where}: the start pose {start} overlaps a fixed obstacle "
+                                f"(clearance {clear:.1f} m < hull half-diagonal {half:.1f} m); move the start "
+                                "or the obstacle")
+        (n0, n1), (e0, e1) = sp["bounds"]["north_m"], sp["bounds"]["east_m"]
+        if not (n0 + half <= start[0] <= n1 - half and e0 + half <= start[1] <= e1 - half):
+            raise ScenarioError(f"{where}: the start {start} lies outside the bounds or too close to them")
+
+
+def _fixed_point(table: dict) -> tuple[float, float] | None:
+    n, e = table["north_m"], table["east_m"]
+    if isinstance(n, list) or isinstance(e, list):
+        return None
+    return float(n), float(e)
+
+
+def draw_value(rng: np.random.Generator, value: Any) -> float:
+    """A number as given, or a uniform draw from a ``[low, high]`` pair."""
+    if isinstance(value, list):
+        return float(rng.uniform(value[0], value[1]))
+    return float(value)
+
+
+def _draw_int(rng: np.random.Generator, value: Any) -> int:
+    if isinstance(value, list):
+        return int(rng.integers(int(value[0]), int(value[1]) + 1))
+    return int(value)
+
+
+def _fixed_world(sp: dict, start: tuple[float, float], heading: float, goal: np.ndarray) -> World:
+    circles = np.array([[c["north_m"], c["east_m"], c["radius_m"]] for c in sp["obstacles"]["circles"]],
+                       dtype=float).reshape(-1, 3)
+    polys = [np.asarray(p["vertices_ne_m"], dtype=float) for p in sp["obstacles"]["polygons"]]
+    return World(tuple(sp["bounds"]["north_m"]), tuple(sp["bounds"]["east_m"]), circles, polys,
+                 np.array(start, dtype=float), heading, goal, float(sp["goal"]["radius_m"]))
+
+
+def _distance_to_obstacles(world: World, point: np.ndarray) -> float:
+    d = np.inf
+    if len(world.circles):
+        d = min(d, float((np.linalg.norm(world.circles[:, :2] - point, axis=1) - world.circles[:, 2]).min()))
+    if world.polygons:
+        segs = np.concatenate([polygon_segments(p) for p in world.polygons])
+        d = min(d, float(point_segment_distance_m(point[None], segs).min()))
+    return d
+
+
+def _rect(center: np.ndarray, along: np.ndarray, half_len: float, half_thick: float) -> np.ndarray:
+    """Rectangle polygon (4, 2) centred on ``center``, long axis ``along`` (unit)."""
+    side = np.array([-along[1], along[0]])
+    return np.array([center + a * half_len * along + b * half_thick * side
+                     for a, b in ((-1, -1), (1, -1), (1, 1), (-1, 1))])
+
+
+def _procedural(sp: dict, rng: np.random.Generator, start: np.ndarray, goal: np.ndarray,
+                bounds: tuple) -> tuple[list[list[float]], list[np.ndarray]]:
+    pr = sp["procedural"]
+    (n0, n1), (e0, e1) = bounds
+    rn = pr["region_north_m"] or [n0, n1]
+    re = pr["region_east_m"] or [e0, e1]
+    axis = (goal - start) / max(np.linalg.norm(goal - start), 1e-9)
+    side = np.array([-axis[1], axis[0]])
+    length = float(np.linalg.norm(goal - start))
+    circles: list[list[float]] = []
+    polys: list[np.ndarray] = []
+    for _ in range(_draw_int(rng, pr["walls"]["count"])):
+        # A wall across the start→goal line with one gap: a narrow passage.
+        w = pr["walls"]
+        center = start + draw_value(rng, w["along_frac"]) * length * axis
+        gap = draw_value(rng, w["gap_m"])
+        gap_at = rng.uniform(-20.0, 20.0)
+        half_t = 0.5 * w["thickness_m"]
+        for lo, hi in ((-200.0, gap_at - gap / 2), (gap_at + gap / 2, 200.0)):
+            mid = center + 0.5 * (lo + hi) * side
+            polys.append(_rect(mid, side, 0.5 * (hi - lo), half_t))
+    for _ in range(_draw_int(rng, pr["traps"]["count"])):
+        # A U open towards the start, across the direct line: a greedy heading sails into it.
+        t = pr["traps"]
+        width, depth, th = draw_value(rng, t["width_m"]), draw_value(rng, t["depth_m"]), t["thickness_m"]
+        base = start + draw_value(rng, t["along_frac"]) * length * axis + draw_value(rng, t["lateral_m"]) * side
+        back = base + depth * axis
+        hw = 0.5 * width
+        pts = [base + hw * side, back + hw * side, back - hw * side, base - hw * side,
+               base - (hw - th) * side, back - (hw - th) * side - th * axis,
+               back + (hw - th) * side - th * axis, base + (hw - th) * side]
+        polys.append(np.array(pts))
+    for _ in range(_draw_int(rng, pr["circles"]["count"])):
+        r = draw_value(rng, pr["circles"]["radius_m"])
+        circles.append([rng.uniform(*rn), rng.uniform(*re), r])
+    for _ in range(_draw_int(rng, pr["polygons"]["count"])):
+        p = pr["polygons"]
+        r = draw_value(rng, p["radius_m"])
+        k = _draw_int(rng, p["vertices"])
+        center = np.array([rng.uniform(*rn), rng.uniform(*re)])
+        ang = np.sort(rng.uniform(0, 2 * np.pi, k))
+        rad = r * rng.uniform(0.6, 1.0, k)
+        polys.append(center + np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=1))
+    return circles, polys
+
+
+def _clear_of(points: np.ndarray, circles: list[list[float]], polys: list[np.ndarray],
+              clearance_m: float) -> tuple[list[list[float]], list[np.ndarray]]:
+    """Drop procedural obstacles closer than ``clearance_m`` to any of ``points`` (P, 2)."""
+    keep_c = [c for c in circles
+              if (np.linalg.norm(points - np.array(c[:2]), axis=1) - c[2]).min() > clearance_m]
+    keep_p = [p for p in polys if point_segment_distance_m(points, polygon_segments(p)).min() > clearance_m
+              and not _inside(points, p)]
+    return keep_c, keep_p
+
+
+def _inside(points: np.ndarray, poly: np.ndarray) -> bool:
+    from matplotlib.path import Path as MplPath
+    return bool(MplPath(poly).contains_points(points).any())
+
+
+def generate_world(scenario: Scenario, rng: np.random.Generator, with_shortest_path: bool = False,
+                   params: BoatParams = BoatParams(), max_attempts: int = 200) -> World:
+    """Draw one solvable map of ``scenario`` from ``rng`` (resampling unsolvable draws)."""
+    sp = scenario.spec
+    bounds = (tuple(sp["bounds"]["north_m"]), tuple(sp["bounds"]["east_m"]))
+    clearance = 0.5 * params.beam_m + HULL_CLEARANCE_MARGIN_M
+    margin = 0.5 * params.length_m + 2.0
+    pr = sp["procedural"]
+    for _ in range(max_attempts):
+        start = np.array([draw_value(rng, sp["start"]["north_m"]), draw_value(rng, sp["start"]["east_m"])])
+        goal = np.array([draw_value(rng, sp["goal"]["north_m"]), draw_value(rng, sp["goal"]["east_m"])])
+        dist = float(np.linalg.norm(goal - start))
+        if not sp["goal"]["min_distance_m"] <= dist <= sp["goal"]["max_distance_m"]:
+            continue
+        if not all(b[0] + margin <= p[i] <= b[1] - margin for p in (start, goal) for i, b in enumerate(bounds)):
+            continue
+        heading = sp["start"]["heading_deg"]
+        base = np.arctan2(goal[1] - start[1], goal[0] - start[0]) if heading == "goal" else np.deg2rad(heading)
+        psi = float(base + np.deg2rad(draw_value(rng, [-1, 1]) * draw_value(rng, sp["start"]["heading_jitter_deg"])))
+        world = _fixed_world(sp, tuple(start), psi, goal)
+        circles, polys = _procedural(sp, rng, start, goal, bounds)
+        circles, polys = _clear_of(start[None], circles, polys, pr["clearance_start_m"])
+        circles, polys = _clear_of(goal[None], circles, polys, pr["clearance_goal_m"])
+        world.circles = np.concatenate([world.circles, np.array(circles).reshape(-1, 3)])
+        world.polygons = world.polygons + polys
+        eta = np.array([[start[0], start[1], psi]])
+        if hull_collides(eta, params.length_m + 2, params.beam_m + 2, world.circles[None],
+                         world.segments()[None])[0]:
+            continue
+        if _distance_to_obstacles(world, goal) < world.goal_radius_m:
+            continue
+        if not is_solvable(world, clearance):
+            continue
+        if with_shortest_path:
+            world.shortest_path_m = shortest_path_m(world, clearance)
+        return world
+    raise ScenarioError(f"{scenario.source}: no solvable map in {max_attempts} draws; lower the obstacle "
+                        "counts or sizes, or widen the gaps")

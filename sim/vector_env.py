@@ -1,0 +1,219 @@
+"""N boats stepped together in numpy: the engine of training, evaluation and the gymnasium env.
+
+``USVNavBatch`` holds N independent episodes of one scenario. Boat i draws its maps and noise from its
+own generator, so a batch gives the same episodes as N ``USVNavEnv`` with the same seeds (a test holds
+this). Finished boats restart at once when ``autoreset`` is on; the finished episode's last
+observation and statistics are then returned in ``info["final_observation"]`` and ``info["final"]``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from gymnasium.utils import seeding
+
+from sim.boat import CRUISE_SPEED_MPS, PHYSICS_DT_S, BoatParams, BoatState, speed_over_ground_mps, step_boats
+from sim.geometry import cast_rays, hull_collides
+from sim.noise import NoiseStreams, gauss_markov_step
+from sim.observation import encode_observation, observation_size
+from sim.scenario import Scenario, draw_value as _draw, generate_world, load_scenario
+from sim.world import World, WorldBatch
+
+DECISION_PERIOD_S = 0.5
+"""Time between two policy decisions (s), in training, evaluation, SITL and on the boat."""
+SUBSTEPS = int(round(DECISION_PERIOD_S / PHYSICS_DT_S))
+RUDDER_ACTIONS_DEG = np.arange(-30.0, 30.0 + 1e-9, 5.0)
+"""The 13 discrete rudder commands (deg, positive = starboard), Yan et al. 2021 §3.3.1."""
+
+OUTCOMES = ("success", "collision", "timeout")
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Reward terms of Yan et al. 2021 (§4.1). The paper gives no goal value: ours is configurable."""
+
+    collision: float = -2.0
+    closer: float = 0.1
+    farther: float = -0.1
+    step: float = -0.01
+    goal: float = 2.0
+
+
+def seed_generator(seed: int | None) -> np.random.Generator:
+    """The generator a gymnasium env gets from ``reset(seed=seed)``."""
+    return seeding.np_random(seed)[0]
+
+
+class USVNavBatch:
+    """N boats of one scenario. Arrays are (N, ...) throughout."""
+
+    def __init__(self, scenario: str | Scenario, num_boats: int = 1, seeds: list[int] | None = None,
+                 reward: RewardWeights = RewardWeights(), autoreset: bool = True,
+                 with_shortest_path: bool = False, params: BoatParams = BoatParams()) -> None:
+        self.scenario = load_scenario(scenario)
+        self.n = num_boats
+        self.reward_weights = reward
+        self.autoreset = autoreset
+        self.with_shortest_path = with_shortest_path
+        self.params = params
+        sensors = self.scenario["sensors"]
+        self.n_rays = int(sensors["laser_rays"])
+        span = np.deg2rad(sensors["laser_span_deg"])
+        self.ray_offsets_rad = np.linspace(-span / 2, span / 2, self.n_rays) if self.n_rays > 1 else np.zeros(1)
+        self.max_range_m = float(sensors["laser_range_m"])
+        self.obs_size = observation_size(self.n_rays)
+        self.cruise_throttle = params.throttle_for_speed(CRUISE_SPEED_MPS)
+        seeds = list(seeds) if seeds is not None else [None] * num_boats
+        self.generators = [seed_generator(s) for s in seeds]
+        self.noise = NoiseStreams(self.generators, width=self.n_rays + 8)
+        self.worlds = WorldBatch(num_boats)
+        self.state = BoatState.zeros(num_boats)
+        self.rudder_cmd_rad = np.zeros(num_boats)
+        self.current_mean = np.zeros((num_boats, 2))
+        self.current_var = np.zeros((num_boats, 2))
+        self.tau_env = np.zeros((num_boats, 3))
+        self.tau_env_std = np.zeros((num_boats, 3))
+        self.steps = np.zeros(num_boats, dtype=int)
+        self.prev_dist = np.zeros(num_boats)
+        self.sailed_m = np.zeros(num_boats)
+        self.closest_m = np.zeros(num_boats)
+        self.switches = np.zeros(num_boats, dtype=int)
+        self.last_action = np.full(num_boats, -1)
+        self.obs = np.zeros((num_boats, self.obs_size), dtype=np.float32)
+        self.all_boats = np.arange(num_boats)
+        self.ranges_m = np.full((num_boats, self.n_rays), np.inf)
+
+    # ----------------------------------------------------------------------------------------- reset
+    def reset(self, seeds: list[int] | None = None) -> tuple[np.ndarray, dict]:
+        for i in range(self.n):
+            self.reset_boat(i, None if seeds is None else seeds[i])
+        return self.obs.copy(), self._info()
+
+    def reset_boat(self, i: int, seed: int | None = None) -> None:
+        """Start a new episode for boat ``i`` (reseeding its generator if ``seed`` is given)."""
+        if seed is not None:
+            self.generators[i] = seed_generator(seed)
+            self.noise.generators[i] = self.generators[i]
+            self.noise.invalidate(i)
+        g = self.generators[i]
+        world = generate_world(self.scenario, g, self.with_shortest_path, self.params)
+        self.set_world(i, world)
+        cur = self.scenario["current"]
+        speed, direction = _draw(g, cur["speed_mps"]), np.deg2rad(_draw(g, cur["direction_deg"]))
+        self.current_mean[i] = speed * np.array([np.cos(direction), np.sin(direction)])
+        self.current_var[i] = 0.0
+        self.tau_env[i] = 0.0
+        dist = self.scenario["disturbance"]
+        self.tau_env_std[i] = [_draw(g, dist[k]) for k in ("surge_std_n", "sway_std_n", "yaw_std_nm")]
+        idx = np.array([i])
+        self.obs[i] = self._observe(idx, *self.noise.take(idx))[0]
+
+    def set_world(self, i: int, world: World) -> None:
+        """Place boat ``i`` at the start of ``world`` at cruise speed, rudder amidships."""
+        self.worlds.set(i, world)
+        self.state.eta[i] = [world.start_ne_m[0], world.start_ne_m[1], world.start_heading_rad]
+        self.state.nu[i] = [CRUISE_SPEED_MPS, 0.0, 0.0]
+        self.state.rudder_rad[i] = 0.0
+        self.rudder_cmd_rad[i] = 0.0
+        self.steps[i] = 0
+        self.prev_dist[i] = np.linalg.norm(world.goal_ne_m - world.start_ne_m)
+        self.closest_m[i] = self.prev_dist[i]
+        self.sailed_m[i] = 0.0
+        self.switches[i] = 0
+        self.last_action[i] = -1
+
+    # ------------------------------------------------------------------------------------------ step
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        actions = np.asarray(actions, dtype=int).reshape(self.n)
+        if ((actions < 0) | (actions >= len(RUDDER_ACTIONS_DEG))).any():
+            raise ValueError(f"actions must be integers in [0, {len(RUDDER_ACTIONS_DEG) - 1}], got {actions}")
+        self.switches += (self.last_action >= 0) & (actions != self.last_action)
+        self.last_action = actions.copy()
+        self.rudder_cmd_rad = np.deg2rad(RUDDER_ACTIONS_DEG[actions])
+        normal, uniform = self.noise.take(self.all_boats)
+        self._advance_environment(normal[:, self.n_rays + 3:])
+        start_ne = self.state.eta[:, :2].copy()
+        throttle = np.full(self.n, self.cruise_throttle)
+        current = self.current_mean + self.current_var
+        step_boats(self.state, self.rudder_cmd_rad, throttle, current, self.tau_env, self.params,
+                   substeps=SUBSTEPS)
+        self.steps += 1
+        self.sailed_m += np.linalg.norm(self.state.eta[:, :2] - start_ne, axis=1)
+        collided = hull_collides(self.state.eta, self.params.length_m, self.params.beam_m,
+                                 self.worlds.circles, self.worlds.segments)
+        dist = np.linalg.norm(self.worlds.goal_ne_m - self.state.eta[:, :2], axis=1)
+        reached = (dist <= self.worlds.goal_radius_m) & ~collided
+        self.closest_m = np.minimum(self.closest_m, dist)
+        w = self.reward_weights
+        reward = w.step + np.where(dist < self.prev_dist, w.closer, w.farther)
+        reward = np.where(collided, w.collision, np.where(reached, w.goal, reward))
+        self.prev_dist = dist
+        terminated = collided | reached
+        truncated = (self.steps >= self.scenario.step_limit) & ~terminated
+        outcome = np.full(self.n, None, dtype=object)
+        outcome[reached], outcome[collided], outcome[truncated] = "success", "collision", "timeout"
+        self.obs = self._observe(self.all_boats, normal, uniform)
+        info = self._info()
+        info["outcome"] = outcome
+        done = terminated | truncated
+        if self.autoreset and done.any():
+            info["final_observation"] = self.obs.copy()
+            info["final"] = {k: info[k].copy() for k in ("distance_sailed_m", "closest_distance_to_goal_m",
+                                                          "rudder_switches", "steps", "shortest_path_m",
+                                                          "start_goal_distance_m")}
+            info["final"]["outcome"] = outcome
+            for i in np.flatnonzero(done):
+                self.reset_boat(int(i))
+            info.update({k: v for k, v in self._info().items() if k not in info["final"]})
+        return self.obs.copy(), reward.astype(np.float32), terminated, truncated, info
+
+    def _advance_environment(self, white: np.ndarray) -> None:
+        """Current variation and wave/gust forces (Gauss-Markov), held over one decision period.
+
+        ``white`` (N, 5): standard normals, two for the current and three for τ_env.
+        """
+        cur, dist = self.scenario["current"], self.scenario["disturbance"]
+        if cur["variation_std_mps"] > 0:
+            self.current_var = gauss_markov_step(self.current_var, cur["variation_std_mps"],
+                                                 cur["time_constant_s"], DECISION_PERIOD_S, white[:, 0:2])
+        if self.tau_env_std.any():
+            self.tau_env = gauss_markov_step(self.tau_env, self.tau_env_std, dist["time_constant_s"],
+                                             DECISION_PERIOD_S, white[:, 2:5])
+
+    def _observe(self, idx: np.ndarray, normal: np.ndarray, uniform: np.ndarray) -> np.ndarray:
+        """Sense (laser, GNSS, compass, with the scenario's noise) and encode, for boats ``idx``.
+
+        ``normal``/``uniform`` (len(idx), width): this step's draws of those boats.
+        """
+        s = self.scenario["sensors"]
+        eta = self.state.eta[idx]
+        rays = eta[:, 2:3] + self.ray_offsets_rad[None, :]
+        ranges = cast_rays(eta[:, :2], rays, self.worlds.circles[idx], self.worlds.segments[idx], self.max_range_m)
+        if s["laser_noise_std_m"] > 0:
+            ranges = ranges + s["laser_noise_std_m"] * normal[:, : self.n_rays]
+            ranges = np.where(ranges > self.max_range_m, np.inf, np.maximum(ranges, 0.0))
+        if s["laser_dropout_prob"] > 0:
+            ranges = np.where(uniform[:, : self.n_rays] < s["laser_dropout_prob"], np.inf, ranges)
+        self.ranges_m[idx] = ranges
+        pos = eta[:, :2] + s["gnss_noise_std_m"] * normal[:, self.n_rays:self.n_rays + 2]
+        heading = eta[:, 2] + np.deg2rad(s["compass_noise_std_deg"]) * normal[:, self.n_rays + 2]
+        return encode_observation(ranges, self.max_range_m, pos, heading, self.worlds.goal_ne_m[idx])
+
+    def _info(self) -> dict:
+        dist = np.linalg.norm(self.worlds.goal_ne_m - self.state.eta[:, :2], axis=1)
+        return {
+            "position_ne_m": self.state.eta[:, :2].copy(),
+            "heading_rad": self.state.eta[:, 2].copy(),
+            "speed_mps": speed_over_ground_mps(self.state),
+            "distance_to_goal_m": dist,
+            "rudder_deg": np.rad2deg(self.state.rudder_rad),
+            "ranges_m": self.ranges_m.copy(),
+            "distance_sailed_m": self.sailed_m.copy(),
+            "closest_distance_to_goal_m": self.closest_m.copy(),
+            "rudder_switches": self.switches.copy(),
+            "steps": self.steps.copy(),
+            "shortest_path_m": self.worlds.shortest_path_m.copy(),
+            "start_goal_distance_m": self.worlds.start_goal_distance_m.copy(),
+            "outcome": np.full(self.n, None, dtype=object),
+        }
