@@ -14,9 +14,10 @@ import numpy as np
 from gymnasium.utils import seeding
 
 from sim.boat import CRUISE_SPEED_MPS, PHYSICS_DT_S, BoatParams, BoatState, speed_over_ground_mps, step_boats
-from sim.geometry import cast_rays, hull_collides
+from sim.geometry import hull_collides
 from sim.noise import NoiseStreams, gauss_markov_step
 from sim.observation import encode_observation, observation_size
+from sim.sensors import SensorConfig, gnss_compass, laser_ranges
 from sim.scenario import Scenario, draw_value as _draw, generate_world, load_scenario
 from sim.world import World, WorldBatch
 
@@ -57,11 +58,10 @@ class USVNavBatch:
         self.autoreset = autoreset
         self.with_shortest_path = with_shortest_path
         self.params = params
-        sensors = self.scenario["sensors"]
-        self.n_rays = int(sensors["laser_rays"])
-        span = np.deg2rad(sensors["laser_span_deg"])
-        self.ray_offsets_rad = np.linspace(-span / 2, span / 2, self.n_rays) if self.n_rays > 1 else np.zeros(1)
-        self.max_range_m = float(sensors["laser_range_m"])
+        self.sensors = SensorConfig.from_table(self.scenario["sensors"])
+        self.n_rays = self.sensors.laser_rays
+        self.ray_offsets_rad = self.sensors.ray_offsets_rad
+        self.max_range_m = float(self.sensors.laser_range_m)
         self.obs_size = observation_size(self.n_rays)
         self.cruise_throttle = params.throttle_for_speed(CRUISE_SPEED_MPS)
         seeds = list(seeds) if seeds is not None else [None] * num_boats
@@ -186,18 +186,10 @@ class USVNavBatch:
 
         ``normal``/``uniform`` (len(idx), width): this step's draws of those boats.
         """
-        s = self.scenario["sensors"]
         eta = self.state.eta[idx]
-        rays = eta[:, 2:3] + self.ray_offsets_rad[None, :]
-        ranges = cast_rays(eta[:, :2], rays, self.worlds.circles[idx], self.worlds.segments[idx], self.max_range_m)
-        if s["laser_noise_std_m"] > 0:
-            ranges = ranges + s["laser_noise_std_m"] * normal[:, : self.n_rays]
-            ranges = np.where(ranges > self.max_range_m, np.inf, np.maximum(ranges, 0.0))
-        if s["laser_dropout_prob"] > 0:
-            ranges = np.where(uniform[:, : self.n_rays] < s["laser_dropout_prob"], np.inf, ranges)
+        ranges = laser_ranges(self.sensors, eta, self.worlds.circles[idx], self.worlds.segments[idx], normal, uniform)
         self.ranges_m[idx] = ranges
-        pos = eta[:, :2] + s["gnss_noise_std_m"] * normal[:, self.n_rays:self.n_rays + 2]
-        heading = eta[:, 2] + np.deg2rad(s["compass_noise_std_deg"]) * normal[:, self.n_rays + 2]
+        pos, heading = gnss_compass(self.sensors, eta, normal[:, self.n_rays:self.n_rays + 3])
         return encode_observation(ranges, self.max_range_m, pos, heading, self.worlds.goal_ne_m[idx])
 
     def _info(self) -> dict:

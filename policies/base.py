@@ -1,0 +1,60 @@
+"""The one interface every policy offers, so that evaluation and the companion treat them alike.
+
+``act(observation, state) -> (action, state)``: ``observation`` is a batch (N, obs_size) of encoded
+observations (``sim.observation``, version ``OBS_ENCODING_VERSION``), ``action`` an int array (N,) of
+rudder indices into ``sim.vector_env.RUDDER_ACTIONS_DEG``. ``state`` is the policy's memory (a GRU
+hidden state, or None for stateless policies); ``initial_state(n)`` gives a fresh one and
+``reset_state(state, mask)`` clears the rows of boats that start a new episode or a new goal.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+
+from sim.vector_env import RUDDER_ACTIONS_DEG
+
+N_ACTIONS = len(RUDDER_ACTIONS_DEG)
+
+
+class Policy(Protocol):
+    name: str
+
+    def initial_state(self, n: int) -> Any: ...
+
+    def reset_state(self, state: Any, mask: np.ndarray) -> Any: ...
+
+    def act(self, observation: np.ndarray, state: Any) -> tuple[np.ndarray, Any]: ...
+
+
+class StatelessPolicy:
+    """Base for policies without memory."""
+
+    name = "stateless"
+
+    def initial_state(self, n: int) -> None:
+        return None
+
+    def reset_state(self, state: None, mask: np.ndarray) -> None:
+        return None
+
+
+class RandomPolicy(StatelessPolicy):
+    """Uniformly random rudder commands (the paper's random baseline)."""
+
+    name = "random"
+
+    def __init__(self, seed: int = 0) -> None:
+        self.rng = np.random.default_rng(seed)
+
+    def act(self, observation: np.ndarray, state: None) -> tuple[np.ndarray, None]:
+        return self.rng.integers(0, N_ACTIONS, size=np.atleast_2d(observation).shape[0]), None
+
+
+def split_observation(observation: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Decode (N, R+3) observations into proximities (N, R), goal distance fraction (N,), and the goal
+    bearing relative to the heading (N,) in rad (positive = starboard)."""
+    obs = np.atleast_2d(observation)
+    r = obs.shape[1] - 3
+    return obs[:, :r], obs[:, r], np.arctan2(obs[:, r + 1], obs[:, r + 2])

@@ -1,0 +1,60 @@
+"""The boat's sensors: a forward laser fan (exact ray casting), GNSS position and compass heading.
+
+Noise models: additive Gaussian range noise with dropouts (a dropped ray reads "no return"),
+white Gaussian GNSS position noise (m) and compass noise (deg). Used by the training env and by the
+MAVLink simulator alike.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from sim.geometry import cast_rays
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """The ``[sensors]`` table of a scenario."""
+
+    laser_rays: int = 13
+    laser_span_deg: float = 180.0
+    laser_range_m: float = 30.0
+    laser_noise_std_m: float = 0.0
+    laser_dropout_prob: float = 0.0
+    gnss_noise_std_m: float = 0.0
+    compass_noise_std_deg: float = 0.0
+
+    @classmethod
+    def from_table(cls, table: dict) -> "SensorConfig":
+        return cls(**{k: table[k] for k in cls.__dataclass_fields__})
+
+    @property
+    def ray_offsets_rad(self) -> np.ndarray:
+        """Ray bearings relative to the bow, port to starboard (rad)."""
+        span = np.deg2rad(self.laser_span_deg)
+        return np.linspace(-span / 2, span / 2, self.laser_rays) if self.laser_rays > 1 else np.zeros(1)
+
+
+def laser_ranges(cfg: SensorConfig, eta: np.ndarray, circles: np.ndarray, segments: np.ndarray,
+                 normal: np.ndarray | None = None, uniform: np.ndarray | None = None) -> np.ndarray:
+    """Ranges (N, R) in metres, ``inf`` for no return; ``normal``/``uniform`` (N, ≥R) drive the noise."""
+    rays = eta[:, 2:3] + cfg.ray_offsets_rad[None, :]
+    ranges = cast_rays(eta[:, :2], rays, circles, segments, cfg.laser_range_m)
+    r = cfg.laser_rays
+    if cfg.laser_noise_std_m > 0 and normal is not None:
+        ranges = ranges + cfg.laser_noise_std_m * normal[:, :r]
+        ranges = np.where(ranges > cfg.laser_range_m, np.inf, np.maximum(ranges, 0.0))
+    if cfg.laser_dropout_prob > 0 and uniform is not None:
+        ranges = np.where(uniform[:, :r] < cfg.laser_dropout_prob, np.inf, ranges)
+    return ranges
+
+
+def gnss_compass(cfg: SensorConfig, eta: np.ndarray, normal: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Measured position (N, 2) m and heading (N,) rad; ``normal`` (N, 3) standard normals or None."""
+    if normal is None:
+        return eta[:, :2].copy(), eta[:, 2].copy()
+    pos = eta[:, :2] + cfg.gnss_noise_std_m * normal[:, 0:2]
+    heading = eta[:, 2] + np.deg2rad(cfg.compass_noise_std_deg) * normal[:, 2]
+    return pos, heading
