@@ -61,7 +61,7 @@ def is_solvable(world: World, clearance_m: float, cell_m: float = 0.5) -> bool:
 
 
 def shortest_path_m(world: World, clearance_m: float, cell_m: float = 0.5) -> float:
-    """Length (m) of the shortest path from start to goal keeping ``clearance_m``; inf if none."""
+    """Length (m) of the shortest path from the start into the goal circle keeping ``clearance_m``; inf if none."""
     free, n0, e0 = free_space_grid(world, clearance_m, cell_m)
     rows, cols = free.shape
     index = np.arange(rows * cols).reshape(rows, cols)
@@ -85,5 +85,10 @@ def shortest_path_m(world: World, clearance_m: float, cell_m: float = 0.5) -> fl
     g = index[_cell(free, (n0, e0), world.goal_ne_m, cell_m)]
     if not (free.flat[s] and free.flat[g]):
         return float("inf")
-    dist = dijkstra(graph, directed=False, indices=s)
-    return float(dist[g])
+    dist = dijkstra(graph, directed=False, indices=s).reshape(rows, cols)
+    # The episode ends on entering the goal circle: the path ends at its nearest cell.
+    cn = n0 + (np.arange(rows) + 0.5) * cell_m
+    ce = e0 + (np.arange(cols) + 0.5) * cell_m
+    in_goal = ((cn[:, None] - world.goal_ne_m[0]) ** 2 + (ce[None, :] - world.goal_ne_m[1]) ** 2
+               <= world.goal_radius_m ** 2)
+    return float(dist[in_goal].min()) if in_goal.any() else float(dist.flat[g])

@@ -8,6 +8,7 @@ pair that is drawn uniformly per episode (integers for counts). Shipped scenario
 from __future__ import annotations
 
 import copy
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,6 +24,8 @@ from sim.world import World
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 HULL_CLEARANCE_MARGIN_M = 0.5
 """Clearance kept around obstacles by the solvability check, beyond the hull's half-beam."""
+SHORTEST_PATH_CELL_M = 1.0
+"""Grid cell of the shortest-path search (m): 16-connected moves keep the length within ~3 %."""
 
 @dataclass(frozen=True)
 class TableArray:
@@ -49,6 +52,7 @@ SCHEMA: dict[str, Any] = {
         "region_east_m": None,
         "clearance_start_m": 15.0,
         "clearance_goal_m": 8.0,
+        "check_cell_m": 0.5,
         "circles": {"count": 0, "radius_m": [2.0, 6.0]},
         "polygons": {"count": 0, "radius_m": [3.0, 8.0], "vertices": [3, 6]},
         "walls": {"count": 0, "gap_m": [8.0, 12.0], "thickness_m": 1.5, "along_frac": [0.3, 0.7]},
@@ -142,18 +146,86 @@ def _merge(schema: dict, raw: dict, where: str, prefix: str = "") -> dict:
     return out
 
 
+# How each key may be written (dotted names, array indices dropped). Unlisted numeric keys take one
+# plain number; "draw" keys take a number or a [low, high] pair drawn uniformly per episode.
+_DRAWN_KEYS = frozenset({
+    "start.north_m", "start.east_m", "start.heading_jitter_deg", "goal.north_m", "goal.east_m",
+    "procedural.circles.radius_m", "procedural.polygons.radius_m", "procedural.walls.gap_m",
+    "procedural.walls.along_frac", "procedural.traps.width_m", "procedural.traps.depth_m",
+    "procedural.traps.along_frac", "procedural.traps.lateral_m", "current.speed_mps", "current.direction_deg",
+    "disturbance.surge_std_n", "disturbance.sway_std_n", "disturbance.yaw_std_nm",
+})
+_DRAWN_INT_KEYS = frozenset({
+    "procedural.circles.count", "procedural.polygons.count", "procedural.polygons.vertices",
+    "procedural.walls.count", "procedural.traps.count",
+})
+_INT_KEYS = frozenset({"step_limit", "sensors.laser_rays"})
+_PAIR_KEYS = frozenset({"bounds.north_m", "bounds.east_m", "procedural.region_north_m", "procedural.region_east_m"})
+_POSITIVE_KEYS = frozenset({
+    "step_limit", "goal.radius_m", "obstacles.circles.radius_m", "procedural.circles.radius_m",
+    "procedural.polygons.radius_m", "procedural.walls.gap_m", "procedural.walls.thickness_m",
+    "procedural.traps.width_m", "procedural.traps.depth_m", "procedural.traps.thickness_m",
+    "current.time_constant_s", "disturbance.time_constant_s", "sensors.laser_rays", "sensors.laser_range_m",
+})
+_NON_NEGATIVE_KEYS = frozenset({
+    "start.heading_jitter_deg", "goal.min_distance_m", "goal.max_distance_m", "procedural.clearance_start_m",
+    "procedural.clearance_goal_m", "current.speed_mps", "current.variation_std_mps", "disturbance.surge_std_n",
+    "disturbance.sway_std_n", "disturbance.yaw_std_nm", "sensors.laser_span_deg", "sensors.laser_noise_std_m",
+    "sensors.gnss_noise_std_m", "sensors.compass_noise_std_deg",
+} | _DRAWN_INT_KEYS)
+_FRACTION_KEYS = frozenset({"sensors.laser_dropout_prob", "procedural.walls.along_frac", "procedural.traps.along_frac"})
+
+
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _is_pair(value: Any) -> bool:
+    return isinstance(value, list) and len(value) == 2 and all(_is_number(v) for v in value) and value[0] <= value[1]
+
+
 def _check_value(value: Any, default: Any, where: str, name: str) -> None:
-    numeric = (int, float)
-    if isinstance(default, str) or default is None:
-        if default == "goal" and not isinstance(value, (str, *numeric)):
-            raise ScenarioError(f"{where}: {name!r} must be a number of degrees or \"goal\"")
+    """Raise ``ScenarioError`` unless ``value`` has the form that key ``name`` takes."""
+    key = re.sub(r"\[\d+\]", "", name)
+    bad = f"{where}: {name!r}"
+    if key in ("name", "description"):
+        if not isinstance(value, str):
+            raise ScenarioError(f"{bad} must be a string, got {value!r}")
         return
-    if isinstance(default, numeric) or isinstance(default, list):
-        ok = isinstance(value, numeric) or (isinstance(value, list) and (
-            len(value) == 2 and all(isinstance(v, numeric) for v in value) and value[0] <= value[1]
-            or name.endswith("vertices_ne_m")))
-        if not ok or isinstance(value, bool):
-            raise ScenarioError(f"{where}: {name!r} must be a number or a [low, high] pair, got {value!r}")
+    if key == "start.heading_deg":
+        if not (_is_number(value) or value == "goal"):
+            raise ScenarioError(f"{bad} must be a number of degrees or \"goal\", got {value!r}")
+        return
+    if key == "obstacles.polygons.vertices_ne_m":
+        if not (isinstance(value, list) and len(value) >= 3 and all(
+                isinstance(v, list) and len(v) == 2 and all(_is_number(x) for x in v) for v in value)):
+            raise ScenarioError(f"{bad} must be a list of at least 3 [north_m, east_m] pairs")
+        return
+    if key in _PAIR_KEYS:
+        if not _is_pair(value):
+            raise ScenarioError(f"{bad} must be a [low, high] pair of numbers, got {value!r}")
+    elif key in _INT_KEYS:
+        if not (isinstance(value, int) and not isinstance(value, bool)):
+            raise ScenarioError(f"{bad} must be an integer, got {value!r}")
+    elif key in _DRAWN_INT_KEYS:
+        if not (isinstance(value, int) and not isinstance(value, bool)
+                or _is_pair(value) and all(isinstance(v, int) for v in value)):
+            raise ScenarioError(f"{bad} must be an integer or an integer [low, high] pair (low <= high), "
+                                f"got {value!r}")
+    elif key in _DRAWN_KEYS:
+        if not (_is_number(value) or _is_pair(value)):
+            raise ScenarioError(f"{bad} must be a number or a [low, high] pair (low <= high), got {value!r}")
+    elif not _is_number(value):
+        raise ScenarioError(f"{bad} must be a single number, got {value!r}")
+    values = value if isinstance(value, list) else [value]
+    if key in _POSITIVE_KEYS and min(values) <= 0:
+        raise ScenarioError(f"{bad} must be positive, got {value!r}")
+    if key in _NON_NEGATIVE_KEYS and min(values) < 0:
+        raise ScenarioError(f"{bad} must not be negative, got {value!r}")
+    if key in _FRACTION_KEYS and not (0.0 <= min(values) and max(values) <= 1.0):
+        raise ScenarioError(f"{bad} must lie in [0, 1], got {value!r}")
+    if key == "procedural.polygons.vertices" and min(values) < 3:
+        raise ScenarioError(f"{bad} must be at least 3, got {value!r}")
 
 
 def _validate(s: Scenario) -> None:
@@ -176,6 +248,8 @@ def _validate(s: Scenario) -> None:
         fixed = _fixed_world(sp, start, 0.0, np.array(start))
         half = 0.5 * np.hypot(BoatParams().length_m, BoatParams().beam_m)
         clear = _distance_to_obstacles(fixed, np.array(start))
+        if any(_inside(np.array([start]), p) for p in fixed.polygons):
+            clear = -clear
         if clear < half:
             raise ScenarioError(f"{where}: the start pose {start} overlaps a fixed obstacle "
                                 f"(clearance {clear:.1f} m < hull half-diagonal {half:.1f} m); move the start "
@@ -183,6 +257,15 @@ def _validate(s: Scenario) -> None:
         (n0, n1), (e0, e1) = sp["bounds"]["north_m"], sp["bounds"]["east_m"]
         if not (n0 + half <= start[0] <= n1 - half and e0 + half <= start[1] <= e1 - half):
             raise ScenarioError(f"{where}: the start {start} lies outside the bounds or too close to them")
+    goal = _fixed_point(sp["goal"])
+    if goal is not None:
+        fixed = _fixed_world(sp, goal, 0.0, np.array(goal))
+        clear = _distance_to_obstacles(fixed, np.array(goal))
+        if clear < sp["goal"]["radius_m"] or any(_inside(np.array([goal]), p) for p in fixed.polygons):
+            raise ScenarioError(f"{where}: the goal {goal} lies within goal.radius_m of a fixed obstacle; move "
+                                "the goal or the obstacle")
+    if sp["goal"]["min_distance_m"] > sp["goal"]["max_distance_m"]:
+        raise ScenarioError(f"{where}: goal.min_distance_m exceeds goal.max_distance_m")
 
 
 def _fixed_point(table: dict) -> tuple[float, float] | None:
@@ -322,10 +405,10 @@ def generate_world(scenario: Scenario, rng: np.random.Generator, with_shortest_p
             continue
         if _distance_to_obstacles(world, goal) < world.goal_radius_m:
             continue
-        if not is_solvable(world, clearance):
+        if not is_solvable(world, clearance, pr["check_cell_m"]):
             continue
         if with_shortest_path:
-            world.shortest_path_m = shortest_path_m(world, clearance)
+            world.shortest_path_m = shortest_path_m(world, clearance, SHORTEST_PATH_CELL_M)
         return world
     raise ScenarioError(f"{scenario.source}: no solvable map in {max_attempts} draws; lower the obstacle "
                         "counts or sizes, or widen the gaps")

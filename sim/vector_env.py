@@ -51,12 +51,14 @@ class USVNavBatch:
 
     def __init__(self, scenario: str | Scenario, num_boats: int = 1, seeds: list[int] | None = None,
                  reward: RewardWeights = RewardWeights(), autoreset: bool = True,
-                 with_shortest_path: bool = False, params: BoatParams = BoatParams()) -> None:
+                 with_shortest_path: bool = False, params: BoatParams = BoatParams(),
+                 world_cache: dict | None = None) -> None:
         self.scenario = load_scenario(scenario)
         self.n = num_boats
         self.reward_weights = reward
         self.autoreset = autoreset
         self.with_shortest_path = with_shortest_path
+        self.world_cache = world_cache  # (scenario source, seed) -> (world, generator state after drawing it)
         self.params = params
         self.sensors = SensorConfig.from_table(self.scenario["sensors"])
         self.n_rays = self.sensors.laser_rays
@@ -97,7 +99,13 @@ class USVNavBatch:
             self.noise.generators[i] = self.generators[i]
             self.noise.invalidate(i)
         g = self.generators[i]
-        world = generate_world(self.scenario, g, self.with_shortest_path, self.params)
+        key = (self.scenario.source, seed)
+        if seed is not None and self.world_cache is not None and key in self.world_cache:
+            world, g.bit_generator.state = self.world_cache[key]
+        else:
+            world = generate_world(self.scenario, g, self.with_shortest_path, self.params)
+            if seed is not None and self.world_cache is not None:
+                self.world_cache[key] = (world, g.bit_generator.state)
         self.set_world(i, world)
         cur = self.scenario["current"]
         speed, direction = _draw(g, cur["speed_mps"]), np.deg2rad(_draw(g, cur["direction_deg"]))

@@ -1,0 +1,88 @@
+"""Learned agents (UANOA and DQN) behind the ``act`` interface of ``policies.base``."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from policies.base import N_ACTIONS
+from policies.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from policies.networks import FeedForwardQNet, RecurrentQNet
+
+ALGOS = ("uanoa", "dqn")
+PRETRAINED_DIR = Path(__file__).parent / "pretrained"
+
+
+@dataclass(frozen=True)
+class NetConfig:
+    n_rays: int = 13
+    hidden: int = 128
+    head_units: int = 64
+
+
+def build_net(algo: str, cfg: NetConfig) -> torch.nn.Module:
+    if algo == "uanoa":
+        return RecurrentQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units)
+    if algo == "dqn":
+        return FeedForwardQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units)
+    raise ValueError(f"unknown algo {algo!r}; choose one of {ALGOS}")
+
+
+class QPolicy:
+    """Greedy (or ε-greedy) actions from a Q-network; the state is the GRU hidden state (N, H)."""
+
+    def __init__(self, algo: str, net: torch.nn.Module, net_config: NetConfig, epsilon: float = 0.0,
+                 seed: int = 0) -> None:
+        self.name = algo
+        self.algo = algo
+        self.net = net.eval()
+        self.net_config = net_config
+        self.epsilon = epsilon
+        self.rng = np.random.default_rng(seed)
+
+    def initial_state(self, n: int) -> np.ndarray:
+        return self.net.initial_hidden(n)[0].numpy()
+
+    def reset_state(self, state: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        state = state.copy()
+        state[np.asarray(mask, dtype=bool)] = 0.0
+        return state
+
+    def q_values(self, observation: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        obs = torch.as_tensor(np.atleast_2d(observation), dtype=torch.float32)[:, None, :]
+        with torch.no_grad():
+            q, h = self.net(obs, torch.as_tensor(state, dtype=torch.float32)[None])
+        return q[:, 0].numpy(), h[0].numpy()
+
+    def act(self, observation: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        q, h = self.q_values(observation, state)
+        actions = q.argmax(axis=1)
+        if self.epsilon > 0:
+            explore = self.rng.random(len(actions)) < self.epsilon
+            actions = np.where(explore, self.rng.integers(0, N_ACTIONS, len(actions)), actions)
+        return actions, h
+
+    def save(self, path: str | Path, train_config: dict | None = None, extra: dict | None = None) -> Path:
+        config = {"net": asdict(self.net_config), "train": train_config or {}}
+        return save_checkpoint(path, self.algo, config, self.net.state_dict(), extra)
+
+    @classmethod
+    def load(cls, path: str | Path, epsilon: float = 0.0) -> "QPolicy":
+        payload = load_checkpoint(path)
+        algo = payload["algo"]
+        if algo not in ALGOS:
+            raise CheckpointError(f"{path} holds algo {algo!r}; this version knows {ALGOS}")
+        net_cfg = NetConfig(**payload["config"]["net"])
+        net = build_net(algo, net_cfg)
+        try:
+            net.load_state_dict(payload["model"])
+        except (RuntimeError, KeyError, TypeError) as exc:
+            raise CheckpointError(f"{path}: weights do not fit the {algo} network ({exc}); retrain") from exc
+        return cls(algo, net, net_cfg, epsilon)
+
+
+def pretrained_path(algo: str) -> Path:
+    return PRETRAINED_DIR / f"{algo}.pt"

@@ -1,0 +1,125 @@
+"""``uanoa-eval``: run a policy on seeded episodes of a scenario, batched, and report the paper's metrics.
+
+Episode i of a run with ``--seed S`` is the map and noise of seed S + i, so every policy meets the
+same 1000 maps. Metrics (JSON keys): ``success_rate``, ``collision_rate``, ``timeout_rate``,
+``mean_distance_sailed_m``, ``mean_closest_distance_to_goal_m``, ``rudder_switch_rate`` (rudder
+command changes per decision), ``path_efficiency`` (shortest collision-free path over the length
+sailed, mean over successes), ``episodes`` (one record per episode).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from policies.base import Policy
+from policies.checkpoint import CheckpointError
+from policies.registry import POLICY_NAMES, make_policy
+from sim.scenario import ScenarioError, load_scenario
+from sim.vector_env import USVNavBatch
+
+log = logging.getLogger("uanoa.eval")
+CHUNK = 250
+
+
+def run_episodes(policy: Policy, scenario: str, seeds: list[int], world_cache: dict | None = None,
+                 keep_tracks: int = 0) -> tuple[list[dict], list[np.ndarray], list]:
+    """One episode per seed, all boats stepped together. Returns per-episode records, the first
+    ``keep_tracks`` trajectories (T, 3) and their worlds."""
+    env = USVNavBatch(scenario, len(seeds), seeds=seeds, autoreset=False, with_shortest_path=True,
+                      world_cache=world_cache)
+    obs, _ = env.reset(seeds=seeds)
+    state = policy.initial_state(len(seeds))
+    done = np.zeros(len(seeds), dtype=bool)
+    records: list[dict | None] = [None] * len(seeds)
+    tracks = [[env.state.eta[i].copy()] for i in range(min(keep_tracks, len(seeds)))]
+    while not done.all():
+        actions, state = policy.act(obs, state)
+        actions = np.where(done, 6, actions)
+        obs, _, term, trunc, info = env.step(actions)
+        for i in range(len(tracks)):
+            if not done[i]:
+                tracks[i].append(env.state.eta[i].copy())
+        for i in np.flatnonzero((term | trunc) & ~done):
+            records[i] = {
+                "seed": int(seeds[i]), "outcome": info["outcome"][i], "steps": int(info["steps"][i]),
+                "distance_sailed_m": float(info["distance_sailed_m"][i]),
+                "closest_distance_to_goal_m": float(info["closest_distance_to_goal_m"][i]),
+                "rudder_switches": int(info["rudder_switches"][i]),
+                "shortest_path_m": float(info["shortest_path_m"][i]),
+            }
+        done |= term | trunc
+    return records, [np.array(t) for t in tracks], env.worlds.worlds[: len(tracks)]
+
+
+def summarise(records: list[dict]) -> dict:
+    """The metrics of a list of episode records (see module docstring)."""
+    n = len(records)
+    outcomes = [r["outcome"] for r in records]
+    succ = [r for r in records if r["outcome"] == "success"]
+    eff = [r["shortest_path_m"] / r["distance_sailed_m"] for r in succ
+           if np.isfinite(r["shortest_path_m"]) and r["distance_sailed_m"] > 0]
+    return {
+        "success_rate": outcomes.count("success") / n,
+        "collision_rate": outcomes.count("collision") / n,
+        "timeout_rate": outcomes.count("timeout") / n,
+        "mean_distance_sailed_m": float(np.mean([r["distance_sailed_m"] for r in records])),
+        "mean_closest_distance_to_goal_m": float(np.mean([r["closest_distance_to_goal_m"] for r in records])),
+        "rudder_switch_rate": float(np.mean([r["rudder_switches"] / max(1, r["steps"]) for r in records])),
+        "path_efficiency": float(np.mean(eff)) if eff else float("nan"),
+        "n_episodes": n,
+    }
+
+
+def evaluate_policy(policy: Policy, scenario: str, episodes: int, seed: int = 0,
+                    world_cache: dict | None = None) -> dict:
+    """Metrics over ``episodes`` seeded episodes (seeds seed … seed+episodes−1), in chunks of boats."""
+    records: list[dict] = []
+    for start in range(0, episodes, CHUNK):
+        seeds = list(range(seed + start, seed + min(episodes, start + CHUNK)))
+        records += run_episodes(policy, scenario, seeds, world_cache)[0]
+    return {**summarise(records), "episodes": records}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="uanoa-eval", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--policy", choices=POLICY_NAMES, default="uanoa")
+    ap.add_argument("--checkpoint", help="checkpoint for uanoa/dqn (default: policies/pretrained/ALGO.pt)")
+    ap.add_argument("--scenario", default="primary", help="scenario name or .toml path")
+    ap.add_argument("--episodes", type=int, default=1000)
+    ap.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    ap.add_argument("--json", help="write the metrics and per-episode records here")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    args = ap.parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    torch.set_num_threads(args.threads)
+    if args.episodes < 1:
+        ap.error("--episodes must be at least 1")
+    try:
+        load_scenario(args.scenario)
+        policy = make_policy(args.policy, args.checkpoint, args.seed)
+    except (ScenarioError, CheckpointError, ValueError) as exc:
+        print(f"uanoa-eval: {exc}", file=sys.stderr)
+        return 2
+    t0 = time.time()
+    result = evaluate_policy(policy, args.scenario, args.episodes, args.seed)
+    result = {"policy": args.policy, "scenario": args.scenario, "seed": args.seed,
+              "wall_s": round(time.time() - t0, 2), **result}
+    short = {k: v for k, v in result.items() if k != "episodes"}
+    print(json.dumps(short, indent=2))
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,261 @@
+"""``uanoa-train``: train UANOA (GRU double DQN) or the DQN baseline on batched boats.
+
+Resumable: the run folder holds ``config.json``, ``last.pt`` (weights, target, optimiser, counters;
+written every ``--checkpoint-every-s``), ``best.pt``, ``final.pt`` and ``train_log.csv`` (one row per
+finished episode). Re-running the same command continues from ``last.pt``; the replay memory is not
+saved, it refills after the warm-up.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import logging
+import os
+import sys
+import time
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from policies.agents import ALGOS, NetConfig, QPolicy, build_net
+from policies.base import N_ACTIONS
+from policies.learner import sequence_loss
+from policies.replay import SequenceReplay
+from sim.scenario import ScenarioError, load_scenario
+from sim.vector_env import USVNavBatch
+
+log = logging.getLogger("uanoa.train")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything that defines a training run (saved beside every checkpoint)."""
+
+    algo: str = "uanoa"
+    scenario: str = "train"
+    seed: int = 0
+    env_steps: int = 2_000_000  # boat-steps (decisions) collected
+    lanes: int = 64  # boats stepped together
+    replay_steps: int = 4000  # time steps kept per lane
+    warmup_steps: int = 20_000  # boat-steps before learning starts
+    batch: int = 32  # sequences per update
+    burn_in: int = 5
+    learn_len: int = 10  # UANOA: trained steps per sequence (DQN: 1)
+    updates_per_step: float = 1.0  # gradient updates per batched env step
+    gamma: float = 0.99
+    lr: float = 3e-4
+    grad_clip: float = 10.0
+    target_sync_updates: int = 1000
+    eps_start: float = 1.0
+    eps_end: float = 0.02
+    eps_decay_frac: float = 0.4  # fraction of env_steps over which ε decays linearly
+    head_units: int = 64
+    threads: int = 1
+    checkpoint_every_s: float = 120.0
+
+    @property
+    def double(self) -> bool:
+        return self.algo == "uanoa"
+
+
+class Trainer:
+    def __init__(self, cfg: TrainConfig, out_dir: Path) -> None:
+        self.cfg = cfg
+        self.out = out_dir
+        torch.manual_seed(cfg.seed)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.net_cfg = NetConfig(head_units=cfg.head_units)
+        self.online = build_net(cfg.algo, self.net_cfg)
+        self.target = build_net(cfg.algo, self.net_cfg)
+        self.target.load_state_dict(self.online.state_dict())
+        self.opt = torch.optim.Adam(self.online.parameters(), lr=cfg.lr)
+        seeds = [cfg.seed * 100_003 + i for i in range(cfg.lanes)]
+        self.env = USVNavBatch(cfg.scenario, cfg.lanes, seeds=seeds)
+        hidden = self.online.initial_hidden(1).shape[-1]
+        self.replay = SequenceReplay(cfg.replay_steps, cfg.lanes, self.env.obs_size, hidden)
+        self.env_steps = 0
+        self.updates = 0
+        self.episodes = 0
+        self.wall_s = 0.0
+        self.best_score = -np.inf
+
+    # ------------------------------------------------------------------------------ checkpoints
+    def policy(self) -> QPolicy:
+        return QPolicy(self.cfg.algo, self.online, self.net_cfg)
+
+    def save(self, name: str) -> Path:
+        extra = {"target": self.target.state_dict(), "optimizer": self.opt.state_dict(),
+                 "counters": {"env_steps": self.env_steps, "updates": self.updates, "episodes": self.episodes,
+                              "wall_s": self.wall_s, "best_score": self.best_score}}
+        path = QPolicy(self.cfg.algo, self.online, self.net_cfg).save(self.out / name, asdict(self.cfg), extra)
+        self.online.train()
+        return path
+
+    def resume(self, path: Path) -> None:
+        payload = torch.load(path, map_location="cpu", weights_only=False)
+        self.online.load_state_dict(payload["model"])
+        self.target.load_state_dict(payload["target"])
+        self.opt.load_state_dict(payload["optimizer"])
+        c = payload["counters"]
+        self.env_steps, self.updates, self.episodes = c["env_steps"], c["updates"], c["episodes"]
+        self.wall_s, self.best_score = c["wall_s"], c["best_score"]
+        log.info("resumed from %s at %d env steps, %d updates", path, self.env_steps, self.updates)
+
+    # ---------------------------------------------------------------------------------- loop
+    def epsilon(self) -> float:
+        c = self.cfg
+        frac = min(1.0, self.env_steps / max(1.0, c.eps_decay_frac * c.env_steps))
+        return c.eps_start + frac * (c.eps_end - c.eps_start)
+
+    def run(self) -> Path:
+        c = self.cfg
+        torch.set_num_threads(c.threads)
+        env = self.env
+        obs, _ = env.reset()
+        hidden = self.online.initial_hidden(c.lanes)
+        episode_id = np.arange(c.lanes, dtype=np.int64)
+        next_id = c.lanes
+        episode_step = np.zeros(c.lanes, dtype=np.int64)
+        burn, learn = (c.burn_in, c.learn_len) if self.online.recurrent else (0, 1)
+        log_path = self.out / "train_log.csv"
+        new_log = not log_path.exists()
+        log_file = open(log_path, "a", newline="")
+        writer = csv.writer(log_file)
+        if new_log:
+            writer.writerow(["episode", "env_steps", "wall_s", "outcome", "return", "steps", "distance_sailed_m",
+                             "closest_distance_to_goal_m", "rudder_switches", "epsilon", "loss"])
+        returns = np.zeros(c.lanes)
+        recent: list[str] = []
+        last_ckpt = time.time()
+        t_start = time.time() - self.wall_s
+        stats = {"loss": float("nan")}
+        bar = tqdm(total=c.env_steps, initial=self.env_steps, unit="step", unit_scale=True, mininterval=5,
+                   file=sys.stderr, disable=None)
+        try:
+            while self.env_steps < c.env_steps:
+                eps = self.epsilon()
+                with torch.no_grad():
+                    q, h_next = self.online(torch.as_tensor(obs)[:, None, :], hidden)
+                actions = q[:, 0].argmax(dim=1).numpy()
+                explore = self.rng.random(c.lanes) < eps
+                actions = np.where(explore, self.rng.integers(0, N_ACTIONS, c.lanes), actions)
+                next_obs, reward, term, trunc, info = env.step(actions)
+                self.replay.add(obs, hidden[0].numpy(), actions, reward, term.astype(np.float32),
+                                episode_id, episode_step)
+                returns += reward
+                done = term | trunc
+                episode_step += 1
+                if done.any():
+                    fin = info["final"]
+                    for i in np.flatnonzero(done):
+                        self.episodes += 1
+                        recent.append(fin["outcome"][i])
+                        writer.writerow([self.episodes, self.env_steps, round(time.time() - t_start, 1),
+                                         fin["outcome"][i], round(float(returns[i]), 3), int(fin["steps"][i]),
+                                         round(float(fin["distance_sailed_m"][i]), 1),
+                                         round(float(fin["closest_distance_to_goal_m"][i]), 1),
+                                         int(fin["rudder_switches"][i]), round(eps, 3), round(stats["loss"], 5)])
+                    returns[done] = 0.0
+                    episode_step[done] = 0
+                    episode_id[done] = np.arange(next_id, next_id + done.sum())
+                    next_id += int(done.sum())
+                    h_next[:, torch.as_tensor(done)] = 0.0
+                    recent = recent[-500:]
+                obs, hidden = next_obs, h_next
+                self.env_steps += c.lanes
+                bar.update(c.lanes)
+                if self.env_steps >= c.warmup_steps:
+                    self.online.train()
+                    for _ in range(max(1, int(c.updates_per_step)) if c.updates_per_step >= 1 else
+                                   int(self.rng.random() < c.updates_per_step)):
+                        stats = self.update(burn, learn)
+                if recent and self.episodes % 50 < done.sum():
+                    succ = recent.count("success") / len(recent)
+                    bar.set_postfix(eps=f"{eps:.2f}", success=f"{succ:.2f}", loss=f"{stats['loss']:.4f}")
+                if time.time() - last_ckpt > c.checkpoint_every_s:
+                    self.wall_s = time.time() - t_start
+                    log_file.flush()
+                    self.save("last.pt")
+                    succ = recent.count("success") / max(1, len(recent))
+                    if len(recent) >= 200 and succ >= self.best_score:
+                        self.best_score = succ
+                        self.save("best.pt")
+                    last_ckpt = time.time()
+                    log.info("%d steps, %d episodes, %d updates, success(last %d) %.3f, eps %.2f, %.0f s",
+                             self.env_steps, self.episodes, self.updates, len(recent), succ, eps, self.wall_s)
+        finally:
+            bar.close()
+            self.wall_s = time.time() - t_start
+            log_file.close()
+            self.save("last.pt")
+        path = self.save("final.pt")
+        summary = {"wall_s": round(self.wall_s, 1), "env_steps": self.env_steps, "episodes": self.episodes,
+                   "updates": self.updates, "final_success_last_500": recent.count("success") / max(1, len(recent))}
+        (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
+        log.info("done: %s", summary)
+        return path
+
+    def update(self, burn: int, learn: int) -> dict:
+        c = self.cfg
+        batch = self.replay.sample(self.rng, c.batch, burn, learn, 1)
+        loss, stats = sequence_loss(self.online, self.target, batch, c.gamma, c.double)
+        self.opt.zero_grad()
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(self.online.parameters(), c.grad_clip)
+        self.opt.step()
+        self.updates += 1
+        if self.updates % c.target_sync_updates == 0:
+            self.target.load_state_dict(self.online.state_dict())
+        return stats
+
+
+def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path]:
+    ap = argparse.ArgumentParser(prog="uanoa-train", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--algo", choices=ALGOS, default="uanoa", help="uanoa: GRU double DQN; dqn: the baseline")
+    ap.add_argument("--scenario", default="train", help="scenario name or .toml path (default: train)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--out", required=True, help="run folder (created; re-run to resume)")
+    defaults = TrainConfig()
+    for f in fields(TrainConfig):
+        if f.name in ("algo", "scenario", "seed"):
+            continue
+        ap.add_argument("--" + f.name.replace("_", "-"), type=type(getattr(defaults, f.name)),
+                        default=getattr(defaults, f.name), help=f"(default {getattr(defaults, f.name)})")
+    args = vars(ap.parse_args(argv))
+    out = Path(args.pop("out"))
+    return TrainConfig(**args), out
+
+
+def main(argv: list[str] | None = None) -> int:
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
+    cfg, out = parse_args(argv)
+    try:
+        load_scenario(cfg.scenario)
+    except ScenarioError as exc:
+        print(f"uanoa-train: {exc}", file=sys.stderr)
+        return 2
+    out.mkdir(parents=True, exist_ok=True)
+    cfg_path = out / "config.json"
+    if cfg_path.exists():
+        saved = json.loads(cfg_path.read_text())
+        if saved != asdict(cfg):
+            changed = sorted(k for k in saved if saved.get(k) != asdict(cfg).get(k))
+            print(f"uanoa-train: {out} holds a run with a different config ({', '.join(changed)}); "
+                  "use another --out or the same options", file=sys.stderr)
+            return 2
+    cfg_path.write_text(json.dumps(asdict(cfg), indent=2))
+    trainer = Trainer(cfg, out)
+    if (out / "last.pt").exists():
+        trainer.resume(out / "last.pt")
+    trainer.run()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
