@@ -42,7 +42,7 @@ class TrainConfig:
     env_steps: int = 2_000_000  # boat-steps (decisions) collected
     lanes: int = 64  # boats stepped together
     replay_steps: int = 4000  # time steps kept per lane
-    warmup_steps: int = 20_000  # boat-steps before learning starts
+    warmup_steps: int = 20_000  # boat-steps in the replay before learning starts (again after a resume)
     batch: int = 32  # sequences per update
     burn_in: int = 5
     learn_len: int = 10  # UANOA: trained steps per sequence (DQN: 1)
@@ -169,7 +169,7 @@ class Trainer:
                 obs, hidden = next_obs, h_next
                 self.env_steps += c.lanes
                 bar.update(c.lanes)
-                if self.env_steps >= c.warmup_steps:
+                if len(self.replay) >= min(c.warmup_steps, c.replay_steps * c.lanes // 2):
                     self.online.train()
                     for _ in range(max(1, int(c.updates_per_step)) if c.updates_per_step >= 1 else
                                    int(self.rng.random() < c.updates_per_step)):

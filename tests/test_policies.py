@@ -1,0 +1,192 @@
+"""Learning machinery: targets, replay sequences, recurrent state handling, checkpoints, training."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from policies.agents import NetConfig, QPolicy, build_net
+from policies.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from policies.learner import sequence_loss, td_targets
+from policies.networks import FeedForwardQNet, RecurrentQNet
+from policies.replay import SequenceReplay
+from policies.train import TrainConfig, Trainer
+
+torch.set_num_threads(1)
+
+
+def test_double_dqn_target_on_hand_made_batch():
+    rewards = torch.tensor([1.0, 0.5, -2.0])
+    terminated = torch.tensor([0.0, 0.0, 1.0])
+    q_online_next = torch.tensor([[0.0, 3.0, 1.0], [2.0, 0.0, 1.0], [5.0, 0.0, 0.0]])
+    q_target_next = torch.tensor([[4.0, 1.0, 0.0], [0.0, 6.0, 3.0], [9.0, 9.0, 9.0]])
+    gamma = 0.9
+    y = td_targets(rewards, terminated, q_online_next, q_target_next, gamma, double=True)
+    # online argmax: 1, 0, (terminal) -> target values 1.0 and 0.0
+    assert torch.allclose(y, torch.tensor([1.0 + 0.9 * 1.0, 0.5 + 0.9 * 0.0, -2.0]))
+    y_dqn = td_targets(rewards, terminated, q_online_next, q_target_next, gamma, double=False)
+    assert torch.allclose(y_dqn, torch.tensor([1.0 + 0.9 * 4.0, 0.5 + 0.9 * 6.0, -2.0]))
+
+
+def _fill_replay(replay: SequenceReplay, rng: np.random.Generator, steps: int) -> None:
+    """Episodes of random length per lane; obs[..., 0] carries the episode id, obs[..., 1] the step."""
+    lanes = replay.lanes
+    ep_id = np.arange(lanes)
+    ep_step = np.zeros(lanes, dtype=int)
+    length = rng.integers(1, 15, lanes)
+    next_id = lanes
+    for _ in range(steps):
+        obs = np.zeros((lanes, replay.obs.shape[2]), dtype=np.float32)
+        obs[:, 0], obs[:, 1] = ep_id, ep_step
+        done = ep_step + 1 >= length
+        replay.add(obs, np.full((lanes, replay.hidden.shape[2]), 0.5, np.float32), np.zeros(lanes, int),
+                   np.ones(lanes, np.float32), done.astype(np.float32), ep_id, ep_step)
+        ep_step += 1
+        for i in np.flatnonzero(done):
+            ep_id[i], ep_step[i], length[i] = next_id, 0, rng.integers(1, 15)
+            next_id += 1
+
+
+def test_sequence_sampler_never_crosses_an_episode_boundary():
+    rng = np.random.default_rng(0)
+    replay = SequenceReplay(capacity_steps=50, lanes=4, obs_size=4, hidden_size=3)
+    _fill_replay(replay, rng, steps=130)  # wraps the circular buffer
+    for _ in range(50):
+        b = replay.sample(rng, batch=32, burn_in=5, learn=6, n_step=1)
+        ids = b.obs[..., 0]
+        first = ids[:, 0]
+        assert (b.mask[:, 0] == 1).all()
+        # every stored step of a sequence belongs to the episode of its first step
+        assert ((ids == first[:, None]) | (b.mask == 0)).all()
+        # within a sequence the episode steps are consecutive and the mask never re-opens
+        steps = b.obs[..., 1]
+        valid = b.mask == 1
+        assert (np.diff(valid.astype(int), axis=1) <= 0).all()
+        d = np.diff(steps, axis=1)
+        assert ((d == 1) | ~valid[:, 1:]).all()
+        # trained steps are a subset of the stored ones and at most `learn` per sequence
+        assert (b.learn <= b.mask).all() and (b.learn.sum(1) <= 6).all()
+
+
+def test_memory_task_gru_solves_and_mlp_cannot():
+    """A cue shown at the first step decides which action pays at the last: memory is required."""
+    delay, lanes = 4, 16
+
+    def train(net_cls) -> float:
+        torch.manual_seed(0)
+        rng = np.random.default_rng(0)
+        net, tgt = net_cls(n_rays=1, n_actions=2, hidden=16, head_units=16), net_cls(n_rays=1, n_actions=2, hidden=16, head_units=16)
+        tgt.load_state_dict(net.state_dict())
+        opt = torch.optim.Adam(net.parameters(), lr=3e-3)
+        replay = SequenceReplay(400, lanes, 4, net.initial_hidden(1).shape[-1])
+        for ep in range(60):
+            cue = rng.choice([-1.0, 1.0], lanes)
+            for t in range(delay + 1):
+                obs = np.zeros((lanes, 4), np.float32)
+                obs[:, 0] = cue if t == 0 else 0.0
+                obs[:, 1] = t / delay  # a clock, so the last step is recognisable
+                act = rng.integers(0, 2, lanes)
+                last = t == delay
+                reward = np.where(last, np.where(act == (cue > 0), 1.0, -1.0), 0.0).astype(np.float32)
+                replay.add(obs, np.zeros((lanes, replay.hidden.shape[2]), np.float32), act, reward,
+                           np.full(lanes, float(last), np.float32), np.full(lanes, ep) * lanes + np.arange(lanes),
+                           np.full(lanes, t))
+        for step in range(400):
+            batch = replay.sample(rng, 32, burn_in=0, learn=delay + 1, n_step=1)
+            batch.hidden0[:] = 0.0
+            loss, _ = sequence_loss(net, tgt, batch, 0.99, double=True)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            if step % 50 == 0:
+                tgt.load_state_dict(net.state_dict())
+        # greedy test episodes
+        correct = 0
+        for cue in (-1.0, 1.0) * 10:
+            h = net.initial_hidden(1)
+            for t in range(delay + 1):
+                obs = torch.zeros(1, 1, 4)
+                obs[0, 0, 0] = cue if t == 0 else 0.0
+                obs[0, 0, 1] = t / delay
+                with torch.no_grad():
+                    q, h = net(obs, h)
+            correct += int(q[0, 0].argmax().item() == (cue > 0))
+        return correct / 20
+
+    assert train(RecurrentQNet) >= 0.95
+    assert train(FeedForwardQNet) <= 0.6
+
+
+def test_policy_reset_state_clears_only_masked_rows():
+    policy = QPolicy("uanoa", build_net("uanoa", NetConfig()), NetConfig())
+    obs = np.random.default_rng(0).random((3, 16)).astype(np.float32)
+    _, h = policy.act(obs, policy.initial_state(3))
+    assert np.abs(h).sum(axis=1).min() > 0
+    h2 = policy.reset_state(h, np.array([False, True, False]))
+    assert np.all(h2[1] == 0) and np.array_equal(h2[0], h[0]) and np.array_equal(h2[2], h[2])
+
+
+def test_smoke_train_resume_and_hidden_reset_at_episode_start(tmp_path):
+    cfg = TrainConfig(env_steps=640, lanes=16, replay_steps=200, warmup_steps=160, batch=8,
+                      target_sync_updates=10, checkpoint_every_s=1e9)
+    trainer = Trainer(cfg, tmp_path)
+    trainer.run()
+    assert trainer.updates > 0 and (tmp_path / "final.pt").exists()
+    rows = (tmp_path / "train_log.csv").read_text().splitlines()
+    assert len(rows) > 1 and rows[0].startswith("episode,")
+    r = trainer.replay
+    n = min(r.written, r.capacity)
+    starts = r.episode_step[:n] == 0
+    assert starts.any() and (~starts).any()
+    assert np.all(r.hidden[:n][starts] == 0.0)  # every episode starts from a fresh GRU state
+    assert np.abs(r.hidden[:n][~starts]).sum(axis=-1).min() > 0.0
+    policy = QPolicy.load(tmp_path / "final.pt")
+    assert policy.algo == "uanoa"
+    # resume: a second trainer continues from last.pt
+    cfg2 = TrainConfig(**{**cfg.__dict__, "env_steps": 960})
+    t2 = Trainer(cfg2, tmp_path)
+    t2.resume(tmp_path / "last.pt")
+    assert t2.env_steps >= 640
+    t2.run()
+    assert t2.env_steps >= 960 and t2.updates > trainer.updates
+
+
+def test_checkpoint_loading_rejects_bad_files(tmp_path):
+    with pytest.raises(CheckpointError, match="does not exist"):
+        load_checkpoint(tmp_path / "missing.pt")
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(np.random.default_rng(0).bytes(4096))
+    with pytest.raises(CheckpointError, match="corrupted"):
+        QPolicy.load(junk)
+    other = tmp_path / "other.pt"
+    torch.save({"weights": 1}, other)
+    with pytest.raises(CheckpointError, match="not a UANOA checkpoint"):
+        QPolicy.load(other)
+    good = QPolicy("uanoa", build_net("uanoa", NetConfig()), NetConfig()).save(tmp_path / "good.pt")
+    payload = torch.load(good, weights_only=False)
+    payload["obs_encoding_version"] = 99
+    torch.save(payload, tmp_path / "oldobs.pt")
+    with pytest.raises(CheckpointError, match="observation encoding"):
+        QPolicy.load(tmp_path / "oldobs.pt")
+    truncated = tmp_path / "trunc.pt"
+    truncated.write_bytes(good.read_bytes()[:2000])
+    with pytest.raises(CheckpointError, match="corrupted"):
+        QPolicy.load(truncated)
+    payload = torch.load(good, weights_only=False)
+    payload["model"] = {"embed.0.weight": torch.zeros(2, 2)}
+    torch.save(payload, tmp_path / "wrongshape.pt")
+    with pytest.raises(CheckpointError, match="do not fit"):
+        QPolicy.load(tmp_path / "wrongshape.pt")
+
+
+def test_checkpoint_carries_config_and_encoding(tmp_path):
+    path = save_checkpoint(tmp_path / "c.pt", "dqn", {"net": {"n_rays": 13, "hidden": 128, "head_units": 64},
+                                                     "train": {"lr": 1e-3}}, build_net("dqn", NetConfig()).state_dict())
+    payload = load_checkpoint(path)
+    assert payload["algo"] == "dqn" and payload["config"]["train"]["lr"] == 1e-3
+    assert payload["obs_encoding_version"] == 1
+    assert not (tmp_path / "c.pt.tmp").exists()
+    json.dumps(payload["config"])  # the config is plain data
