@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from sim.boat import BoatParams
+from sim.boat import BoatParams, wrap_angle_rad
 from sim.geometry import hull_collides, point_segment_distance_m, polygon_segments
 from sim.planning import is_solvable, shortest_path_m
 from sim.world import World
@@ -166,6 +166,7 @@ _POSITIVE_KEYS = frozenset({
     "procedural.polygons.radius_m", "procedural.walls.gap_m", "procedural.walls.thickness_m",
     "procedural.traps.width_m", "procedural.traps.depth_m", "procedural.traps.thickness_m",
     "current.time_constant_s", "disturbance.time_constant_s", "sensors.laser_rays", "sensors.laser_range_m",
+    "procedural.check_cell_m",
 })
 _NON_NEGATIVE_KEYS = frozenset({
     "start.heading_jitter_deg", "goal.min_distance_m", "goal.max_distance_m", "procedural.clearance_start_m",
@@ -392,7 +393,8 @@ def generate_world(scenario: Scenario, rng: np.random.Generator, with_shortest_p
             continue
         heading = sp["start"]["heading_deg"]
         base = np.arctan2(goal[1] - start[1], goal[0] - start[0]) if heading == "goal" else np.deg2rad(heading)
-        psi = float(base + np.deg2rad(draw_value(rng, [-1, 1]) * draw_value(rng, sp["start"]["heading_jitter_deg"])))
+        jitter = np.deg2rad(draw_value(rng, [-1, 1]) * draw_value(rng, sp["start"]["heading_jitter_deg"]))
+        psi = float(wrap_angle_rad(base + jitter))
         world = _fixed_world(sp, tuple(start), psi, goal)
         circles, polys = _procedural(sp, rng, start, goal, bounds)
         circles, polys = _clear_of(start[None], circles, polys, pr["clearance_start_m"])

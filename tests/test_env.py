@@ -1,0 +1,287 @@
+"""The gymnasium env (sim.env) and the batched env (sim.vector_env): API, determinism, outcomes, rewards."""
+
+from __future__ import annotations
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import sim
+from sim.boat import CRUISE_SPEED_MPS, BoatParams
+from sim.env import USVNavEnv
+from sim.render import save_trajectory_png
+from sim.vector_env import DECISION_PERIOD_S, RUDDER_ACTIONS_DEG, RewardWeights, USVNavBatch
+from sim.world import World
+
+AMIDSHIPS = int(np.flatnonzero(RUDDER_ACTIONS_DEG == 0.0)[0])
+STEP_M = CRUISE_SPEED_MPS * DECISION_PERIOD_S  # 2.5 m per decision at cruise
+P = BoatParams()
+CALM = """
+name = "calm"
+step_limit = {step_limit}
+[start]
+north_m = 20.0
+east_m = 20.0
+heading_deg = 0.0
+[goal]
+north_m = 130.0
+east_m = 130.0
+"""
+INFO_KEYS = {"position_ne_m", "heading_rad", "speed_mps", "distance_to_goal_m", "rudder_deg", "ranges_m", "outcome"}
+
+
+@pytest.fixture
+def calm_path(tmp_path):
+    """A scenario without obstacles, current, waves or sensor noise."""
+    path = tmp_path / "calm.toml"
+    path.write_text(CALM.format(step_limit=300))
+    return path
+
+
+def hand_world(circles=(), polygons=(), start=(20.0, 20.0), heading_rad=0.0, goal=(130.0, 130.0),
+               goal_radius_m=5.0) -> World:
+    return World((0.0, 150.0), (0.0, 150.0), np.asarray(circles, float).reshape(-1, 3),
+                 [np.asarray(p, float) for p in polygons], np.asarray(start, float), heading_rad,
+                 np.asarray(goal, float), goal_radius_m)
+
+
+def run_until_done(batch: USVNavBatch, action: int, max_steps: int = 200):
+    rewards = []
+    for _ in range(max_steps):
+        obs, reward, terminated, truncated, info = batch.step(np.array([action]))
+        rewards.append(float(reward[0]))
+        if terminated[0] or truncated[0]:
+            return rewards, terminated[0], truncated[0], info
+    raise AssertionError("episode did not end")
+
+
+# ------------------------------------------------------------------------------------ API
+def test_registered_and_check_env_without_warnings():
+    assert sim.ENV_ID in gym.registry
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        env = gym.make(sim.ENV_ID)
+        check_env(env.unwrapped)
+        check_env(gym.make(sim.ENV_ID, scenario="advanced").unwrapped)
+    messages = [f"{w.category.__name__}: {w.message}" for w in caught]
+    assert messages == []
+
+
+def test_spaces():
+    env = USVNavEnv("primary")
+    assert env.action_space == gym.spaces.Discrete(13)
+    assert env.observation_space.shape == (16,) and env.observation_space.dtype == np.float32
+    obs, info = env.reset(seed=0)
+    assert obs.dtype == np.float32 and env.observation_space.contains(obs)
+    for _ in range(20):
+        obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        assert env.observation_space.contains(obs) and isinstance(reward, float)
+        if terminated or truncated:
+            break
+    with pytest.raises(ValueError):
+        env.core.step(np.array([13]))
+
+
+def test_same_seed_same_episode():
+    def episode(env, seed):
+        obs, _ = env.reset(seed=seed)
+        rng = np.random.default_rng(99)
+        out_obs, out_rew = [obs], []
+        for _ in range(60):
+            obs, reward, terminated, truncated, _ = env.step(int(rng.integers(13)))
+            out_obs.append(obs)
+            out_rew.append(reward)
+            if terminated or truncated:
+                break
+        return np.array(out_obs), np.array(out_rew)
+
+    a, b = USVNavEnv("advanced"), USVNavEnv("advanced")  # noisy sensors, current, waves
+    obs_a, rew_a = episode(a, 5)
+    obs_b, rew_b = episode(b, 5)
+    np.testing.assert_array_equal(obs_a, obs_b)
+    np.testing.assert_array_equal(rew_a, rew_b)
+    obs_c, rew_c = episode(a, 5)  # the same env, reseeded, after an episode
+    np.testing.assert_array_equal(obs_a, obs_c)
+    np.testing.assert_array_equal(rew_a, rew_c)
+    obs_d, _ = episode(b, 6)
+    assert not np.array_equal(obs_a[0], obs_d[0])
+
+
+def test_different_seeds_different_maps():
+    env = USVNavEnv("train")
+    maps = []
+    for seed in range(5):
+        env.reset(seed=seed)
+        w = env.world
+        maps.append((w.start_ne_m.tobytes(), w.goal_ne_m.tobytes(), w.circles.tobytes()))
+    assert len(set(maps)) == 5
+    env.reset(seed=3)
+    assert (env.world.start_ne_m.tobytes(), env.world.goal_ne_m.tobytes(), env.world.circles.tobytes()) == maps[3]
+
+
+@pytest.mark.parametrize("scenario", ["train", "advanced"])
+def test_vector_equals_single(scenario):
+    seeds = [11, 12, 13, 14]
+    n_steps = 120
+    batch = USVNavBatch(scenario, 4, seeds=seeds)
+    b_obs, _ = batch.reset()
+    singles = [USVNavEnv(scenario) for _ in seeds]
+    s_obs = [env.reset(seed=s)[0] for env, s in zip(singles, seeds)]
+    np.testing.assert_array_equal(b_obs, np.array(s_obs))
+    rng = np.random.default_rng(0)
+    episodes_ended = 0
+    for _ in range(n_steps):
+        actions = rng.integers(0, 13, 4)
+        b_obs, b_rew, b_term, b_trunc, info = batch.step(actions)
+        for i, env in enumerate(singles):
+            obs, reward, terminated, truncated, s_info = env.step(int(actions[i]))
+            assert reward == b_rew[i] and terminated == b_term[i] and truncated == b_trunc[i]
+            assert s_info["outcome"] == info["outcome"][i]
+            if terminated or truncated:
+                episodes_ended += 1
+                np.testing.assert_array_equal(info["final_observation"][i], obs)
+                assert info["final"]["steps"][i] == s_info["steps"]
+                assert info["final"]["distance_sailed_m"][i] == s_info["distance_sailed_m"]
+                obs, s_info = env.reset()  # batched autoreset happens within the same step
+            np.testing.assert_array_equal(b_obs[i], obs)
+            np.testing.assert_array_equal(info["position_ne_m"][i], s_info["position_ne_m"])
+    assert episodes_ended >= 4
+
+
+def test_info_keys_and_values(calm_path):
+    env = USVNavEnv(calm_path)
+    obs, info = env.reset(seed=0)
+    assert INFO_KEYS <= set(info)
+    np.testing.assert_allclose(info["position_ne_m"], [20.0, 20.0])
+    assert info["heading_rad"] == 0.0 and info["speed_mps"] == pytest.approx(CRUISE_SPEED_MPS)
+    assert info["distance_to_goal_m"] == pytest.approx(110.0 * np.sqrt(2))
+    assert info["outcome"] is None and info["rudder_deg"] == 0.0
+    # One decision at +30° from amidships: the actuator lag (T = 1 s, dt = 0.1 s) gives 30° (1 − 0.9⁵).
+    obs, reward, terminated, truncated, info = env.step(12)
+    assert INFO_KEYS <= set(info)
+    assert info["rudder_deg"] == pytest.approx(30.0 * (1 - 0.9 ** 5), abs=1e-9)
+    assert info["heading_rad"] > 0  # turning to starboard
+    assert info["distance_to_goal_m"] == pytest.approx(np.linalg.norm(np.array([130.0, 130.0]) - info["position_ne_m"]))
+    assert info["steps"] == 1 and info["outcome"] is None
+    assert info["ranges_m"].shape == (13,)
+
+
+def test_laser_sees_a_hand_placed_obstacle(calm_path):
+    batch = USVNavBatch(calm_path, 1, seeds=[0])
+    batch.reset()
+    batch.set_world(0, hand_world(circles=[(40.0, 20.0, 5.0)]))
+    obs, *_ , info = batch.step(np.array([AMIDSHIPS]))
+    # Boat now at north 22.5 heading north; the centre ray (index 6) meets the circle at 35 m north.
+    assert info["ranges_m"][0, 6] == pytest.approx(35.0 - 22.5, abs=1e-6)
+    assert obs[0, 6] == pytest.approx(1.0 - 12.5 / 30.0, abs=1e-6)
+    assert info["ranges_m"][0, 0] == pytest.approx(20.0, abs=1e-6)  # port beam ray: the west bound
+    assert np.isinf(info["ranges_m"][0, 12]) and obs[0, 12] == 0.0  # starboard beam: nothing in 30 m
+
+
+# ------------------------------------------------------------------------------------ outcomes and rewards
+def test_collision_outcome_and_reward(calm_path):
+    batch = USVNavBatch(calm_path, 1, seeds=[0], autoreset=False)
+    batch.reset()
+    batch.set_world(0, hand_world(circles=[(40.0, 20.0, 5.0)]))
+    rewards, terminated, truncated, info = run_until_done(batch, AMIDSHIPS)
+    # The bow (4.15 m ahead of the centre) reaches the circle's edge at north 35 after 10.85 m: step 5.
+    assert len(rewards) == int(np.ceil((35.0 - 20.0 - 0.5 * P.length_m) / STEP_M))
+    assert terminated and not truncated and info["outcome"][0] == "collision"
+    assert rewards[-1] == pytest.approx(-2.0)
+
+
+def test_collision_with_world_bound(calm_path):
+    batch = USVNavBatch(calm_path, 1, seeds=[0], autoreset=False)
+    batch.reset()
+    batch.set_world(0, hand_world(start=(130.0, 20.0), goal=(20.0, 130.0)))
+    rewards, terminated, truncated, info = run_until_done(batch, AMIDSHIPS)
+    assert terminated and info["outcome"][0] == "collision" and rewards[-1] == pytest.approx(-2.0)
+    assert len(rewards) == int(np.ceil((150.0 - 130.0 - 0.5 * P.length_m) / STEP_M))
+
+
+def test_success_outcome_and_rewards(calm_path):
+    batch = USVNavBatch(calm_path, 1, seeds=[0], autoreset=False)
+    batch.reset()
+    batch.set_world(0, hand_world(goal=(71.0, 20.0), goal_radius_m=5.0))  # 51 m dead ahead
+    rewards, terminated, truncated, info = run_until_done(batch, AMIDSHIPS)
+    # Within 5 m once 46 m are sailed: step ceil(46 / 2.5) = 19.
+    assert len(rewards) == 19
+    assert terminated and not truncated and info["outcome"][0] == "success"
+    assert rewards[-1] == pytest.approx(2.0)
+    np.testing.assert_allclose(rewards[:-1], 0.1 - 0.01, atol=1e-6)  # closing each step, −0.01 per step
+    assert info["closest_distance_to_goal_m"][0] == pytest.approx(71.0 - 20.0 - 19 * STEP_M, abs=1e-6)
+
+
+def test_opening_distance_reward(calm_path):
+    batch = USVNavBatch(calm_path, 1, seeds=[0], autoreset=False)
+    batch.reset()
+    batch.set_world(0, hand_world(start=(20.0, 20.0), goal=(10.0, 20.0)))  # goal astern
+    rewards = [float(batch.step(np.array([AMIDSHIPS]))[1][0]) for _ in range(5)]
+    np.testing.assert_allclose(rewards, -0.1 - 0.01, atol=1e-6)
+
+
+def test_reward_weights_are_configurable(calm_path):
+    weights = RewardWeights(goal=5.0, step=-0.05, closer=0.2)
+    batch = USVNavBatch(calm_path, 1, seeds=[0], reward=weights, autoreset=False)
+    batch.reset()
+    batch.set_world(0, hand_world(goal=(41.0, 20.0)))
+    rewards, terminated, _, info = run_until_done(batch, AMIDSHIPS)
+    assert info["outcome"][0] == "success" and rewards[-1] == pytest.approx(5.0)
+    assert rewards[0] == pytest.approx(0.15, abs=1e-6)
+
+
+def test_timeout_at_step_limit(tmp_path):
+    path = tmp_path / "short.toml"
+    path.write_text(CALM.format(step_limit=4))
+    env = USVNavEnv(path)
+    env.reset(seed=0)
+    for k in range(4):
+        obs, reward, terminated, truncated, info = env.step(AMIDSHIPS)
+        assert not terminated
+        assert truncated == (k == 3)
+    assert info["outcome"] == "timeout" and info["steps"] == 4
+    assert reward == pytest.approx(0.1 - 0.01, abs=1e-6)  # closing on the goal, no terminal bonus
+
+
+def test_batched_autoreset_reports_final_episode(calm_path):
+    batch = USVNavBatch(calm_path, 2, seeds=[0, 1])
+    batch.reset()
+    batch.set_world(0, hand_world(circles=[(30.0, 20.0, 2.0)]))  # boat 0 hits it at step 2
+    for _ in range(3):
+        obs, reward, terminated, truncated, info = batch.step(np.array([AMIDSHIPS, AMIDSHIPS]))
+        if terminated[0]:
+            break
+    assert terminated[0] and not terminated[1]
+    assert info["final"]["outcome"][0] == "collision" and info["outcome"][0] == "collision"
+    assert info["final"]["steps"][0] == 2 and batch.steps[0] == 0  # boat 0 restarted in this step
+    assert info["final"]["distance_sailed_m"][0] == pytest.approx(2 * STEP_M)
+    np.testing.assert_allclose(info["position_ne_m"][0], [20.0, 20.0])  # back at the calm start
+    assert len(batch.worlds.worlds[0].circles) == 0  # on a freshly generated map
+
+
+# ------------------------------------------------------------------------------------ rendering
+def test_render_rgb_array():
+    env = USVNavEnv("primary", render_mode="rgb_array")
+    env.reset(seed=1)
+    for _ in range(3):
+        env.step(AMIDSHIPS)
+    frame = env.render()
+    assert isinstance(frame, np.ndarray) and frame.dtype == np.uint8
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.shape[0] > 100 and frame.shape[1] > 100
+    assert len(np.unique(frame.reshape(-1, 3), axis=0)) > 3  # a picture, not a blank
+    assert USVNavEnv("primary").render() is None  # no render mode, no frame
+
+
+def test_save_trajectory_png(tmp_path):
+    env = USVNavEnv("medium")
+    env.reset(seed=2)
+    for _ in range(10):
+        env.step(AMIDSHIPS)
+    path = save_trajectory_png(tmp_path / "sub" / "run.png", env.world, [np.array(env.trajectory)],
+                               title="test", labels=["amidships"])
+    data = path.read_bytes()
+    assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
+    assert len(env.trajectory) == 11

@@ -1,0 +1,287 @@
+"""Scenario files (sim.scenario): shipped scenarios, clear loading errors, solvability and shortest path."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from sim.boat import BoatParams
+from sim.geometry import hull_collides
+from sim.planning import is_solvable, shortest_path_m
+from sim.scenario import (HULL_CLEARANCE_MARGIN_M, SCHEMA, Scenario, ScenarioError, available_scenarios,
+                          draw_value, generate_world, load_scenario)
+from sim.world import World
+
+SHIPPED = ("primary", "medium", "advanced", "train")
+P = BoatParams()
+CLEARANCE_M = 0.5 * P.beam_m + HULL_CLEARANCE_MARGIN_M
+
+
+def write(tmp_path: Path, text: str, name: str = "case.toml") -> Path:
+    path = tmp_path / name
+    path.write_text(text)
+    return path
+
+
+def open_world(start=(20.0, 20.0), goal=(120.0, 120.0), polygons=(), circles=()) -> World:
+    return World((0.0, 150.0), (0.0, 150.0), np.asarray(circles, float).reshape(-1, 3),
+                 [np.asarray(p, float) for p in polygons], np.asarray(start, float), 0.0,
+                 np.asarray(goal, float), 5.0)
+
+
+def rect(n0, n1, e0, e1) -> np.ndarray:
+    return np.array([[n0, e0], [n1, e0], [n1, e1], [n0, e1]], float)
+
+
+# ------------------------------------------------------------------------------------ shipped scenarios
+def test_shipped_scenarios_are_listed():
+    assert set(SHIPPED) <= set(available_scenarios())
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_scenario_loads_and_generates_solvable_maps(name):
+    sc = load_scenario(name)
+    assert sc.name == name and sc.step_limit > 0
+    assert Path(sc.source).is_file()
+    sp = sc.spec
+    worlds = [generate_world(sc, np.random.default_rng(seed)) for seed in range(4)]
+    for w in worlds:
+        assert is_solvable(w, CLEARANCE_M)
+        # Start and goal drawn from the file's ranges, inside the bounds.
+        for point, table in ((w.start_ne_m, sp["start"]), (w.goal_ne_m, sp["goal"])):
+            for value, key in zip(point, ("north_m", "east_m")):
+                lo, hi = table[key] if isinstance(table[key], list) else (table[key], table[key])
+                assert lo <= value <= hi
+        assert sp["goal"]["min_distance_m"] <= w.start_goal_distance_m <= sp["goal"]["max_distance_m"]
+        # Heading: towards the goal within the jitter, wrapped to [-pi, pi).
+        assert -np.pi <= w.start_heading_rad < np.pi
+        to_goal = np.arctan2(*(w.goal_ne_m - w.start_ne_m)[::-1])
+        off = (w.start_heading_rad - to_goal + np.pi) % (2 * np.pi) - np.pi
+        assert abs(off) <= np.deg2rad(sp["start"]["heading_jitter_deg"]) + 1e-9
+        # The boat does not start in contact with anything.
+        assert not hull_collides(np.array([[*w.start_ne_m, w.start_heading_rad]]), P.length_m, P.beam_m,
+                                 w.circles[None], w.segments()[None])[0]
+        # Fixed obstacles of the file are in every map.
+        for c in sp["obstacles"]["circles"]:
+            assert any(np.allclose(row, [c["north_m"], c["east_m"], c["radius_m"]]) for row in w.circles)
+        n_fixed_polys = len(sp["obstacles"]["polygons"])
+        for k, poly in enumerate(sp["obstacles"]["polygons"]):
+            np.testing.assert_allclose(w.polygons[k], poly["vertices_ne_m"])
+        assert len(w.circles) + len(w.polygons) > len(sp["obstacles"]["circles"]) + n_fixed_polys or \
+            name == "train"  # procedural obstacles on top (train may draw zero)
+    # Different seeds, different maps; the same seed, the same map.
+    assert not np.array_equal(worlds[0].start_ne_m, worlds[1].start_ne_m)
+    again = generate_world(sc, np.random.default_rng(0))
+    np.testing.assert_array_equal(again.circles, worlds[0].circles)
+    np.testing.assert_array_equal(again.start_ne_m, worlds[0].start_ne_m)
+
+
+def test_primary_start_goal_about_140_m():
+    # Paper §4.2: about 140 m from start to goal (start [17, 23]², goal [116, 122]² in the file).
+    sc = load_scenario("primary")
+    d = [generate_world(sc, np.random.default_rng(s)).start_goal_distance_m for s in range(6)]
+    assert all(93 * math.sqrt(2) <= x <= 105 * math.sqrt(2) for x in d)
+
+
+def test_shortest_path_of_generated_map_at_least_straight_line():
+    sc = load_scenario("advanced")  # a trap and a wall across the direct line
+    w = generate_world(sc, np.random.default_rng(2), with_shortest_path=True)
+    assert math.isfinite(w.shortest_path_m)
+    assert w.shortest_path_m > 0.97 * (w.start_goal_distance_m - w.goal_radius_m)
+
+
+def test_load_by_path_and_by_scenario_object(tmp_path):
+    path = write(tmp_path, 'name = "mine"\nstep_limit = 42\n')
+    sc = load_scenario(path)
+    assert sc.name == "mine" and sc.step_limit == 42 and sc.source == str(path)
+    assert load_scenario(str(path)).step_limit == 42
+    assert load_scenario(sc) is sc
+    unnamed = load_scenario(write(tmp_path, "step_limit = 7\n", "harbour.toml"))
+    assert unnamed.name == "harbour"  # named after the file
+    # Defaults from SCHEMA fill what the file leaves out.
+    assert unnamed["sensors"]["laser_rays"] == SCHEMA["sensors"]["laser_rays"]
+    assert unnamed["goal"]["radius_m"] == SCHEMA["goal"]["radius_m"]
+
+
+def test_shipped_file_by_path_equals_by_name():
+    by_name = load_scenario("medium")
+    by_path = load_scenario(Path(by_name.source))
+    assert by_name.spec == by_path.spec
+
+
+def test_draw_value():
+    rng = np.random.default_rng(0)
+    assert draw_value(rng, 3) == 3.0
+    draws = [draw_value(rng, [2.0, 4.0]) for _ in range(200)]
+    assert 2.0 <= min(draws) and max(draws) <= 4.0 and max(draws) - min(draws) > 1.5
+
+
+# ------------------------------------------------------------------------------------ errors
+def test_unknown_scenario_name_lists_available():
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario("primery")
+    msg = str(exc.value)
+    assert "primery" in msg
+    for name in available_scenarios():
+        assert name in msg
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(ScenarioError, match="does not exist"):
+        load_scenario(tmp_path / "nope.toml")
+
+
+def test_bad_toml(tmp_path):
+    path = write(tmp_path, "[bounds\nnorth_m = [0, 10]\n")
+    with pytest.raises(ScenarioError, match="not valid TOML") as exc:
+        load_scenario(path)
+    assert str(path) in str(exc.value)
+
+
+@pytest.mark.parametrize("text, key", [
+    ("step_limt = 10\n", "step_limt"),
+    ("[current]\nspeeed_mps = 0.3\n", "current.speeed_mps"),
+    ("[procedural.circles]\ncount = 3\nradius = 2\n", "procedural.circles.radius"),
+    ("[[obstacles.circles]]\nnorth_m = 5\neast_m = 5\nradius_m = 1\ncolour = 'red'\n", "colour"),
+    ("[weather]\nwind = 3\n", "weather"),
+])
+def test_unknown_key_is_named(tmp_path, text, key):
+    with pytest.raises(ScenarioError, match="unknown key") as exc:
+        load_scenario(write(tmp_path, text))
+    assert repr(key) in str(exc.value) or key in str(exc.value)
+
+
+@pytest.mark.parametrize("text, key, hint", [
+    ('step_limit = "long"\n', "step_limit", "integer"),
+    ("step_limit = [100, 200]\n", "step_limit", "integer"),
+    ("[sensors]\nlaser_rays = 12.5\n", "sensors.laser_rays", "integer"),
+    ('[goal]\nradius_m = "big"\n', "goal.radius_m", "number"),
+    ("[goal]\nradius_m = [3.0, 5.0]\n", "goal.radius_m", "single number"),
+    ("[goal]\nnorth_m = [120.0, 110.0]\n", "goal.north_m", "low <= high"),
+    ("[goal]\nnorth_m = [1, 2, 3]\n", "goal.north_m", "pair"),
+    ('[start]\nheading_deg = "north"\n', "start.heading_deg", "goal"),
+    ("[bounds]\nnorth_m = 100\n", "bounds.north_m", "pair"),
+    ("[current]\ntime_constant_s = 0\n", "current.time_constant_s", "positive"),
+    ("[procedural]\ncheck_cell_m = 0.0\n", "procedural.check_cell_m", "positive"),
+    ("[procedural.circles]\ncount = -2\n", "procedural.circles.count", "negative"),
+    ("[procedural.circles]\ncount = 2.5\n", "procedural.circles.count", "integer"),
+    ("[sensors]\nlaser_dropout_prob = 1.5\n", "sensors.laser_dropout_prob", "[0, 1]"),
+    ("name = 3\n", "name", "string"),
+    ("[goal]\nradius_m = true\n", "goal.radius_m", "number"),
+    ("current = 0.3\n", "current", "table"),
+    ("[obstacles]\ncircles = { north_m = 1 }\n", "obstacles.circles", "array of tables"),
+    ("[[obstacles.polygons]]\nvertices_ne_m = [[0, 0], [1, 1]]\n", "obstacles.polygons[0].vertices_ne_m", "3"),
+])
+def test_wrong_type_is_named(tmp_path, text, key, hint):
+    with pytest.raises(ScenarioError) as exc:
+        load_scenario(write(tmp_path, text))
+    msg = str(exc.value)
+    assert key in msg and hint in msg
+
+
+def test_circle_missing_a_key(tmp_path):
+    with pytest.raises(ScenarioError, match=r"obstacles.circles\[1\] lacks \['radius_m'\]"):
+        load_scenario(write(tmp_path, "[[obstacles.circles]]\nnorth_m = 5\neast_m = 5\nradius_m = 1\n"
+                                      "[[obstacles.circles]]\nnorth_m = 50\neast_m = 50\n"))
+
+
+def test_start_overlapping_fixed_obstacle(tmp_path):
+    text = ("[start]\nnorth_m = 20.0\neast_m = 20.0\n"
+            "[[obstacles.circles]]\nnorth_m = 24.0\neast_m = 21.0\nradius_m = 2.0\n")
+    with pytest.raises(ScenarioError, match="overlaps a fixed obstacle"):
+        load_scenario(write(tmp_path, text))
+    # Inside a large polygon, far from its edges, is an overlap too.
+    text = "[start]\nnorth_m = 50.0\neast_m = 50.0\n[[obstacles.polygons]]\n" \
+           "vertices_ne_m = [[20.0, 20.0], [80.0, 20.0], [80.0, 80.0], [20.0, 80.0]]\n"
+    with pytest.raises(ScenarioError, match="overlaps a fixed obstacle"):
+        load_scenario(write(tmp_path, text))
+    # Clear of it by more than the hull's half-diagonal: fine.
+    text = ("[start]\nnorth_m = 20.0\neast_m = 20.0\n"
+            "[[obstacles.circles]]\nnorth_m = 30.0\neast_m = 20.0\nradius_m = 2.0\n")
+    assert isinstance(load_scenario(write(tmp_path, text)), Scenario)
+
+
+def test_start_outside_bounds(tmp_path):
+    with pytest.raises(ScenarioError, match="outside the bounds"):
+        load_scenario(write(tmp_path, "[start]\nnorth_m = 200.0\neast_m = 20.0\n"))
+
+
+def test_fixed_goal_inside_obstacle(tmp_path):
+    text = "[goal]\nnorth_m = 119.0\neast_m = 119.0\n[[obstacles.circles]]\nnorth_m = 120.0\neast_m = 119.0\n" \
+           "radius_m = 3.0\n"
+    with pytest.raises(ScenarioError, match="goal"):
+        load_scenario(write(tmp_path, text))
+
+
+def test_unsolvable_scenario_fails_with_advice(tmp_path):
+    # A fixed wall from bound to bound between start and goal: no draw can be solved.
+    text = "[[obstacles.polygons]]\nvertices_ne_m = [[70.0, -1.0], [72.0, -1.0], [72.0, 151.0], [70.0, 151.0]]\n"
+    sc = load_scenario(write(tmp_path, text))
+    with pytest.raises(ScenarioError, match="no solvable map"):
+        generate_world(sc, np.random.default_rng(0), max_attempts=3)
+
+
+# ------------------------------------------------------------------------------------ solvability
+def test_empty_map_solvable_and_straight():
+    # The path ends on entering the goal circle (where the episode ends): straight line minus its radius.
+    w = open_world()
+    assert is_solvable(w, CLEARANCE_M)
+    straight = w.start_goal_distance_m - w.goal_radius_m
+    assert shortest_path_m(w, CLEARANCE_M) == pytest.approx(straight, rel=0.03)
+    w = open_world(start=(20.0, 130.0), goal=(100.0, 40.0))  # a direction off the grid's moves
+    assert shortest_path_m(w, CLEARANCE_M) == pytest.approx(w.start_goal_distance_m - w.goal_radius_m, rel=0.03)
+    w.goal_radius_m = 0.1  # a point goal: the full straight distance
+    assert shortest_path_m(w, CLEARANCE_M) == pytest.approx(w.start_goal_distance_m, rel=0.03)
+
+
+def test_wall_across_the_world_is_unsolvable():
+    w = open_world(polygons=[rect(69.0, 71.0, -1.0, 151.0)])
+    assert not is_solvable(w, CLEARANCE_M)
+    assert shortest_path_m(w, CLEARANCE_M) == math.inf
+
+
+def test_gap_narrower_than_the_hull_is_unsolvable():
+    # Wall across the world with a gap of 3 m: the hull (beam 2.9 m) plus margins does not fit.
+    gap = (73.5, 76.5)
+    polys = [rect(69.0, 71.0, -1.0, gap[0]), rect(69.0, 71.0, gap[1], 151.0)]
+    assert not is_solvable(open_world(polygons=polys), CLEARANCE_M)
+    gap = (70.0, 80.0)  # 10 m: fits
+    polys = [rect(69.0, 71.0, -1.0, gap[0]), rect(69.0, 71.0, gap[1], 151.0)]
+    assert is_solvable(open_world(polygons=polys), CLEARANCE_M)
+
+
+def test_wall_with_gap_gives_longer_path():
+    # Start and goal on one meridian, a wall across it from the west bound to east = 100; the gap is
+    # east of it. The path must round the wall's end (70, 100) with the clearance.
+    start, goal = np.array([20.0, 20.0]), np.array([120.0, 20.0])
+    w = open_world(start=start, goal=goal, polygons=[rect(69.25, 70.75, -1.0, 100.0)])
+    assert is_solvable(w, CLEARANCE_M)
+    length = shortest_path_m(w, CLEARANCE_M)
+    a, b = np.array([69.25, 100.0 + CLEARANCE_M]), np.array([70.75, 100.0 + CLEARANCE_M])
+    hand = np.linalg.norm(a - start) + np.linalg.norm(b - a) + np.linalg.norm(goal - b) - w.goal_radius_m
+    assert length > 1.5 * w.start_goal_distance_m
+    assert length == pytest.approx(hand, rel=0.03)
+
+
+def test_circle_on_the_line_costs_a_little():
+    w = open_world(circles=[(70.0, 70.0, 10.0)])
+    assert is_solvable(w, CLEARANCE_M)
+    straight = w.start_goal_distance_m
+    length = shortest_path_m(w, CLEARANCE_M)
+    # Around a disc of radius R + clearance centred on the line: tangent legs and an arc, by hand.
+    r, d = 10.0 + CLEARANCE_M, straight / 2
+    leg = math.sqrt(d * d - r * r)
+    arc = r * (math.pi - 2 * math.atan2(leg, r))
+    assert length == pytest.approx(2 * leg + arc - w.goal_radius_m, rel=0.03)
+    assert length > straight - w.goal_radius_m + 1.0
+
+
+def test_goal_enclosed_is_unsolvable():
+    ring = [rect(100.0, 102.0, 100.0, 140.0), rect(138.0, 140.0, 100.0, 140.0),
+            rect(100.0, 140.0, 100.0, 102.0), rect(100.0, 140.0, 138.0, 140.0)]
+    w = open_world(polygons=ring)
+    assert not is_solvable(w, CLEARANCE_M)
+    assert shortest_path_m(w, CLEARANCE_M) == math.inf
