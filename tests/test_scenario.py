@@ -285,3 +285,39 @@ def test_goal_enclosed_is_unsolvable():
     w = open_world(polygons=ring)
     assert not is_solvable(w, CLEARANCE_M)
     assert shortest_path_m(w, CLEARANCE_M) == math.inf
+
+
+# ------------------------------------------------------------------------------------ docs
+DOC = Path(__file__).resolve().parents[1] / "docs" / "scenarios.md"
+
+
+def _leaf_paths(schema: dict, prefix: str = "") -> list[str]:
+    out = []
+    for key, value in schema.items():
+        if isinstance(value, dict):
+            out += _leaf_paths(value, f"{prefix}{key}.")
+        elif hasattr(value, "item"):  # an array of tables
+            out += _leaf_paths(value.item, f"{prefix}{key}.")
+        else:
+            out.append(f"{prefix}{key}")
+    return out
+
+
+def test_docs_name_every_schema_key():
+    import re
+    text = DOC.read_text()
+    for path in _leaf_paths(SCHEMA):
+        parts = path.split(".")
+        # procedural.circles.count is written circles.count; current.speed_mps is written speed_mps.
+        shown = ".".join(parts[1:]) if len(parts) >= 3 else parts[-1]
+        assert re.search(rf"`[^`\n]*\b{re.escape(shown)}\b[^`\n]*`", text), f"{path} is not documented"
+
+
+def test_docs_toml_examples_load(tmp_path):
+    import re
+    blocks = re.findall(r"```toml\n(.*?)```", DOC.read_text(), flags=re.S)
+    assert len(blocks) >= 2
+    for k, block in enumerate(blocks):
+        sc = load_scenario(write(tmp_path, block, f"example{k}.toml"))
+        for seed in range(3):
+            assert is_solvable(generate_world(sc, np.random.default_rng(seed)), CLEARANCE_M)
