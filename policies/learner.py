@@ -23,13 +23,36 @@ def td_targets(rewards: torch.Tensor, terminated: torch.Tensor, q_online_next: t
     return rewards + gamma * (1.0 - terminated) * v_next
 
 
+def n_step_returns(rewards: torch.Tensor, terminated: torch.Tensor, mask: torch.Tensor, gamma: float,
+                   n: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """n-step returns over (B, T) sequences, for the first T−n steps k.
+
+    Returns G_k = Σ_{j<n} γ^j r_{k+j} (stopping after a termination), ``boot`` = 1 where the target
+    bootstraps from step k+n (no termination in the window and k+n stored in the same episode), and
+    ``complete`` = 1 where the target is exact: a termination inside the window, or ``boot``.
+    """
+    T = rewards.shape[1] - n
+    g = torch.zeros_like(rewards[:, :T])
+    alive = torch.ones_like(g)
+    ended = torch.zeros_like(g)
+    for j in range(n):
+        valid = mask[:, j:j + T]
+        g = g + alive * valid * (gamma ** j) * rewards[:, j:j + T]
+        ended = torch.maximum(ended, alive * valid * terminated[:, j:j + T])
+        alive = alive * valid * (1.0 - terminated[:, j:j + T])
+    boot = alive * mask[:, n:n + T]
+    return g, boot, torch.maximum(ended, boot)
+
+
 def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: SequenceBatch, gamma: float,
-                  double: bool) -> tuple[torch.Tensor, dict]:
-    """Huber TD loss over the trained steps of a batch of sequences.
+                  double: bool, n_step: int = 1) -> tuple[torch.Tensor, dict]:
+    """Huber TD loss over the trained steps of a batch of sequences, with ``n_step`` returns.
 
     Both nets start from the stored actor state and run over the whole sequence (burn-in included, as
-    R2D2 does); a step is trained only if its successor is in the same episode or it ended the episode.
+    R2D2 does). A step is trained only if its n-step target is complete: the episode terminated inside
+    the window, or step k+n is stored in the same episode (targets cut by a time limit are skipped).
     """
+    n = n_step
     obs = torch.as_tensor(batch.obs)
     h0 = torch.as_tensor(batch.hidden0)[None]
     q_online, _ = online(obs, h0)
@@ -39,10 +62,12 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
     rewards = torch.as_tensor(batch.rewards)
     term = torch.as_tensor(batch.terminated)
     mask = torch.as_tensor(batch.mask)
-    learn = torch.as_tensor(batch.learn)[:, :-1]
-    y = td_targets(rewards[:, :-1], term[:, :-1], q_online[:, 1:].detach(), q_target[:, 1:], gamma, double)
-    weight = learn * torch.maximum(mask[:, 1:], term[:, :-1])
-    q_taken = q_online[:, :-1].gather(-1, actions[:, :-1, None]).squeeze(-1)
+    T = obs.shape[1] - n
+    learn = torch.as_tensor(batch.learn)[:, :T]
+    g, boot, complete = n_step_returns(rewards, term, mask, gamma, n)
+    y = td_targets(g, 1.0 - boot, q_online[:, n:].detach(), q_target[:, n:], gamma ** n, double)
+    weight = learn * complete
+    q_taken = q_online[:, :T].gather(-1, actions[:, :T, None]).squeeze(-1)
     per_step = F.smooth_l1_loss(q_taken, y, reduction="none")
     n = weight.sum().clamp(min=1.0)
     loss = (per_step * weight).sum() / n

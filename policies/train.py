@@ -27,7 +27,7 @@ from policies.base import N_ACTIONS
 from policies.learner import sequence_loss
 from policies.replay import SequenceReplay
 from sim.scenario import ScenarioError, load_scenario
-from sim.vector_env import USVNavBatch
+from sim.vector_env import REWARD_PRESETS, USVNavBatch
 
 log = logging.getLogger("uanoa.train")
 
@@ -39,6 +39,7 @@ class TrainConfig:
     algo: str = "uanoa"
     scenario: str = "train"
     seed: int = 0
+    reward: str = "paper"  # a key of sim.vector_env.REWARD_PRESETS
     env_steps: int = 2_000_000  # boat-steps (decisions) collected
     lanes: int = 64  # boats stepped together
     replay_steps: int = 4000  # time steps kept per lane
@@ -50,7 +51,8 @@ class TrainConfig:
     gamma: float = 0.99
     lr: float = 3e-4
     grad_clip: float = 10.0
-    target_sync_updates: int = 1000
+    target_sync_updates: int = 250
+    n_step: int = 5  # n-step returns (R2D2 uses 5)
     eps_start: float = 1.0
     eps_end: float = 0.02
     eps_decay_frac: float = 0.4  # fraction of env_steps over which ε decays linearly
@@ -75,7 +77,7 @@ class Trainer:
         self.target.load_state_dict(self.online.state_dict())
         self.opt = torch.optim.Adam(self.online.parameters(), lr=cfg.lr)
         seeds = [cfg.seed * 100_003 + i for i in range(cfg.lanes)]
-        self.env = USVNavBatch(cfg.scenario, cfg.lanes, seeds=seeds)
+        self.env = USVNavBatch(cfg.scenario, cfg.lanes, seeds=seeds, reward=REWARD_PRESETS[cfg.reward])
         hidden = self.online.initial_hidden(1).shape[-1]
         self.replay = SequenceReplay(cfg.replay_steps, cfg.lanes, self.env.obs_size, hidden)
         self.env_steps = 0
@@ -202,8 +204,8 @@ class Trainer:
 
     def update(self, burn: int, learn: int) -> dict:
         c = self.cfg
-        batch = self.replay.sample(self.rng, c.batch, burn, learn, 1)
-        loss, stats = sequence_loss(self.online, self.target, batch, c.gamma, c.double)
+        batch = self.replay.sample(self.rng, c.batch, burn, learn, c.n_step)
+        loss, stats = sequence_loss(self.online, self.target, batch, c.gamma, c.double, c.n_step)
         self.opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.online.parameters(), c.grad_clip)
@@ -224,6 +226,10 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path]:
     defaults = TrainConfig()
     for f in fields(TrainConfig):
         if f.name in ("algo", "scenario", "seed"):
+            continue
+        if f.name == "reward":
+            ap.add_argument("--reward", choices=sorted(REWARD_PRESETS), default=defaults.reward,
+                            help="reward weights (sim.vector_env.REWARD_PRESETS; default paper)")
             continue
         ap.add_argument("--" + f.name.replace("_", "-"), type=type(getattr(defaults, f.name)),
                         default=getattr(defaults, f.name), help=f"(default {getattr(defaults, f.name)})")

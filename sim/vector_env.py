@@ -32,13 +32,27 @@ OUTCOMES = ("success", "collision", "timeout")
 
 @dataclass(frozen=True)
 class RewardWeights:
-    """Reward terms of Yan et al. 2021 (§4.1). The paper gives no goal value: ours is configurable."""
+    """Reward terms of Yan et al. 2021 (§4.1). The paper gives no goal value: ours is configurable.
+
+    ``progress_per_m`` adds a potential-based term (Ng et al. 1999) proportional to the metres gained
+    on the goal; it is 0 in the paper's reward (see ``REWARD_PRESETS``).
+    """
 
     collision: float = -2.0
     closer: float = 0.1
     farther: float = -0.1
     step: float = -0.01
     goal: float = 2.0
+    progress_per_m: float = 0.0
+
+
+REWARD_PRESETS = {
+    "paper": RewardWeights(),
+    # The paper's terminal and step terms with the sign-of-progress term replaced by progress in metres
+    # (0.04 per m: ±0.1 for one cruise decision of 2.5 m). The sign form pays a slow, winding approach
+    # as much per step as a direct one, so it pays more in total; the potential form does not.
+    "potential": RewardWeights(closer=0.0, farther=0.0, progress_per_m=0.04),
+}
 
 
 def seed_generator(seed: int | None) -> np.random.Generator:
@@ -154,7 +168,7 @@ class USVNavBatch:
         reached = (dist <= self.worlds.goal_radius_m) & ~collided
         self.closest_m = np.minimum(self.closest_m, dist)
         w = self.reward_weights
-        reward = w.step + np.where(dist < self.prev_dist, w.closer, w.farther)
+        reward = w.step + np.where(dist < self.prev_dist, w.closer, w.farther) + w.progress_per_m * (self.prev_dist - dist)
         reward = np.where(collided, w.collision, np.where(reached, w.goal, reward))
         self.prev_dist = dist
         terminated = collided | reached

@@ -190,3 +190,19 @@ def test_checkpoint_carries_config_and_encoding(tmp_path):
     assert payload["obs_encoding_version"] == 1
     assert not (tmp_path / "c.pt.tmp").exists()
     json.dumps(payload["config"])  # the config is plain data
+
+
+def test_n_step_returns_stop_at_termination_and_skip_cut_windows():
+    from policies.learner import n_step_returns
+    gamma = 0.5
+    r = torch.tensor([[1.0, 2.0, 4.0, 8.0, 16.0, 32.0]])
+    term = torch.tensor([[0.0, 0.0, 1.0, 0.0, 0.0, 0.0]])  # episode ends at step 2
+    mask = torch.tensor([[1.0, 1.0, 1.0, 0.0, 0.0, 0.0]])  # later steps belong to the next episode
+    g, boot, complete = n_step_returns(r, term, mask, gamma, n=2)
+    # k=0: 1 + 0.5*2, bootstraps from step 2; k=1: 2 + 0.5*4, terminal inside; k=2: 4, terminal
+    assert torch.allclose(g[0, :3], torch.tensor([2.0, 4.0, 4.0]))
+    assert boot[0, :3].tolist() == [1.0, 0.0, 0.0] and complete[0, :3].tolist() == [1.0, 1.0, 1.0]
+    # a window that runs past the stored episode without terminating is not trained on
+    mask_cut = torch.tensor([[1.0, 1.0, 1.0, 1.0, 0.0, 0.0]])
+    g, boot, complete = n_step_returns(r, torch.zeros_like(r), mask_cut, gamma, n=2)
+    assert complete[0].tolist() == [1.0, 1.0, 0.0, 0.0]
