@@ -1,0 +1,117 @@
+"""``uanoa-companion``: run the companion against a vehicle (real autopilot or the bundled simulator).
+
+    uanoa-companion --connect tcp:127.0.0.1:5760 --policy uanoa --arm
+    uanoa-companion --connect /dev/ttyAMA0,921600 --policy uanoa          # on the boat
+
+The loop: receive with a timeout up to the next timed action, hand the message to the core, run
+the timed work. Whatever ends the process (Ctrl-C, SIGTERM, SIGHUP, an exception), the ``finally``
+block releases the RC channels.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+
+from companion.clock import Clock
+from companion.controller import Companion, CompanionConfig
+from companion.link import MavlinkLink
+from companion.perception import FanConfig
+from companion.policy_runtime import POLICY_NAMES, PolicyLoadError, PolicyRuntime, load_policy
+from companion.protocol import MAV_COMP_ID_ONBOARD_COMPUTER
+
+log = logging.getLogger("companion")
+MAX_WAIT_S = 0.02
+"""Longest receive wait (vehicle seconds) between two passes of the timed work."""
+
+
+def parse_latlon(text: str) -> tuple[float, float]:
+    try:
+        lat, lon = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected LAT,LON in degrees, got {text!r}") from None
+    if not (-90 < lat < 90 and -180 <= lon <= 180):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a latitude,longitude pair")
+    return lat, lon
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="uanoa-companion", description=__doc__.split("\n\n")[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--connect", required=True,
+                   help="pymavlink connection string: tcp:HOST:PORT, udpin:0.0.0.0:PORT, udpout:HOST:PORT, "
+                        "/dev/ttyUSB0,921600")
+    p.add_argument("--policy", choices=POLICY_NAMES, default="uanoa")
+    p.add_argument("--checkpoint", help="checkpoint for uanoa/dqn (default: policies/pretrained/{policy}.pt)")
+    p.add_argument("--goal", type=parse_latlon, metavar="LAT,LON",
+                   help="sail to this point instead of the vehicle's mission")
+    p.add_argument("--arm", action="store_true", help="set MANUAL and arm the vehicle once everything is ready")
+    p.add_argument("--sysid", type=int, default=None,
+                   help="sysid to send as (default: the vehicle's SYSID_MYGCS, the only sysid whose RC "
+                        "overrides it obeys)")
+    p.add_argument("--baud", type=int, default=921600, help="serial baud rate when not given in --connect")
+    p.add_argument("--wp-radius", type=float, default=5.0, help="waypoint acceptance radius (m) when the "
+                                                                "mission item gives none")
+    p.add_argument("--time-scale", type=float, default=None,
+                   help="vehicle seconds per wall second (default: the vehicle's SIM_SPEEDUP, else 1)")
+    p.add_argument("--max-range", type=float, default=FanConfig.max_range_m,
+                   help="range (m) of the fan the policy was trained with")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random policy")
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    return p
+
+
+class _Terminate(BaseException):
+    """Raised by the signal handler so that ``finally`` runs (SIGTERM, SIGHUP)."""
+
+
+def _on_signal(signum, frame) -> None:
+    raise _Terminate(signal.Signals(signum).name)
+
+
+def run(companion: Companion, link, clock, max_wait_s: float = MAX_WAIT_S) -> None:
+    """The event loop (until interrupted)."""
+    while True:
+        wait = min(max(companion.next_event_s() - clock.now(), 0.0), max_wait_s)
+        msg = link.recv(clock.to_wall_s(wait))
+        if msg is not None:
+            companion.handle(msg)
+        companion.tick()
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        policy = load_policy(args.policy, args.checkpoint, args.seed)
+    except PolicyLoadError as exc:
+        log.error("%s", exc)
+        return 2
+    cfg = CompanionConfig(goal_latlon=args.goal, arm=args.arm, sysid=args.sysid, wp_radius_m=args.wp_radius,
+                          time_scale=args.time_scale, fan=FanConfig(max_range_m=args.max_range))
+    clock = Clock(args.time_scale or 1.0)
+    link = MavlinkLink(args.connect, args.sysid or 255, MAV_COMP_ID_ONBOARD_COMPUTER, baud=args.baud)
+    companion = Companion(cfg, link, clock, PolicyRuntime(policy))
+    for sig in (signal.SIGTERM, signal.SIGHUP):
+        signal.signal(sig, _on_signal)
+    log.info("companion up: policy %s, link %s", args.policy, args.connect)
+    code = 0
+    try:
+        run(companion, link, clock)
+    except (KeyboardInterrupt, _Terminate) as exc:
+        log.info("stopping (%s)", type(exc).__name__ if isinstance(exc, KeyboardInterrupt) else exc)
+    except Exception:
+        log.exception("companion failed")
+        code = 1
+    finally:
+        for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT):
+            signal.signal(sig, signal.SIG_IGN)  # let the release go out whole
+        companion.shutdown()
+        link.close()
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())

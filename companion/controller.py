@@ -1,0 +1,591 @@
+"""The companion's core: from vehicle messages to RC overrides, with its engagement rules and failsafes.
+
+``Companion.handle(msg)`` takes every message from the link; ``Companion.tick()`` runs the timed work
+(heartbeat, stream and parameter requests, mission download, decisions, overrides at >= 10 Hz,
+failsafe checks). Time comes from a clock in vehicle seconds (``companion.clock``), I/O from a link
+(``companion.link``); both are injected, so tests drive the core with fakes.
+
+Rules (MAVLINK-ROVER.md §7, §9):
+- it steers only while the vehicle is armed in MANUAL, has a goal, and rangefinder and position are
+  fresh; with ``arm`` it sets MANUAL and arms once by itself when everything else is ready;
+- a mode change by the pilot (or disarming) releases every channel at once (0 on ch1-8) and it stands by;
+- rangefinder or position older than ``stale_s``: rudder amidships, HOLD, channels released,
+  STATUSTEXT; it steers again only after the pilot leaves MANUAL and selects it again;
+- at the last waypoint it releases and sets HOLD; ``shutdown`` releases whatever way the process ends.
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from companion import protocol as P
+from companion.estimator import PSI, BoatEKF, EstimatorConfig
+from companion.goals import GoalSequence, MissionDownload, Waypoint, waypoints_from_items
+from companion.perception import FanConfig, Perception
+from companion.policy_runtime import PolicyRuntime
+from companion.pwm import ChannelCal, rudder_pwm, throttle_pwm
+from sim.geodesy import GeoOrigin
+from sim.observation import encode_observation
+from sim.vector_env import DECISION_PERIOD_S
+
+log = logging.getLogger(__name__)
+
+STREAMS_HZ = {P.MSG_OBSTACLE_DISTANCE: 10.0, P.MSG_GLOBAL_POSITION_INT: 10.0, P.MSG_ATTITUDE: 10.0,
+              P.MSG_HEARTBEAT: 1.0, P.MSG_VFR_HUD: 5.0, P.MSG_DISTANCE_SENSOR: 10.0, P.MSG_MISSION_CURRENT: 1.0}
+"""Message rates the companion asks for with MAV_CMD_SET_MESSAGE_INTERVAL (Hz, vehicle time)."""
+STREAM_NAMES = {P.MSG_OBSTACLE_DISTANCE: "OBSTACLE_DISTANCE", P.MSG_GLOBAL_POSITION_INT: "GLOBAL_POSITION_INT",
+                P.MSG_ATTITUDE: "ATTITUDE", P.MSG_HEARTBEAT: "HEARTBEAT", P.MSG_VFR_HUD: "VFR_HUD",
+                P.MSG_DISTANCE_SENSOR: "DISTANCE_SENSOR", P.MSG_MISSION_CURRENT: "MISSION_CURRENT"}
+REQUIRED_STREAMS = (P.MSG_OBSTACLE_DISTANCE, P.MSG_GLOBAL_POSITION_INT, P.MSG_ATTITUDE, P.MSG_HEARTBEAT)
+PARAMS = ("SYSID_MYGCS", "RC1_MIN", "RC1_TRIM", "RC1_MAX", "RC1_DZ", "RC1_REVERSED", "RC3_MIN", "RC3_TRIM",
+          "RC3_MAX", "RC3_DZ", "RC3_REVERSED", "CRUISE_THROTTLE", "RC_OVERRIDE_TIME", "SIM_SPEEDUP")
+DEFAULT_CRUISE_THROTTLE_PCT = 50.0  # ArduPilot Rover's CRUISE_THROTTLE default
+VEHICLE_TIMEOUT_S = 3.0  # heartbeat silence after which the vehicle counts as gone (MAVSDK's figure)
+HEADING_KNOWN_VAR = 0.1  # rad², heading variance below which the estimate may steer
+PREFIX = "UANOA: "
+
+
+@dataclass(frozen=True)
+class CompanionConfig:
+    """Everything the companion is told at start (``uanoa-companion`` options)."""
+
+    goal_latlon: tuple[float, float] | None = None
+    arm: bool = False
+    sysid: int | None = None  # None: send as the vehicle's SYSID_MYGCS
+    wp_radius_m: float = 5.0
+    decision_period_s: float = DECISION_PERIOD_S
+    override_period_s: float = 0.05  # 20 Hz, twice the 10 Hz minimum
+    stale_s: float = 0.5
+    heartbeat_period_s: float = 1.0
+    param_timeout_s: float = 3.0
+    home_wait_s: float = 2.0
+    mission_poll_s: float = 20.0
+    time_scale: float | None = None  # None: the vehicle's SIM_SPEEDUP if it has one, else 1
+    use_gnss_velocity: bool = True
+    fan: FanConfig = field(default_factory=FanConfig)
+    estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
+
+
+class Companion:
+    """One companion attached to one vehicle."""
+
+    def __init__(self, cfg: CompanionConfig, link, clock, runtime: PolicyRuntime) -> None:
+        self.cfg = cfg
+        self.link = link
+        self.clock = clock
+        self.runtime = runtime
+        self.build = P.MessageBuilder()
+        self.perception = Perception(cfg.fan, cfg.stale_s)
+        self.ekf = BoatEKF(cfg.estimator)
+        t0 = clock.now()
+        self._t0 = t0
+        # identity
+        self.sysid = cfg.sysid if cfg.sysid is not None else 255
+        self._set_source(self.sysid)
+        self.vehicle: tuple[int, int] | None = None
+        self.mode: int | None = None
+        self.armed = False
+        self.vehicle_hb_s = -np.inf
+        self.params: dict[str, float] = {}
+        self._param_tries: dict[str, int] = {}
+        self._param_first_s: float | None = None
+        self._param_sent_s = -np.inf
+        self._sysid_warned_s = -np.inf
+        # link setup
+        self._link_generation = getattr(link, "generation", 0)
+        self._setup_due = True
+        self._stream_seen_s: dict[int, float] = {}
+        self._stream_check_s = -np.inf
+        self._home_request_s = -np.inf
+        self._heartbeat_s = -np.inf
+        # estimation
+        self.origin: GeoOrigin | None = None
+        self._first_fix_s: float | None = None
+        self.position_s = -np.inf
+        self._compass: tuple[float, float] | None = None  # (yaw rad, time)
+        self._velocity_s = -np.inf
+        # goals
+        self._cli_goal = cfg.goal_latlon
+        self._waypoints: list[Waypoint] | None = (
+            [Waypoint(0, cfg.goal_latlon[0], cfg.goal_latlon[1], cfg.wp_radius_m)] if cfg.goal_latlon else None)
+        self.goals: GoalSequence | None = None
+        self.download: MissionDownload | None = None
+        self._mission_reread = cfg.goal_latlon is None
+        self._mission_total: int | None = None
+        self._mission_read_s = -np.inf
+        # engagement and output
+        self.engaged = False
+        self.latched = False  # after a failsafe or the mission end: wait for the pilot to leave MANUAL
+        self._arm_done = not cfg.arm
+        self._arm_cmd_s = -np.inf
+        self.rudder_deg = 0.0
+        self.steer_pwm = 1500
+        self.throttle_pwm = 1500
+        self._override_s = -np.inf
+        self._overriding = False
+        self._release_left = 0
+        self._release_next_s = 0.0
+        self.decision_due_s = np.inf
+        self._new_range = False
+        self._range_rx_perf: float | None = None
+        self.last_observation: np.ndarray | None = None
+        self.latencies_s: deque[float] = deque(maxlen=100_000)
+        self.events: list[tuple[float, str]] = []
+        self.failsafes = 0
+        self._update_output_calibration()
+
+    # ============================================================================= identity and output
+    def _set_source(self, sysid: int) -> None:
+        if hasattr(self.link, "set_source"):
+            self.link.set_source(sysid, P.MAV_COMP_ID_ONBOARD_COMPUTER)
+
+    def _send(self, msg) -> None:
+        self.link.send(msg)
+
+    def _status(self, severity: int, text: str) -> None:
+        full = PREFIX + text
+        (log.warning if severity <= P.SEV_WARNING else log.info)(full)
+        self.events.append((self.clock.now(), text))
+        self._send(self.build.statustext(severity, full))
+
+    def _time_boot_ms(self, now: float) -> int:
+        return int((now - self._t0) * 1000)
+
+    # =============================================================================== message intake
+    def handle(self, msg) -> None:
+        """Take one message from the link."""
+        now = self.clock.now()
+        kind = msg.get_type()
+        src = (msg.get_srcSystem(), msg.get_srcComponent())
+        if kind == "HEARTBEAT":
+            self._on_heartbeat(msg, src, now)
+            return
+        if self.vehicle is None or src[0] != self.vehicle[0]:
+            return
+        self._stream_seen_s[msg.get_msgId()] = now
+        handler = getattr(self, f"_on_{kind.lower()}", None)
+        if handler is not None:
+            handler(msg, now)
+
+    def _on_heartbeat(self, msg, src: tuple[int, int], now: float) -> None:
+        if msg.autopilot == P.MAV_AUTOPILOT_INVALID or msg.type in (P.MAV_TYPE_GCS, P.MAV_TYPE_ONBOARD_CONTROLLER):
+            return
+        if self.vehicle is None:
+            self.vehicle = src
+            log.info("vehicle sysid %d compid %d (type %d)", src[0], src[1], msg.type)
+        if src != self.vehicle:
+            return
+        if now - self.vehicle_hb_s > VEHICLE_TIMEOUT_S:
+            self._setup_due = True
+        self.vehicle_hb_s = now
+        self._stream_seen_s[P.MSG_HEARTBEAT] = now
+        self.mode = int(msg.custom_mode)
+        self.armed = bool(msg.base_mode & P.MAV_MODE_FLAG_SAFETY_ARMED)
+        self._update_engagement(now)
+
+    def _on_param_value(self, msg, now: float) -> None:
+        name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="ignore")
+        name = name.rstrip("\x00")
+        self.params[name] = float(msg.param_value)
+        if name == "SYSID_MYGCS":
+            self._check_sysid(now)
+        elif name == "SIM_SPEEDUP" and self.cfg.time_scale is None and msg.param_value > 0 \
+                and abs(self.clock.scale - msg.param_value) > 1e-6:
+            log.info("vehicle runs at SIM_SPEEDUP %.3g: companion periods follow", msg.param_value)
+            self.clock.set_scale(float(msg.param_value))
+        elif name.startswith(("RC1_", "RC3_", "CRUISE_THROTTLE")):
+            self._update_output_calibration()
+
+    def _check_sysid(self, now: float) -> None:
+        gcs = int(self.params["SYSID_MYGCS"])
+        if self.cfg.sysid is None:
+            if gcs != self.sysid:
+                log.info("sending as sysid %d, the vehicle's SYSID_MYGCS (RC overrides are accepted only from it)",
+                         gcs)
+                self.sysid = gcs
+                self._set_source(gcs)
+                if self.download is not None:
+                    self.download = None
+                    self._mission_reread = True
+        elif gcs != self.sysid and now - self._sysid_warned_s > 30.0:
+            self._sysid_warned_s = now
+            self._status(P.SEV_WARNING, f"set SYSID_MYGCS={self.sysid} (is {gcs})")
+            log.warning("the vehicle obeys RC overrides only from sysid %d (SYSID_MYGCS) but this companion sends "
+                        "as %d: set the parameter SYSID_MYGCS=%d on the vehicle, or run with --sysid %d",
+                        gcs, self.sysid, self.sysid, gcs)
+
+    def _update_output_calibration(self) -> None:
+        cal3 = ChannelCal.from_params(self.params, 3)
+        self.throttle_pwm = throttle_pwm(self.params.get("CRUISE_THROTTLE", DEFAULT_CRUISE_THROTTLE_PCT), cal3)
+
+    def _on_home_position(self, msg, now: float) -> None:
+        if self.origin is None and (msg.latitude or msg.longitude):
+            self._set_origin(GeoOrigin(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3), "home")
+
+    def _set_origin(self, origin: GeoOrigin, why: str) -> None:
+        self.origin = origin
+        log.info("local frame origin (%s): %.7f, %.7f", why, origin.lat_deg, origin.lon_deg)
+        self._build_goals()
+
+    def _on_global_position_int(self, msg, now: float) -> None:
+        if msg.lat == 0 and msg.lon == 0:
+            return  # no fix
+        if self.origin is None:
+            if self._first_fix_s is None:
+                self._first_fix_s = now
+            if now - self._first_fix_s < self.cfg.home_wait_s:
+                return
+            self._set_origin(GeoOrigin(msg.lat * 1e-7, msg.lon * 1e-7, msg.alt * 1e-3), "first fix")
+        ne = np.array(self.origin.from_latlon_e7(msg.lat, msg.lon))
+        self.position_s = now
+        if not self.ekf.initialised:
+            compass = self._compass if self._compass and now - self._compass[1] < 1.0 else None
+            if compass is None and msg.hdg != P.UINT16_MAX:
+                compass = (np.deg2rad(msg.hdg / 100.0), now)
+            speed = float(np.hypot(msg.vx, msg.vy)) / 100.0
+            self.ekf.initialise(ne, now, compass[0] if compass else 0.0, speed, heading_known=compass is not None)
+            return
+        self.ekf.update_position(ne, now)
+        if self.cfg.use_gnss_velocity:
+            self.ekf.update_velocity(msg.vx / 100.0, msg.vy / 100.0, now)
+            self._velocity_s = now
+        if msg.hdg != P.UINT16_MAX and (self._compass is None or now - self._compass[1] > 1.0):
+            self.ekf.update_heading(np.deg2rad(msg.hdg / 100.0), now)
+        if self.engaged:
+            self._check_waypoint(now)
+
+    def _on_attitude(self, msg, now: float) -> None:
+        self._compass = (float(msg.yaw), now)
+        self.ekf.update_heading(float(msg.yaw), now)
+        self.ekf.update_yaw_rate(float(msg.yawspeed), now)
+
+    def _on_vfr_hud(self, msg, now: float) -> None:
+        if now - self._velocity_s > 1.0:
+            self.ekf.update_speed(float(msg.groundspeed), now)
+
+    def _heading_deg(self) -> float | None:
+        if self.ekf.initialised and self.ekf.P[PSI, PSI] < HEADING_KNOWN_VAR:
+            return float(np.rad2deg(self.ekf.heading_rad()))
+        return float(np.rad2deg(self._compass[0])) if self._compass else None
+
+    def _on_obstacle_distance(self, msg, now: float) -> None:
+        if self.perception.handle_obstacle_distance(msg, now, self._heading_deg()):
+            self._on_new_ranges(now)
+
+    def _on_distance_sensor(self, msg, now: float) -> None:
+        if self.perception.handle_distance_sensor(msg, now) and now - self.perception.obstacle_time_s > self.cfg.stale_s:
+            self._on_new_ranges(now)
+
+    def _on_new_ranges(self, now: float) -> None:
+        self._range_rx_perf = time.perf_counter()
+        self._new_range = True
+        if self.engaged and now >= self.decision_due_s - 0.02:
+            self._check_failsafe(now)
+            if self.engaged:
+                self._decide(now)
+
+    def _on_mission_count(self, msg, now: float) -> None:
+        if self.download is not None and msg.target_system in (0, self.sysid):
+            self.download.handle(msg, now)
+            self._after_download(now)
+
+    def _on_mission_item_int(self, msg, now: float) -> None:
+        self._on_mission_count(msg, now)
+
+    _on_mission_item = _on_mission_item_int
+
+    def _on_mission_current(self, msg, now: float) -> None:
+        total = getattr(msg, "total", 0)
+        if self._cli_goal is None and total and self._mission_total is not None and total != self._mission_total:
+            self._mission_reread = True
+        if total:
+            self._mission_total = total
+
+    def _on_mission_ack(self, msg, now: float) -> None:
+        # An upload by a ground station ends with the vehicle's ACCEPTED ack to it.
+        if self._cli_goal is None and msg.type == 0 and msg.target_system != self.sysid \
+                and getattr(msg, "mission_type", 0) == 0:
+            self._mission_reread = True
+
+    def _on_command_ack(self, msg, now: float) -> None:
+        if msg.target_system in (0, self.sysid) and msg.result != P.MAV_RESULT_ACCEPTED:
+            log.info("command %d answered with result %d", msg.command, msg.result)
+
+    def _on_statustext(self, msg, now: float) -> None:
+        log.debug("vehicle: %s", msg.text)
+
+    # ======================================================================================= goals
+    def _after_download(self, now: float) -> None:
+        d = self.download
+        if d is None or not (d.done or d.failed):
+            return
+        self.download = None
+        if d.failed:
+            return
+        self._mission_read_s = now
+        self._mission_total = d.count
+        wps = waypoints_from_items(d.items, self.cfg.wp_radius_m)
+        if self._waypoints is not None and wps == self._waypoints and self.goals is not None:
+            return
+        self._waypoints = wps
+        log.info("mission: %d waypoint(s)", len(wps))
+        self._build_goals()
+
+    def _build_goals(self) -> None:
+        if self.origin is None or self._waypoints is None:
+            return
+        self.goals = GoalSequence(self._waypoints, self.origin.to_ne)
+        self.runtime.reset()
+        if self.engaged and self.goals.finished:
+            self._disengage("mission has no waypoints", release=True)
+
+    def _check_waypoint(self, now: float) -> None:
+        if self.goals is None or self.goals.finished:
+            return
+        self.ekf.predict_to(now)
+        if not self.goals.reached(self.ekf.position_ne()):
+            return
+        wp = self.goals.current
+        self.goals.advance()
+        label = f"WP {wp.seq}" if wp.seq else "goal"
+        self._status(P.SEV_INFO, f"{label} reached ({self.goals.index}/{len(self.goals)})")
+        self.runtime.reset()
+        if self.goals.finished:
+            self._failsafe_like_stop("mission complete, HOLD", severity=P.SEV_INFO)
+
+    # ================================================================================ engagement
+    def _ready(self, now: float) -> tuple[bool, str]:
+        """Can the policy steer now (apart from mode and arming)? (ok, reason if not)."""
+        if self.goals is None or self.goals.finished:
+            return False, "no goal"
+        if self.perception.ranges(now) is None:
+            return False, "no fresh rangefinder"
+        if not self.ekf.initialised or now - self.position_s > self.cfg.stale_s:
+            return False, "no fresh position"
+        if self.ekf.P[PSI, PSI] >= HEADING_KNOWN_VAR:
+            return False, "no heading"
+        if not self._params_ready(now):
+            return False, "waiting for parameters"
+        return True, ""
+
+    def _update_engagement(self, now: float) -> None:
+        in_manual = self.mode == P.MODE_MANUAL
+        if self.engaged:
+            if not in_manual or not self.armed:
+                why = "disarmed" if in_manual else f"mode {P.mode_name(self.mode)}"
+                self._disengage(f"pilot took over ({why})", release=True)
+            return
+        if self.mode is not None and not in_manual:
+            self.latched = False
+        if in_manual and self.armed and not self.latched and now - self.vehicle_hb_s <= VEHICLE_TIMEOUT_S:
+            ok, _ = self._ready(now)
+            if ok:
+                self._engage(now)
+
+    def _engage(self, now: float) -> None:
+        self.engaged = True
+        self._arm_done = True
+        self.runtime.reset()
+        self.decision_due_s = now
+        self._release_left = 0
+        wp = self.goals.current
+        self._status(P.SEV_NOTICE, f"engaged, {self.runtime.name} to WP {wp.seq} "
+                                   f"({self.goals.index + 1}/{len(self.goals)})" if wp.seq else
+                     f"engaged, {self.runtime.name} to goal")
+        self._decide(now)
+
+    def _disengage(self, why: str, release: bool, severity: int = P.SEV_NOTICE) -> None:
+        self.engaged = False
+        self.decision_due_s = np.inf
+        if release:
+            self._release(self.clock.now())
+        self._status(severity, f"disengaged: {why}"[:P.STATUSTEXT_MAX_CHARS - len(PREFIX)])
+
+    def _release(self, now: float, repeats: int = 3) -> None:
+        """0 on ch1-8 now and ``repeats - 1`` more times one override period apart (lossy links)."""
+        if self.vehicle is None:
+            return
+        self._send(self.build.rc_release(*self.vehicle))
+        self._overriding = False
+        self._release_left = repeats - 1
+        self._release_next_s = now + self.cfg.override_period_s
+
+    def _failsafe_like_stop(self, why: str, severity: int = P.SEV_CRITICAL) -> None:
+        """Rudder amidships, HOLD, channels released, latched until the pilot re-engages."""
+        now = self.clock.now()
+        cal1, cal3 = ChannelCal.from_params(self.params, 1), ChannelCal.from_params(self.params, 3)
+        self._send(self.build.rc_override(*self.vehicle, cal1.trim_us, cal3.trim_us))
+        self._send(self.build.set_mode(*self.vehicle, P.MODE_HOLD))
+        self.engaged = False
+        self.latched = True
+        self.decision_due_s = np.inf
+        self._release(now)
+        self._status(severity, why)
+
+    def _check_failsafe(self, now: float) -> None:
+        if not self.engaged:
+            return
+        why = None
+        if self.perception.ranges(now) is None:
+            why = f"rangefinder {self.perception.age_s(now):.1f}s old"
+        elif now - self.position_s > self.cfg.stale_s:
+            why = f"position {now - self.position_s:.1f}s old"
+        if why is not None:
+            self.failsafes += 1
+            self._failsafe_like_stop(f"failsafe: {why}, HOLD")
+
+    # ===================================================================================== decide
+    def _decide(self, now: float) -> None:
+        self.ekf.predict_to(now)
+        self._check_waypoint(now)
+        if not self.engaged:
+            return
+        ranges = self.perception.ranges(now)
+        pos = self.ekf.position_ne()
+        heading = self.ekf.heading_rad()
+        goal = self.goals.current_ne()
+        obs = encode_observation(ranges[None], self.cfg.fan.max_range_m, pos[None], np.array([heading]), goal[None])
+        action = self.runtime.decide(obs[0])
+        self.last_observation = obs[0]
+        self.rudder_deg = self.runtime.rudder_deg(action)
+        self.steer_pwm = rudder_pwm(self.rudder_deg, ChannelCal.from_params(self.params, 1))
+        self._send_override(now)
+        if self._new_range and self._range_rx_perf is not None:
+            self.latencies_s.append(time.perf_counter() - self._range_rx_perf)
+        self._new_range = False
+        finite = ranges[np.isfinite(ranges)]
+        t_ms = self._time_boot_ms(now)
+        self._send(self.build.named_value_float(t_ms, "rudder", self.rudder_deg))
+        self._send(self.build.named_value_float(t_ms, "near_rng",
+                                                float(finite.min()) if len(finite) else self.cfg.fan.max_range_m))
+        self.decision_due_s += self.cfg.decision_period_s
+        if self.decision_due_s <= now:
+            self.decision_due_s = now + self.cfg.decision_period_s
+
+    def _send_override(self, now: float) -> None:
+        self._send(self.build.rc_override(*self.vehicle, self.steer_pwm, self.throttle_pwm))
+        self._override_s = now
+        self._overriding = True
+
+    # ======================================================================================= tick
+    def _params_ready(self, now: float) -> bool:
+        if all(p in self.params for p in PARAMS if p != "SIM_SPEEDUP"):
+            return True
+        return self._param_first_s is not None and now - self._param_first_s >= self.cfg.param_timeout_s
+
+    def next_event_s(self) -> float:
+        """Vehicle time of the next timed action (for the receive timeout)."""
+        t = [self._heartbeat_s + self.cfg.heartbeat_period_s]
+        if self.engaged:
+            t += [self._override_s + self.cfg.override_period_s, self.decision_due_s + 0.1,
+                  self.position_s + self.cfg.stale_s, self.perception.last_update_s() + self.cfg.stale_s]
+        if self._release_left > 0:
+            t.append(self._release_next_s)
+        return min(t)
+
+    def tick(self) -> None:
+        """Timed work; call it after every message and at least every override period."""
+        now = self.clock.now()
+        if now - self._heartbeat_s >= self.cfg.heartbeat_period_s:
+            self._send(self.build.heartbeat(self.engaged))
+            self._heartbeat_s = now
+        if self._release_left > 0 and now >= self._release_next_s:
+            self._send(self.build.rc_release(*self.vehicle))
+            self._release_left -= 1
+            self._release_next_s = now + self.cfg.override_period_s
+        if self.vehicle is None:
+            return
+        generation = getattr(self.link, "generation", 0)
+        if generation != self._link_generation:
+            self._link_generation = generation
+            self._setup_due = True
+        if self._setup_due:
+            self._setup_link(now)
+        self._request_missing(now)
+        self._mission_tick(now)
+        if self.engaged:
+            self._check_failsafe(now)
+        if self.engaged and now - self.vehicle_hb_s > VEHICLE_TIMEOUT_S:
+            self._failsafe_like_stop("failsafe: vehicle heartbeat lost")
+        self._update_engagement(now)
+        if self.engaged and now >= self.decision_due_s + 0.1:
+            self._decide(now)  # no new rangefinder frame came: decide on the latest fresh one
+        if self.engaged and now - self._override_s >= self.cfg.override_period_s:
+            self._send_override(now)
+        self._arm_tick(now)
+
+    def _setup_link(self, now: float) -> None:
+        self._setup_due = False
+        for msg_id, hz in STREAMS_HZ.items():
+            self._send(self.build.set_message_interval(*self.vehicle, msg_id, 1.0 / hz))
+        self._stream_check_s = now
+        self._send(self.build.request_message(*self.vehicle, P.MSG_HOME_POSITION))
+        self._home_request_s = now
+        self._param_tries.clear()
+        self._param_sent_s = -np.inf
+        if self._cli_goal is None:
+            self._mission_reread = True
+
+    def _request_missing(self, now: float) -> None:
+        if now - self._stream_check_s >= 5.0:
+            self._stream_check_s = now
+            for msg_id, hz in STREAMS_HZ.items():
+                if now - self._stream_seen_s.get(msg_id, -np.inf) > 2.0:
+                    if msg_id in REQUIRED_STREAMS:
+                        log.info("no %s for 2 s: requesting it again", STREAM_NAMES[msg_id])
+                    self._send(self.build.set_message_interval(*self.vehicle, msg_id, 1.0 / hz))
+        if self.origin is None and now - self._home_request_s >= 1.0:
+            self._send(self.build.request_message(*self.vehicle, P.MSG_HOME_POSITION))
+            self._home_request_s = now
+        if now - self._param_sent_s >= 1.0:
+            self._param_sent_s = now
+            if self._param_first_s is None:
+                self._param_first_s = now
+            for name in PARAMS:
+                if name not in self.params and self._param_tries.get(name, 0) < 3:
+                    self._param_tries[name] = self._param_tries.get(name, 0) + 1
+                    self._send(self.build.param_request_read(*self.vehicle, name))
+            if self.cfg.sysid is not None and self.params.get("SYSID_MYGCS", self.sysid) != self.sysid \
+                    and now - self._sysid_warned_s > 10.0:
+                self._send(self.build.param_request_read(*self.vehicle, "SYSID_MYGCS"))
+
+    def _mission_tick(self, now: float) -> None:
+        if self._cli_goal is not None:
+            return
+        if self.download is None:
+            poll = self.cfg.mission_poll_s > 0 and now - self._mission_read_s >= self.cfg.mission_poll_s
+            if self._mission_reread or poll:
+                self._mission_reread = False
+                self.download = MissionDownload(self.build, *self.vehicle, self._send, now)
+        else:
+            self.download.tick(now)
+            self._after_download(now)
+
+    def _arm_tick(self, now: float) -> None:
+        if self._arm_done or self.engaged or now - self._arm_cmd_s < 1.0:
+            return
+        if now - self.vehicle_hb_s > VEHICLE_TIMEOUT_S or not self._ready(now)[0]:
+            return
+        self._arm_cmd_s = now
+        if self.mode != P.MODE_MANUAL:
+            log.info("--arm: setting MANUAL")
+            self._send(self.build.set_mode(*self.vehicle, P.MODE_MANUAL))
+        elif not self.armed:
+            log.info("--arm: arming")
+            self._send(self.build.arm(*self.vehicle))
+
+    # =================================================================================== shutdown
+    def shutdown(self, why: str = "exiting") -> None:
+        """Release every channel if the companion has been steering (call it in ``finally``)."""
+        was = self.engaged or self._overriding
+        self.engaged = False
+        if was and self.vehicle is not None:
+            for _ in range(3):
+                self._send(self.build.rc_release(*self.vehicle))
+            self._overriding = False
+            self._status(P.SEV_NOTICE, f"{why}, channels released")

@@ -1,0 +1,80 @@
+"""The policy on board: loading it by name and stepping it one decision at a time with its memory.
+
+Every policy offers ``act(observation, state) -> (action, state)`` (``policies.base``); the
+recurrent state (UANOA's GRU hidden state, the gap follower's side memory) is carried from one decision
+to the next and cleared when a new goal starts, as an episode starts in training.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim.vector_env import RUDDER_ACTIONS_DEG
+
+POLICY_NAMES = ("uanoa", "dqn", "apf", "gap", "random")
+
+
+class PolicyLoadError(RuntimeError):
+    """The policy cannot be built; the message says what to pass instead."""
+
+
+def load_policy(name: str, checkpoint: str | Path | None = None, seed: int = 0) -> Any:
+    """A policy by name; learned ones from ``checkpoint`` or the shipped ``policies/pretrained/{name}.pt``."""
+    if name in ("uanoa", "dqn"):
+        import torch
+
+        from policies.agents import QPolicy, pretrained_path
+        from policies.checkpoint import CheckpointError
+
+        torch.set_num_threads(1)
+        path = Path(checkpoint) if checkpoint else pretrained_path(name)
+        if not path.exists():
+            raise PolicyLoadError(f"no checkpoint for --policy {name} at {path}: pass --checkpoint PATH "
+                                  "(uanoa-train writes one) or use --policy gap/apf")
+        try:
+            policy = QPolicy.load(path)
+        except CheckpointError as exc:
+            raise PolicyLoadError(str(exc)) from exc
+        if policy.algo != name:
+            raise PolicyLoadError(f"{path} holds a {policy.algo} network, not {name}: pass --policy {policy.algo}")
+        return policy
+    if name == "apf":
+        from policies.classical import PotentialFieldPolicy
+
+        return PotentialFieldPolicy()
+    if name == "gap":
+        from policies.classical import GapFollowerPolicy
+
+        return GapFollowerPolicy()
+    if name == "random":
+        from policies.base import RandomPolicy
+
+        return RandomPolicy(seed)
+    raise PolicyLoadError(f"unknown policy {name!r}: choose one of {', '.join(POLICY_NAMES)}")
+
+
+class PolicyRuntime:
+    """One boat's policy with its memory between decisions."""
+
+    def __init__(self, policy: Any) -> None:
+        self.policy = policy
+        self.name = getattr(policy, "name", type(policy).__name__)
+        self.state = policy.initial_state(1)
+        self.decisions = 0
+
+    def reset(self) -> None:
+        """Fresh memory: a new goal (or a new engagement) starts."""
+        self.state = self.policy.initial_state(1)
+
+    def decide(self, observation: np.ndarray) -> int:
+        """Observation (obs_size,) or (1, obs_size) → rudder index into ``RUDDER_ACTIONS_DEG``."""
+        action, self.state = self.policy.act(np.atleast_2d(observation), self.state)
+        self.decisions += 1
+        return int(np.asarray(action).reshape(-1)[0])
+
+    @staticmethod
+    def rudder_deg(action: int) -> float:
+        return float(RUDDER_ACTIONS_DEG[action])
