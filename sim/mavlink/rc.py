@@ -1,0 +1,125 @@
+"""RC input like ArduPilot: the (simulated) radio, RC_CHANNELS_OVERRIDE and the PWM → control mapping.
+
+Mapping: ArduPilot's ``RC_Channel::pwm_to_angle_dz_trim`` (libraries/RC_Channel/RC_Channel.cpp): a
+PWM inside trim ± dead zone reads 0; beyond it the remaining travel to MIN/MAX maps linearly onto
+0…±1. Steering (ch1, RCMAP_ROLL) ±1 → rudder ±30° (positive = starboard); throttle (ch3,
+RCMAP_THROTTLE) ±1 → ±100 % (below trim = reverse). ``control_to_pwm`` is the inverse that a
+companion uses to command an exact rudder angle or throttle.
+
+Overrides (GCS_Common.cpp ``handle_rc_channels_override``): channels 1-8, 65535 = leave unchanged,
+0 = release to the radio; channels 9-16, 0 or 65535 = leave, 65534 = release. Each overridden channel
+expires ``RC_OVERRIDE_TIME`` seconds after it was last set (0 disables overrides, −1 never expires).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+NUM_CHANNELS = 16
+UINT16_MAX = 65535
+RUDDER_MAX_DEG = 30.0
+
+
+@dataclass(frozen=True)
+class ChannelCal:
+    """RCn_MIN / RCn_TRIM / RCn_MAX / RCn_DZ of one channel (µs)."""
+
+    min_us: int = 1000
+    trim_us: int = 1500
+    max_us: int = 2000
+    dead_zone_us: int = 30
+
+
+def pwm_to_control(pwm_us: float, cal: ChannelCal = ChannelCal()) -> float:
+    """PWM (µs) → control in [−1, 1] with the dead zone around trim (ArduPilot's mapping)."""
+    r_in = min(max(float(pwm_us), cal.min_us), cal.max_us)
+    high, low = cal.trim_us + cal.dead_zone_us, cal.trim_us - cal.dead_zone_us
+    if pwm_us > high and cal.max_us != high:
+        return (r_in - high) / (cal.max_us - high)
+    if pwm_us < low and low != cal.min_us:
+        return (r_in - low) / (low - cal.min_us)
+    return 0.0
+
+
+def control_to_pwm(control: float, cal: ChannelCal = ChannelCal()) -> int:
+    """Control in [−1, 1] → the PWM (µs, integer) that ``pwm_to_control`` reads back closest to it."""
+    c = min(max(float(control), -1.0), 1.0)
+    if c > 0:
+        high = cal.trim_us + cal.dead_zone_us
+        return int(round(high + c * (cal.max_us - high)))
+    if c < 0:
+        low = cal.trim_us - cal.dead_zone_us
+        return int(round(low + c * (low - cal.min_us)))
+    return cal.trim_us
+
+
+def rudder_deg_to_pwm(rudder_deg: float, cal: ChannelCal = ChannelCal()) -> int:
+    """Rudder angle (deg, + = starboard) → ch1 PWM (µs)."""
+    return control_to_pwm(rudder_deg / RUDDER_MAX_DEG, cal)
+
+
+def pwm_to_rudder_deg(pwm_us: float, cal: ChannelCal = ChannelCal()) -> float:
+    """ch1 PWM (µs) → rudder angle (deg, + = starboard)."""
+    return pwm_to_control(pwm_us, cal) * RUDDER_MAX_DEG
+
+
+def throttle_pct_to_pwm(throttle_pct: float, cal: ChannelCal = ChannelCal()) -> int:
+    """Throttle (%, −100…100) → ch3 PWM (µs)."""
+    return control_to_pwm(throttle_pct / 100.0, cal)
+
+
+class RcInput:
+    """The 16 RC inputs: simulated radio values plus per-channel overrides with their set times (s)."""
+
+    def __init__(self, radio_us: list[int] | None = None) -> None:
+        self.radio_us = list(radio_us) if radio_us is not None else [1500] * NUM_CHANNELS
+        self.override_us: list[int] = [0] * NUM_CHANNELS  # 0 = no override
+        self.override_time_s: list[float] = [0.0] * NUM_CHANNELS
+        self.last_override_s = -1.0e9
+        self.overrides_received = 0
+
+    def apply_override(self, fields: list[int], now_s: float) -> None:
+        """Apply the 18 ``chanN_raw`` fields of one RC_CHANNELS_OVERRIDE (missing ones = leave)."""
+        for i, value in enumerate(fields[:NUM_CHANNELS]):
+            value = int(value)
+            if i < 8:
+                if value == UINT16_MAX:
+                    continue
+                self._set(i, value, now_s)  # 0 releases
+            else:
+                if value in (0, UINT16_MAX):
+                    continue
+                self._set(i, 0 if value == UINT16_MAX - 1 else value, now_s)
+        self.last_override_s = now_s
+        self.overrides_received += 1
+
+    def _set(self, i: int, value: int, now_s: float) -> None:
+        self.override_us[i] = value
+        self.override_time_s[i] = now_s
+
+    def expire(self, now_s: float, override_time_s: float) -> list[int]:
+        """Drop overrides older than ``override_time_s`` (−1: never); return the channels (0-based) dropped."""
+        if override_time_s < 0:
+            return []
+        dropped = []
+        for i in range(NUM_CHANNELS):
+            if self.override_us[i] and now_s - self.override_time_s[i] > override_time_s:
+                self.override_us[i] = 0
+                dropped.append(i)
+        return dropped
+
+    def clear_overrides(self) -> None:
+        self.override_us = [0] * NUM_CHANNELS
+
+    def overridden(self, ch: int) -> bool:
+        """True if channel ``ch`` (1-based) currently has an override."""
+        return self.override_us[ch - 1] != 0
+
+    def any_override(self) -> bool:
+        return any(self.override_us)
+
+    def value_us(self, ch: int, overrides_enabled: bool = True) -> int:
+        """Effective PWM of channel ``ch`` (1-based): the override, else the radio's last value."""
+        if overrides_enabled and self.override_us[ch - 1]:
+            return self.override_us[ch - 1]
+        return self.radio_us[ch - 1]
