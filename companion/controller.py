@@ -328,7 +328,6 @@ class Companion:
         if d.failed:
             return
         self._mission_read_s = now
-        self._mission_total = d.count
         wps = waypoints_from_items(d.items, self.cfg.wp_radius_m)
         if self._waypoints is not None and wps == self._waypoints and self.goals is not None:
             return

@@ -14,9 +14,9 @@ Measurements: GNSS position (GLOBAL_POSITION_INT → local NED, ``sim.geodesy``)
 (GLOBAL_POSITION_INT vx/vy) and ground speed (VFR_HUD groundspeed). Each update is gated: the
 Mahalanobis distance of its innovation, y' S⁻¹ y, must stay below the chi-square quantile
 ``gate_probability`` for its degrees of freedom (Bar-Shalom, Li & Kirubarajan 2001, §5.4), else the
-measurement is rejected, so a GNSS jump is ignored. A position that keeps failing the gate for
-``gnss_reset_after_s`` is taken as the truth (the filter was wrong, not the receiver) and the
-position is re-initialised there.
+measurement is rejected, so a GNSS jump is ignored. A measurement that keeps failing the gate for
+``gnss_reset_after_s`` (position) or ``reset_after_s`` (the others) is taken as the truth (the filter
+was wrong, not the sensor): the variances of the states it observes are inflated and it is applied.
 """
 
 from __future__ import annotations
@@ -30,6 +30,8 @@ from scipy.stats import chi2
 
 N, E, PSI, V, R, BETA = range(6)
 DIM_X = 6
+_RESET_STATES = {"position": (N, E), "heading": (PSI,), "yaw_rate": (R,), "speed": (V,), "velocity": (V, BETA)}
+"""States whose knowledge a persistently disagreeing measurement of each kind replaces."""
 
 
 def wrap_pi(a: float | np.ndarray) -> float | np.ndarray:
@@ -51,6 +53,7 @@ class EstimatorConfig:
     position_std_m: float = 0.05  # unmodelled position motion per √s
     gate_probability: float = 0.999
     gnss_reset_after_s: float = 3.0
+    reset_after_s: float = 1.0
     max_step_s: float = 0.1
 
 
@@ -93,7 +96,7 @@ class BoatEKF:
         self.t_s: float | None = None
         self.rejected = {"position": 0, "heading": 0, "yaw_rate": 0, "velocity": 0, "speed": 0}
         self.accepted = dict.fromkeys(self.rejected, 0)
-        self._gnss_reject_since: float | None = None
+        self._reject_since: dict[str, float] = {}
         self._thresholds = {k: float(chi2.ppf(cfg.gate_probability, k)) for k in (1, 2)}
 
     # ----------------------------------------------------------------------------------- state access
@@ -127,7 +130,7 @@ class BoatEKF:
                              np.deg2rad(c.heading_std_deg) ** 2 if heading_known else np.pi ** 2,
                              1.0, 0.1 ** 2, np.deg2rad(10.0) ** 2])
         self.t_s = t_s
-        self._gnss_reject_since = None
+        self._reject_since.clear()
 
     def _Q(self, dt: float) -> np.ndarray:
         c = self.cfg
@@ -152,7 +155,7 @@ class BoatEKF:
     # --------------------------------------------------------------------------------------- updates
     def _update(self, kind: str, z: np.ndarray, H: np.ndarray, hx: Callable[[np.ndarray], np.ndarray],
                 R: np.ndarray, angle_rows: tuple[int, ...] = ()) -> bool:
-        """Gated EKF update; returns True if the measurement was used."""
+        """Gated EKF update; returns True if the measurement passed the gate."""
 
         def residual(a: np.ndarray, b: np.ndarray) -> np.ndarray:
             y = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
@@ -165,7 +168,21 @@ class BoatEKF:
         d2 = float(y @ np.linalg.solve(S, y))
         if d2 > self._thresholds.get(len(z), float(chi2.ppf(self.cfg.gate_probability, len(z)))):
             self.rejected[kind] += 1
+            t = float(self.t_s)
+            since = self._reject_since.setdefault(kind, t)
+            limit = self.cfg.gnss_reset_after_s if kind == "position" else self.cfg.reset_after_s
+            if t - since < limit:
+                return False
+            # it has disagreed for too long: the estimate is wrong; forget what it knew of these states
+            for i in _RESET_STATES[kind]:
+                self.kf.P[i, :] = 0.0
+                self.kf.P[:, i] = 0.0
+                self.kf.P[i, i] = 1e4
+            self._reject_since.pop(kind, None)
+            self.kf.update(z, HJacobian=lambda x: H, Hx=hx, R=R, residual=residual)
+            self.kf.x[PSI] = wrap_pi(self.kf.x[PSI])
             return False
+        self._reject_since.pop(kind, None)
         self.kf.update(z, HJacobian=lambda x: H, Hx=hx, R=R, residual=residual)
         self.kf.x[PSI] = wrap_pi(self.kf.x[PSI])
         self.accepted[kind] += 1
@@ -179,18 +196,7 @@ class BoatEKF:
         self.predict_to(t_s)
         H = np.zeros((2, DIM_X))
         H[0, N] = H[1, E] = 1.0
-        ok = self._update("position", z, H, lambda x: x[[N, E]], np.eye(2) * self.cfg.gnss_std_m ** 2)
-        if ok:
-            self._gnss_reject_since = None
-        elif self._gnss_reject_since is None:
-            self._gnss_reject_since = t_s
-        elif t_s - self._gnss_reject_since >= self.cfg.gnss_reset_after_s:
-            self.kf.x[[N, E]] = z
-            self.kf.P[[N, E], :] = 0.0
-            self.kf.P[:, [N, E]] = 0.0
-            self.kf.P[N, N] = self.kf.P[E, E] = self.cfg.gnss_std_m ** 2
-            self._gnss_reject_since = None
-        return ok
+        return self._update("position", z, H, lambda x: x[[N, E]], np.eye(2) * self.cfg.gnss_std_m ** 2)
 
     def update_heading(self, psi_rad: float, t_s: float) -> bool:
         if not self.initialised:

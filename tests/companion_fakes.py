@@ -68,7 +68,7 @@ class FixedPolicy:
 
 
 class FakeVehicle:
-    """Sysid 1 / compid 1 Rover (boat). Kinematic: heading rate = speed · rudder / 15 m per rad."""
+    """Sysid 1 / compid 1 Rover (boat). Kinematic: heading rate = speed · rudder / 8 m (turning circle 15 m at 30°)."""
 
     def __init__(self, origin: GeoOrigin = DEFAULT_ORIGIN, sysid: int = 1) -> None:
         self.tx = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
@@ -93,6 +93,8 @@ class FakeVehicle:
         self.send_ranges = True
         self.send_position = True
         self.gnss_offset = np.zeros(2)
+        self.ignore_mode_commands = False
+        self.yaw_rate = 0.0
 
     # ----------------------------------------------------------------------------------- messages
     def make(self, name: str, *args, **kw):
@@ -115,9 +117,9 @@ class FakeVehicle:
         hdg = int(round(np.rad2deg(self.heading) % 360 * 100)) % 36000
         return self.make("global_position_int", int(t_s * 1000), lat, lon, 0, 0, int(v[0]), int(v[1]), 0, hdg)
 
-    def attitude(self, t_s: float, yaw_rate: float = 0.0):
+    def attitude(self, t_s: float):
         yaw = (self.heading + np.pi) % (2 * np.pi) - np.pi
-        return self.make("attitude", int(t_s * 1000), 0.0, 0.0, yaw, 0.0, 0.0, yaw_rate)
+        return self.make("attitude", int(t_s * 1000), 0.0, 0.0, yaw, 0.0, 0.0, self.yaw_rate)
 
     def sensors(self, t_s: float) -> list:
         out = [self.attitude(t_s)]
@@ -136,10 +138,10 @@ class FakeVehicle:
                 return [self.make("param_value", name.encode(), self.params[name], 9, len(self.params), 0)]
         elif kind == "COMMAND_LONG":
             self.commands.append(msg)
-            if msg.command == 176:
+            if msg.command == 176 and not self.ignore_mode_commands:
                 self.mode = int(msg.param2)
                 if self.mode != MANUAL:
-                    self.moving = False
+                    self.moving, self.speed, self.yaw_rate = False, 0.0, 0.0
             elif msg.command == 400:
                 self.armed = bool(msg.param1)
             elif msg.command == 512 and int(msg.param1) == 242:
@@ -166,8 +168,8 @@ class FakeVehicle:
 
     def advance(self, dt_s: float) -> None:
         if self.moving and self.armed and self.mode == MANUAL:
-            rate = self.speed * np.deg2rad(self.rudder_deg) / 15.0
-            self.heading += rate * dt_s
+            self.yaw_rate = self.speed * np.deg2rad(self.rudder_deg) / 8.0
+            self.heading += self.yaw_rate * dt_s
             self.ne = self.ne + self.speed * dt_s * np.array([np.cos(self.heading), np.sin(self.heading)])
 
 

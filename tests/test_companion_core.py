@@ -1,0 +1,352 @@
+"""The companion core against a fake vehicle: encoder parity, engagement rules, failsafes, missions,
+sysid handling and release on every kind of exit."""
+
+from __future__ import annotations
+
+import os
+import signal
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from companion import cli
+from companion.controller import CompanionConfig
+from companion_fakes import HOLD, MANUAL, FakeLink, FakeVehicle, FixedPolicy, Harness
+from policies.agents import NetConfig, QPolicy, build_net
+from sim.vector_env import RUDDER_ACTIONS_DEG, USVNavBatch
+
+torch.set_num_threads(1)
+
+
+def _steering(msgs) -> list:
+    return [m for m in msgs if m.chan1_raw not in (0, 65535)]
+
+
+def _is_release(m) -> bool:
+    return all(getattr(m, f"chan{i}_raw") == 0 for i in range(1, 9))
+
+
+def _engaged_harness(cfg=CompanionConfig(), policy=None, moving=False) -> Harness:
+    h = Harness(cfg, policy)
+    h.vehicle.mission = [(200.0, 0.0)]
+    h.vehicle.armed = True
+    h.vehicle.moving = moving
+    h.run(2.0)
+    assert h.companion.engaged, h.companion._ready(h.clock.now())
+    return h
+
+
+# ------------------------------------------------------------------------------------ encoder parity
+NOISE_FREE = """
+name = "parity"
+step_limit = 50
+[start]
+north_m = 20.0
+east_m = 20.0
+heading_deg = 40.0
+[goal]
+north_m = 110.0
+east_m = 95.0
+[[obstacles.circles]]
+north_m = 40.0
+east_m = 38.0
+radius_m = 4.0
+[[obstacles.polygons]]
+vertices_ne_m = [[30.0, 45.0], [36.0, 45.0], [36.0, 52.0]]
+"""
+
+
+def test_companion_and_env_encode_the_same_situation_identically(tmp_path: Path):
+    scenario = tmp_path / "parity.toml"
+    scenario.write_text(NOISE_FREE)
+    env = USVNavBatch(str(scenario), 1, seeds=[0])
+    env.reset()
+    for a in (8, 8, 6):  # a few steps so that the obstacles are in view at an angle
+        env.step(np.array([a]))
+    eta, ranges, goal = env.state.eta[0].copy(), env.ranges_m[0].copy(), env.worlds.goal_ne_m[0].copy()
+    assert np.isfinite(ranges).sum() >= 2
+    net_cfg = NetConfig()
+    torch.manual_seed(0)
+    qpolicy = QPolicy("uanoa", build_net("uanoa", net_cfg), net_cfg)
+
+    vehicle = FakeVehicle()
+    vehicle.ne, vehicle.heading, vehicle.ranges_m = eta[:2], float(eta[2]), ranges
+    vehicle.mission = [tuple(goal)]
+    vehicle.armed = True
+    h = Harness(CompanionConfig(), qpolicy, vehicle)
+    h.run(1.5)
+    assert h.companion.engaged
+    obs_companion = h.companion.last_observation
+    np.testing.assert_allclose(obs_companion, env.obs[0], atol=1e-3)
+    # and the same network acts the same on both
+    a_env, _ = qpolicy.act(env.obs[:1], qpolicy.initial_state(1))
+    a_comp, _ = qpolicy.act(obs_companion[None], qpolicy.initial_state(1))
+    assert int(a_env[0]) == int(a_comp[0])
+
+
+# ---------------------------------------------------------------------------------- output format
+def test_override_carries_rudder_and_cruise_throttle_at_20_hz_and_leaves_other_channels():
+    policy = FixedPolicy(action=9)  # +15°
+    h = _engaged_harness(policy=policy)
+    start = len(h.link.sent)
+    h.run(2.0)
+    ov = h.link.of_type("RC_CHANNELS_OVERRIDE", start)
+    assert len(ov) >= 2.0 * 10 * 1.5  # well above the 10 Hz that RC_OVERRIDE_TIME needs
+    m = ov[-1]
+    assert (m.target_system, m.target_component) == (1, 1)
+    assert m.chan1_raw == round(1530 + 0.5 * 470)  # 15° through the 30 µs dead zone
+    assert m.chan3_raw == round(1530 + 0.2767 * 470)  # CRUISE_THROTTLE 27.67 %
+    assert all(getattr(m, f"chan{i}_raw") == 65535 for i in (2, 4, 5, 6, 7, 8))
+    assert all(getattr(m, f"chan{i}_raw") == 0 for i in range(9, 19))
+    names = {bytes(x.name).rstrip(b"\0").decode() if isinstance(x.name, bytes) else x.name
+             for x in h.link.of_type("NAMED_VALUE_FLOAT", start)}
+    assert names == {"rudder", "near_rng"}
+    assert RUDDER_ACTIONS_DEG[9] == 15.0
+
+
+def test_decisions_every_half_second_and_memory_reset_on_engagement():
+    policy = FixedPolicy()
+    h = _engaged_harness(policy=policy)
+    n0, resets0 = len(policy.observations), policy.resets
+    h.run(5.0)
+    assert len(policy.observations) - n0 == pytest.approx(10, abs=1)
+    assert policy.resets == resets0
+
+
+# ------------------------------------------------------------------------------------- engagement
+def test_nothing_is_sent_to_the_sticks_before_the_boat_is_armed_in_manual():
+    h = Harness()
+    h.vehicle.mission = [(200.0, 0.0)]
+    h.vehicle.mode = HOLD
+    h.vehicle.armed = True
+    h.run(3.0)
+    h.vehicle.mode, h.vehicle.armed = MANUAL, False
+    h.run(3.0)
+    assert h.link.of_type("RC_CHANNELS_OVERRIDE") == []
+    assert all(m.command not in (176, 400) for m in h.link.of_type("COMMAND_LONG"))  # no --arm: no commands
+    h.vehicle.armed = True
+    h.deliver(h.vehicle.heartbeat())
+    assert h.companion.engaged and _steering(h.link.of_type("RC_CHANNELS_OVERRIDE"))
+
+
+def test_a_mode_change_releases_every_channel_within_one_decision_period():
+    h = _engaged_harness()
+    start = len(h.link.sent)
+    h.vehicle.mode = HOLD
+    t_change = h.clock.now()
+    h.deliver(h.vehicle.heartbeat())
+    h.run(0.5)
+    ov = h.link.of_type("RC_CHANNELS_OVERRIDE", start)
+    assert ov and _is_release(ov[0]) and not _steering(ov)
+    first = next(i for i in range(start, len(h.link.sent)) if h.link.sent[i][1].get_type() == "RC_CHANNELS_OVERRIDE")
+    assert first == start  # sent straight away, while handling the heartbeat
+    assert h.clock.now() - t_change <= 0.5 + 1e-9
+    assert not h.companion.engaged
+    texts = [m.text for m in h.link.of_type("STATUSTEXT", start)]
+    assert any("disengaged" in t and "HOLD" in t for t in texts)
+    # the pilot hands back: MANUAL again → steering again
+    h.vehicle.mode = MANUAL
+    h.deliver(h.vehicle.heartbeat())
+    assert h.companion.engaged
+
+
+def test_disarming_releases_too_and_arm_flag_arms_only_once():
+    h = Harness(CompanionConfig(arm=True))
+    h.vehicle.mission = [(200.0, 0.0)]
+    h.vehicle.mode = HOLD
+    h.run(4.0)
+    assert h.vehicle.armed and h.vehicle.mode == MANUAL and h.companion.engaged
+    start = len(h.link.sent)
+    h.vehicle.armed = False
+    h.deliver(h.vehicle.heartbeat())
+    h.run(4.0)
+    ov = h.link.of_type("RC_CHANNELS_OVERRIDE", start)
+    assert _is_release(ov[0]) and not _steering(ov)
+    assert not h.vehicle.armed  # the pilot disarmed: the companion does not arm again
+    assert all(m.command != 400 for m in h.link.of_type("COMMAND_LONG", start))
+
+
+# --------------------------------------------------------------------------------------- failsafes
+@pytest.mark.parametrize("lost", ["ranges", "position"])
+def test_stale_sensor_failsafe_centres_the_rudder_holds_releases_and_waits_for_the_pilot(lost):
+    h = _engaged_harness()
+    start = len(h.link.sent)
+    setattr(h.vehicle, f"send_{lost}", False)
+    t_lost = h.clock.now()
+    h.run(1.0)
+    sent = [m for _, m in h.link.sent[start:]]
+    kinds = [m.get_type() for m in sent]
+    i_centre = next(i for i, m in enumerate(sent) if kinds[i] == "RC_CHANNELS_OVERRIDE" and m.chan1_raw == 1500
+                    and m.chan3_raw == 1500)
+    i_hold = next(i for i, m in enumerate(sent) if kinds[i] == "COMMAND_LONG" and m.command == 176 and m.param2 == HOLD)
+    i_rel = next(i for i, m in enumerate(sent) if kinds[i] == "RC_CHANNELS_OVERRIDE" and _is_release(m))
+    assert i_centre < i_hold < i_rel
+    assert not _steering([m for k, m in zip(kinds[i_rel:], sent[i_rel:]) if k == "RC_CHANNELS_OVERRIDE"])
+    word = "rangefinder" if lost == "ranges" else "position"
+    assert any(word in m.text and "failsafe" in m.text for m in sent if m.get_type() == "STATUSTEXT")
+    assert h.companion.failsafes == 1 and not h.companion.engaged
+    assert h.vehicle.mode == HOLD
+    # the failsafe fired between 0.5 s and 0.6 s (two sensor periods) after the last message
+    fs_time = next(t for t, text in h.companion.events if "failsafe" in text)
+    assert 0.5 <= fs_time - t_lost <= 0.65
+    # sensors back, still HOLD: stands by; pilot selects MANUAL: steers again
+    setattr(h.vehicle, f"send_{lost}", True)
+    h.run(1.0)
+    assert not h.companion.engaged
+    h.vehicle.mode = MANUAL
+    h.deliver(h.vehicle.heartbeat())
+    assert h.companion.engaged
+
+
+def test_failsafe_stays_latched_while_the_mode_never_left_manual():
+    h = _engaged_harness()
+    h.vehicle.ignore_mode_commands = True  # HOLD refused: the vehicle stays in MANUAL
+    h.vehicle.send_ranges = False
+    h.run(1.0)
+    assert h.vehicle.mode == MANUAL and not h.companion.engaged
+    h.vehicle.send_ranges = True
+    h.run(2.0)
+    assert not h.companion.engaged
+    h.vehicle.mode = HOLD
+    h.run(1.1)
+    h.vehicle.mode = MANUAL
+    h.run(1.1)
+    assert h.companion.engaged
+
+
+# ----------------------------------------------------------------------------------------- missions
+def test_a_three_waypoint_mission_is_sailed_in_order_then_hold():
+    from policies.classical import PotentialFieldPolicy
+
+    h = Harness(CompanionConfig(arm=True), PotentialFieldPolicy())
+    h.vehicle.mission = [(40.0, 0.0), (40.0, 40.0), (0.0, 40.0)]
+    h.vehicle.moving = True
+    h.run(60.0, dt_s=0.02)
+    texts = [t for _, t in h.companion.events]
+    reached = [t for t in texts if "reached" in t]
+    assert reached[:3] == ["WP 1 reached (1/3)", "WP 2 reached (2/3)", "WP 3 reached (3/3)"], texts
+    assert any("mission complete" in t for t in texts)
+    assert h.vehicle.mode == HOLD and not h.companion.engaged
+    ov = h.link.of_type("RC_CHANNELS_OVERRIDE")
+    assert _is_release(ov[-1])
+
+
+def test_a_new_mission_is_read_and_restarts_the_goals():
+    h = _engaged_harness()
+    assert h.companion.goals.current.seq == 1
+    h.deliver(h.vehicle.make("mission_current", 1, 1, 0, 0))
+    h.vehicle.mission = [(0.0, 80.0), (80.0, 80.0)]
+    h.deliver(h.vehicle.make("mission_current", 0, 2, 0, 0))
+    h.run(1.0)
+    np.testing.assert_allclose(h.companion.goals.current_ne(), [0.0, 80.0], atol=0.05)
+    assert len(h.companion.goals) == 2 and h.companion.engaged
+
+
+def test_goal_from_the_command_line_overrides_the_mission():
+    from sim.geodesy import DEFAULT_ORIGIN
+
+    lat, lon = DEFAULT_ORIGIN.to_latlon(30.0, -20.0)
+    h = Harness(CompanionConfig(goal_latlon=(lat, lon)))
+    h.vehicle.mission = [(200.0, 0.0)]
+    h.vehicle.armed = True
+    h.run(2.0)
+    assert h.companion.engaged
+    np.testing.assert_allclose(h.companion.goals.current_ne(), [30.0, -20.0], atol=0.02)
+    assert h.link.of_type("MISSION_REQUEST_LIST") == []
+
+
+# ------------------------------------------------------------------------------------------- sysid
+def test_companion_sends_as_the_vehicles_sysid_mygcs():
+    v = FakeVehicle()
+    v.params["SYSID_MYGCS"] = 42.0
+    v.mission, v.armed = [(200.0, 0.0)], True
+    h = Harness(CompanionConfig(), vehicle=v)
+    h.run(2.0)
+    srcs = {src for src, m in h.link.sent if m.get_type() == "RC_CHANNELS_OVERRIDE"}
+    assert srcs == {(42, 191)}
+
+
+def test_a_sysid_the_vehicle_ignores_is_reported_with_the_parameter_to_set(caplog):
+    v = FakeVehicle()
+    v.mission, v.armed = [(200.0, 0.0)], True
+    h = Harness(CompanionConfig(sysid=7), vehicle=v)
+    with caplog.at_level("WARNING"):
+        h.run(2.0)
+    assert any(m.text == "UANOA: set SYSID_MYGCS=7 (is 255)" for m in h.link.of_type("STATUSTEXT"))
+    assert any("SYSID_MYGCS=7" in r.getMessage() and "--sysid 255" in r.getMessage() for r in caplog.records)
+
+
+def test_heartbeat_identifies_an_onboard_controller():
+    h = Harness()
+    h.run(1.5)
+    hb = h.link.of_type("HEARTBEAT")
+    assert hb and (hb[0].type, hb[0].autopilot) == (18, 8)
+    assert {src[1] for src, _ in h.link.sent} == {191}
+    ids = {int(m.param1) for m in h.link.of_type("COMMAND_LONG") if m.command == 511}
+    assert {330, 33, 30, 0} <= ids
+
+
+# ------------------------------------------------------------------------------------------- exits
+class LiveFakeLink(FakeLink):
+    """A FakeLink on wall time for ``cli.main``: answers what was sent and streams the vehicle's
+    messages; once steering has started it ends the process the way ``exit`` says."""
+
+    def __init__(self, exit_how: str) -> None:
+        super().__init__()
+        self.vehicle = FakeVehicle()
+        self.vehicle.mission, self.vehicle.armed = [(200.0, 0.0)], True
+        self.exit_how = exit_how
+        self._answered = 0
+        self._queue: list = []
+        self._k = 0
+        self.closed = False
+
+    def recv(self, timeout_s: float):
+        import time
+
+        while self._answered < len(self.sent):
+            self._queue += self.vehicle.answer(self.sent[self._answered][1])
+            self._answered += 1
+        if _steering(self.of_type("RC_CHANNELS_OVERRIDE")):
+            if self.exit_how == "sigterm":
+                os.kill(os.getpid(), signal.SIGTERM)
+            elif self.exit_how == "keyboard":
+                raise KeyboardInterrupt
+            else:
+                raise RuntimeError("boom")
+        if self._queue:
+            return self._queue.pop(0)
+        time.sleep(0.002)
+        self._k += 1
+        if self._k % 20 == 0:
+            return self.vehicle.heartbeat()
+        return self.vehicle.sensors(self._k * 0.01)[self._k % 3]
+
+    def close(self) -> None:
+        self.closed = True
+
+
+@pytest.mark.parametrize("exit_how,code", [("keyboard", 0), ("sigterm", 0), ("exception", 1)])
+def test_every_way_out_releases_the_channels(monkeypatch, exit_how, code):
+    links = []
+
+    def make_link(*args, **kw):
+        links.append(LiveFakeLink(exit_how))
+        return links[-1]
+
+    monkeypatch.setattr(cli, "MavlinkLink", make_link)
+    old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)}
+    try:
+        assert cli.main(["--connect", "tcp:fake:1", "--policy", "random"]) == code
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+    link = links[0]
+    ov = link.of_type("RC_CHANNELS_OVERRIDE")
+    assert _steering(ov) and _is_release(ov[-1])
+    last_steer = max(i for i, m in enumerate(ov) if m.chan1_raw not in (0, 65535))
+    assert all(_is_release(m) for m in ov[last_steer + 1:])
+    assert any("released" in m.text for m in link.of_type("STATUSTEXT"))
+    assert link.closed
