@@ -41,7 +41,7 @@ SCHEMA: dict[str, Any] = {
     "step_limit": 300,
     "bounds": {"north_m": [0.0, 150.0], "east_m": [0.0, 150.0]},
     "start": {"north_m": 20.0, "east_m": 20.0, "heading_deg": "goal", "heading_jitter_deg": 0.0},
-    "goal": {"north_m": 119.0, "east_m": 119.0, "radius_m": 5.0,
+    "goal": {"north_m": 119.0, "east_m": 119.0, "radius_m": 10.0,
              "min_distance_m": 0.0, "max_distance_m": 1.0e9},
     "obstacles": {
         "circles": TableArray({"north_m": 0.0, "east_m": 0.0, "radius_m": 1.0}),
