@@ -1,0 +1,329 @@
+"""Unit tests of the MAVLink simulator's parts (no subprocess): geodesy, RC mapping, parameters,
+stream scheduling, framing, the mission protocol, episode statistics, the plant's map parity with
+the training env, vehicle mode flags and the OBSTACLE_DISTANCE encoding."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim.env import USVNavEnv
+from sim.geodesy import DEFAULT_ORIGIN, METRES_PER_DEG_LAT, GeoOrigin, parse_origin
+from sim.mavlink import mission as ms
+from sim.mavlink import streams as st
+from sim.mavlink import vehicle as vh
+from sim.mavlink.autopilot import RoverSitl, SitlConfig
+from sim.mavlink.episode import EpisodeRecorder
+from sim.mavlink.links import split_frames
+from sim.mavlink.params import INT8, INT16, REAL32, ParamDef, ParamStore, coerce, read_parm_file
+from sim.mavlink.plant import Plant
+from sim.mavlink.rc import (RcInput, control_to_pwm, pwm_to_control, pwm_to_rudder_deg, rudder_deg_to_pwm,
+                            throttle_pct_to_pwm)
+from sim.scenario import load_scenario
+from sim.vector_env import RUDDER_ACTIONS_DEG
+from sitl_helpers import OPEN_WATER
+
+
+# ------------------------------------------------------------------------------------- geodesy
+def test_geodesy_round_trip_and_scale():
+    o = GeoOrigin(63.4445, 10.376, 12.0)
+    north, east = np.array([0.0, 140.0, -35.5]), np.array([0.0, -80.0, 150.25])
+    lat, lon = o.to_latlon(north, east)
+    n2, e2 = o.to_ne(lat, lon)
+    np.testing.assert_allclose(n2, north, atol=1e-9)
+    np.testing.assert_allclose(e2, east, atol=1e-9)
+    # one degree of latitude is about 111.3 km; a degree of longitude shrinks with cos(latitude)
+    assert METRES_PER_DEG_LAT == pytest.approx(111_319.5, rel=1e-4)
+    lat1, lon1 = o.to_latlon(0.0, 1000.0)
+    assert lat1 == o.lat_deg
+    assert (lon1 - o.lon_deg) * METRES_PER_DEG_LAT * math.cos(math.radians(o.lat_deg)) == pytest.approx(1000.0)
+    # integer MAVLink coordinates: 1e-7 deg is about 1 cm
+    n3, e3 = o.from_latlon_e7(*o.to_latlon_e7(123.4, -56.7))
+    assert abs(n3 - 123.4) < 0.012 and abs(e3 + 56.7) < 0.012
+    assert parse_origin("63.5,10.25") == GeoOrigin(63.5, 10.25, 0.0)
+    with pytest.raises(ValueError):
+        parse_origin("95,10")
+
+
+# ------------------------------------------------------------------------------------------ RC
+def test_rc_mapping_has_ardupilots_dead_zone_and_inverts_exactly():
+    assert pwm_to_control(1500) == 0.0
+    assert pwm_to_control(1530) == 0.0 and pwm_to_control(1470) == 0.0  # dead zone 30 µs
+    assert pwm_to_control(2000) == 1.0 and pwm_to_control(1000) == -1.0
+    assert pwm_to_control(2500) == 1.0 and pwm_to_control(0) == -1.0  # clamped
+    assert pwm_to_control(1765) == pytest.approx(0.5)
+    assert throttle_pct_to_pwm(0) == 1500
+    for deg in RUDDER_ACTIONS_DEG:
+        assert pwm_to_rudder_deg(rudder_deg_to_pwm(deg)) == pytest.approx(deg, abs=0.07)
+    assert rudder_deg_to_pwm(30) == 2000 and rudder_deg_to_pwm(-30) == 1000
+    assert control_to_pwm(0.25) > 1530 > 1500 > 1470 > control_to_pwm(-0.25)
+
+
+def test_rc_override_field_semantics_and_expiry():
+    rc = RcInput()
+    fields = [1800, 65535, 1700] + [65535] * 5 + [0] * 10
+    rc.apply_override(fields, now_s=10.0)
+    assert rc.value_us(1) == 1800 and rc.value_us(3) == 1700 and rc.value_us(2) == 1500
+    rc.apply_override([65535, 65535, 0] + [65535] * 5 + [1200, 65535, 65534] + [0] * 7, now_s=11.0)
+    assert rc.value_us(1) == 1800  # 65535: leave unchanged
+    assert rc.value_us(3) == 1500  # 0: release to the radio
+    assert rc.value_us(9) == 1200 and rc.value_us(10) == 1500  # ch9+: 65535 leaves, 65534 releases
+    assert rc.expire(12.9, 3.0) == []
+    assert rc.expire(13.1, 3.0) == [0]  # ch1 set at 10.0 expires after 3 s
+    assert rc.value_us(1) == 1500 and rc.value_us(9) == 1200
+    assert rc.expire(1e6, -1.0) == [] and rc.value_us(9) == 1200  # −1: never expires
+    assert rc.value_us(9, overrides_enabled=False) == 1500  # RC_OVERRIDE_TIME 0 disables overrides
+
+
+# -------------------------------------------------------------------------------------- params
+def test_params_coercion_limits_and_file_round_trip(tmp_path):
+    assert coerce(3.6, INT8) == 4.0 and coerce(500, INT8) == 127.0 and coerce(-70000, INT16) == -32768.0
+    assert coerce(0.1, REAL32) == float(np.float32(0.1))
+    path = tmp_path / "sitl.parm"
+    store = ParamStore([ParamDef("A_INT", 3, INT8, 0, 10), ParamDef("B_FLOAT", 1.5), ParamDef("C_KEEP", 7, INT16)],
+                       path=path)
+    assert store.names == ["A_INT", "B_FLOAT", "C_KEEP"] and store.index("B_FLOAT") == 1
+    assert store.set("A_INT", 42.0) == 10.0  # clamped to the declared range
+    assert store.set("B_FLOAT", 0.1) == pytest.approx(0.1)
+    with pytest.raises(ValueError):
+        store.set("B_FLOAT", float("nan"))
+    assert store["B_FLOAT"] == pytest.approx(0.1)
+    assert read_parm_file(path) == {"A_INT": 10.0, "B_FLOAT": pytest.approx(0.1)}  # only set values stored
+    path.write_text(path.read_text() + "UNKNOWN_P,4\nC_KEEP   9  # whitespace form\n")
+    again = ParamStore([ParamDef("A_INT", 3, INT8, 0, 10), ParamDef("B_FLOAT", 1.5), ParamDef("C_KEEP", 7, INT16)],
+                       path=path)
+    applied, warnings = again.load()
+    assert applied == 3 and any("UNKNOWN_P" in w for w in warnings)
+    assert again["A_INT"] == 10 and again["C_KEEP"] == 9 and again["B_FLOAT"] == pytest.approx(0.1)
+
+
+def test_default_params_cover_the_spec():
+    store = ParamStore()
+    for name in ("FRAME_CLASS", "SYSID_THISMAV", "SYSID_MYGCS", "RC_OVERRIDE_TIME", "RC1_MIN", "RC1_TRIM", "RC1_MAX",
+                 "RC3_MIN", "RC3_TRIM", "RC3_MAX", "FS_THR_ENABLE", "FS_TIMEOUT", "FS_ACTION", "CRUISE_SPEED",
+                 "CRUISE_THROTTLE", "SIM_SPEEDUP"):
+        assert name in store, name
+    assert store["FRAME_CLASS"] == 2 and store["SYSID_MYGCS"] == 255 and store["RC_OVERRIDE_TIME"] == 3.0
+    # CRUISE_THROTTLE holds CRUISE_SPEED = 5 m/s in calm water (steady surge force of the Viknes 830)
+    from sim.boat import BoatParams
+    p = BoatParams()
+    assert store["CRUISE_THROTTLE"] / 100 * p.surge_force_max_n == pytest.approx(p.steady_surge_force_n(5.0), rel=1e-3)
+
+
+# ------------------------------------------------------------------------------------- streams
+def _count(sched: st.StreamSchedule, msgid: int, t_end: float, dt: float = 0.01) -> int:
+    return sum(msgid in sched.due(t) for t in np.arange(0.0, t_end, dt))
+
+
+def test_stream_rates_groups_and_intervals():
+    s = st.StreamSchedule()
+    assert _count(s, st.ATTITUDE, 10.0) == 10  # groups default to 1 Hz
+    s = st.StreamSchedule()
+    assert _count(s, st.OBSTACLE_DISTANCE, 10.0) == 100  # 10 Hz by default
+    s = st.StreamSchedule()
+    s.request_data_stream(st.POSITION, 4, True, 0.0)
+    assert _count(s, st.GLOBAL_POSITION_INT, 10.0) == 40 and _count(st.StreamSchedule(), st.SYS_STATUS, 10.0) == 10
+    s.request_data_stream(0, 0, False, 0.0)  # all off
+    assert s.next_time() is not None  # OBSTACLE_DISTANCE is not in a group
+    assert all(s.intervals[m] is None for g in st.GROUPS.values() for m in g)
+    assert s.set_interval(st.ATTITUDE, 200_000, 0.0) and s.interval_us(st.ATTITUDE) == 200_000
+    assert s.set_interval(st.OBSTACLE_DISTANCE, -1, 0.0) and s.interval_us(st.OBSTACLE_DISTANCE) == -1
+    assert s.set_interval(st.OBSTACLE_DISTANCE, 0, 0.0) and s.interval_us(st.OBSTACLE_DISTANCE) == 100_000
+    assert not s.set_interval(9999, 1000, 0.0)
+    # a stalled loop does not produce a burst afterwards
+    s = st.StreamSchedule()
+    s.due(0.0)
+    assert s.due(5.0).count(st.ATTITUDE) == 1 and st.ATTITUDE not in s.due(5.5)
+
+
+# ------------------------------------------------------------------------------------- framing
+def _frame(msg, sysid: int = 255) -> bytes:
+    return msg.pack(mavlink.MAVLink(None, srcSystem=sysid, srcComponent=190))
+
+
+def test_split_frames_recovers_good_messages_from_noise_and_corrupt_frames():
+    rx = mavlink.MAVLink(None)
+    good = _frame(mavlink.MAVLink_param_request_read_message(1, 1, b"SYSID_MYGCS", -1))
+    bad_crc = bytearray(good)
+    bad_crc[-1] ^= 0xFF
+    unknown = bytes([0xFD, 4, 0, 0, 0, 255, 190, 0xDE, 0xBC, 0x0A, 1, 2, 3, 4, 0x11, 0x22])
+    rng = np.random.default_rng(3)
+    noise = bytes(rng.integers(0, 256, 500, dtype=np.uint8))
+    buf = bytearray(noise + good + bytes(bad_crc) + unknown + good)
+    msgs, consumed, junk, bad = split_frames(rx, buf)
+    assert [m.get_type() for m in msgs][-2:] == ["PARAM_REQUEST_READ", "PARAM_REQUEST_READ"]
+    assert junk >= len(bad_crc) + len(unknown) and bad >= 2
+    # a header that promises a long frame must not hold back the good message behind it
+    stuck = bytearray(bytes([0xFD, 250, 0, 0, 0, 1, 1, 0, 0, 0]) + good)
+    msgs, consumed, junk, _ = split_frames(rx, stuck)
+    assert [m.get_type() for m in msgs] == ["PARAM_REQUEST_READ"] and consumed == len(stuck)
+    # a frame cut in two waits for its second half
+    half = bytearray(good[:7])
+    msgs, consumed, _, _ = split_frames(rx, half)
+    assert msgs == [] and consumed == 0
+
+
+# ------------------------------------------------------------------------------------- mission
+class FakeLink:
+    def __init__(self, name="a"):
+        self.id, self.name, self.sent = name, name, []
+
+    def send(self, msg):
+        self.sent.append(msg)
+
+    def of(self, kind):
+        return [m for m in self.sent if m.get_type() == kind]
+
+
+def _item(seq: int, lat_e7: int = 634450000, lon_e7: int = 103760000):
+    m = mavlink.MAVLink_mission_item_int_message(1, 1, seq, 3, 16, 0, 1, 0, 0, 0, 0, lat_e7 + seq, lon_e7, 0, 0)
+    m._header = mavlink.MAVLink_header(73, srcSystem=255, srcComponent=190)
+    return m
+
+
+def _msg(m, sysid: int = 255):
+    m._header = mavlink.MAVLink_header(m.id, srcSystem=sysid, srcComponent=190)
+    return m
+
+
+def _protocol():
+    store = ms.MissionStore()
+    home = ms.MissionItem(0, 0, 16, x=1, y=2)
+    changed = []
+    proto = ms.MissionProtocol(store, lambda link, msg: link.send(msg), lambda: home, lambda: changed.append(1))
+    return store, proto, changed
+
+
+def test_mission_upload_download_and_errors():
+    store, proto, changed = _protocol()
+    a, b = FakeLink("a"), FakeLink("b")
+    proto.handle(a, _msg(mavlink.MAVLink_mission_count_message(1, 1, 3, 0)), 0.0)
+    assert a.of("MISSION_REQUEST_INT")[-1].seq == 0
+    proto.handle(b, _msg(mavlink.MAVLink_mission_count_message(1, 1, 2, 0), sysid=200), 0.1)
+    assert b.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_DENIED  # another client is uploading
+    proto.handle(a, _item(0), 0.2)
+    proto.handle(a, _item(2), 0.3)  # out of order
+    assert a.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_INVALID_SEQUENCE
+    assert a.of("MISSION_REQUEST_INT")[-1].seq == 1
+    proto.tick(1.5)  # no progress for > 1 s: asked again
+    assert a.of("MISSION_REQUEST_INT")[-1].seq == 1 and len(a.of("MISSION_REQUEST_INT")) == 4
+    proto.handle(a, _item(1), 1.6)
+    proto.handle(a, _item(2), 1.7)
+    assert a.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_ACCEPTED and changed == [1]
+    assert [it.x for it in store.mission] == [634450000, 634450001, 634450002]
+    # download: item 0 is the current home
+    proto.handle(b, _msg(mavlink.MAVLink_mission_request_list_message(1, 1, 0)), 2.0)
+    assert b.of("MISSION_COUNT")[-1].count == 3
+    proto.handle(b, _msg(mavlink.MAVLink_mission_request_int_message(1, 1, 0, 0)), 2.0)
+    assert (b.of("MISSION_ITEM_INT")[-1].x, b.of("MISSION_ITEM_INT")[-1].y) == (1, 2)
+    proto.handle(b, _msg(mavlink.MAVLink_mission_request_message(1, 1, 2, 0)), 2.0)  # old clients
+    assert b.of("MISSION_ITEM")[-1].x == pytest.approx(63.4450002)
+    proto.handle(b, _msg(mavlink.MAVLink_mission_request_int_message(1, 1, 7, 0)), 2.0)
+    assert b.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_INVALID_SEQUENCE
+
+
+def test_mission_upload_timeout_disconnect_and_bad_item_keep_the_old_mission():
+    store, proto, _ = _protocol()
+    a = FakeLink()
+    store.replace(0, [ms.MissionItem(0, 0, 16), ms.MissionItem(1, 3, 16, x=5, y=6)])
+    proto.handle(a, _msg(mavlink.MAVLink_mission_count_message(1, 1, 4, 0)), 0.0)
+    proto.handle(a, _item(0), 0.5)
+    proto.tick(9.0)  # 8.5 s without progress
+    assert a.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_OPERATION_CANCELLED
+    assert [it.x for it in store.mission] == [0, 5]
+    proto.handle(a, _msg(mavlink.MAVLink_mission_count_message(1, 1, 4, 0)), 10.0)
+    proto.handle(a, _item(0), 10.1)
+    proto.link_closed(a)
+    assert proto.uploads == {} and [it.x for it in store.mission] == [0, 5]
+    proto.handle(a, _msg(mavlink.MAVLink_mission_count_message(1, 1, 2, 0)), 11.0)
+    proto.handle(a, _item(0), 11.1)
+    proto.handle(a, _item(1, lat_e7=2_000_000_000), 11.2)  # latitude 200°
+    assert a.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_INVALID_PARAM5_X
+    assert [it.x for it in store.mission] == [0, 5]
+
+
+# ------------------------------------------------------------------------------ plant and episode
+@pytest.mark.parametrize("seed", [0, 7])
+def test_plant_map_equals_the_training_envs_map(seed):
+    env = USVNavEnv("primary")
+    env.reset(seed=seed)
+    w_env = env.world
+    plant = Plant(load_scenario("primary"), seed)
+    w = plant.world
+    np.testing.assert_array_equal(w.start_ne_m, w_env.start_ne_m)
+    np.testing.assert_array_equal(w.goal_ne_m, w_env.goal_ne_m)
+    assert w.start_heading_rad == w_env.start_heading_rad
+    np.testing.assert_array_equal(w.circles, w_env.circles)
+    assert len(w.polygons) == len(w_env.polygons)
+    for a, b in zip(w.polygons, w_env.polygons):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(plant.current_mean, env.core.current_mean)
+    np.testing.assert_array_equal(plant.tau_env_std, env.core.tau_env_std)
+    # episode k is the env's map of seed + k
+    env.reset(seed=seed + 1)
+    plant.new_episode(1)
+    np.testing.assert_array_equal(plant.world.goal_ne_m, env.world.goal_ne_m)
+
+
+def test_episode_recorder_counts_like_the_env():
+    r = EpisodeRecorder(step_limit=3, start_ne_m=np.array([0.0, 0.0]), goal_ne_m=np.array([100.0, 0.0]))
+    r.start(0.0, np.array([0.0, 0.0, 0.0]))
+    commands = [0, 0, 0, 0, 0, 5, 5, 5, 5, 5, 7, 7, 7, 7, 7, -2, -2, -2, -2, -2]  # 5 physics steps per period
+    for i, cmd in enumerate(commands[:15]):
+        r.after_physics_step(np.array([float(i + 1), 0.0, 0.0]), 5, cmd)
+    assert r.steps == 3 and r.switches == 1  # buckets 0, 1, 1 (7° rounds to 5°)
+    assert r.sailed_m == pytest.approx(15.0) and r.closest_m == pytest.approx(85.0)
+    assert len(r.trajectory) == 4
+    assert r.check_end(7.5, collided=False, at_goal=False) == "timeout"
+    assert r.result()["outcome"] == "timeout"
+
+
+# -------------------------------------------------------------------------------- vehicle, telemetry
+@pytest.fixture(scope="module")
+def core():
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    for _ in range(15):
+        sim.physics_step()
+    return sim
+
+
+def test_modes_flags_and_arming_rules(core):
+    v = core.vehicle
+    assert v.mode == vh.MANUAL and v.base_mode == 1 | 64 and v.system_status == 4
+    assert v.set_mode(vh.HOLD) and v.base_mode == 1 and v.system_status == 3
+    assert v.set_mode(vh.RTL) and v.base_mode == 1 | 8
+    assert not v.arm(force=False, gps_ok=True)  # RTL is not armable
+    assert ("statustext", (3, "PreArm: Mode not armable")) in v.events
+    assert not v.set_mode(vh.FOLLOW) and not v.set_mode(99)
+    assert v.set_mode(vh.GUIDED) and v.base_mode == 1 | 8
+    assert v.prearm_failure(gps_ok=False) == "GPS 1: Bad fix"
+    saved = list(core.missions.mission)
+    core.missions.clear(0)
+    assert not v.set_mode(vh.AUTO)
+    assert ("statustext", (4, "No Mission. Can't set AUTO.")) in v.events
+    core.missions.replace(0, saved)
+    assert v.set_mode(vh.AUTO) and v.set_mode(vh.MANUAL)
+    assert v.arm(force=False, gps_ok=True) and v.base_mode == 1 | 64 | 128
+    assert v.disarm()
+    v.events.clear()
+
+
+def test_goal_mission_and_obstacle_distance_encoding(core):
+    w = core.plant.world
+    mission = core.missions.mission
+    assert len(mission) == 2 and mission[1].command == 16 and mission[1].param2 == w.goal_radius_m
+    assert core.origin.from_latlon_e7(mission[1].x, mission[1].y) == pytest.approx(tuple(w.goal_ne_m), abs=0.02)
+    # turn the boat towards the buoy at (150, 280) from 20 m west of it: the middle ray sees it
+    core.plant.state.eta[0] = [150.0, 256.0, math.pi / 2]
+    core.plant.measure_laser(noise=False)
+    od = core.telemetry.obstacle_distance()
+    assert (od.increment_f, od.angle_offset, od.frame, od.max_distance) == (15.0, -90.0, 12, 3000)
+    assert od.distances[6] == 2000  # 24 m to the centre − 4 m radius
+    assert od.distances[0] == 3001 and od.distances[12] == 3001 and od.distances[13:] == [65535] * 59
+    sectors = {m.orientation: m.current_distance for m in core.telemetry.distance_sensor()}
+    assert sorted(sectors) == [0, 1, 2, 6, 7] and sectors[0] == 2000 and sectors[2] == 3001
+    assert all(m.id == 10 + m.orientation for m in core.telemetry.distance_sensor())
+    core.plant.state.eta[0] = [w.start_ne_m[0], w.start_ne_m[1], w.start_heading_rad]
