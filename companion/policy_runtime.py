@@ -22,38 +22,20 @@ class PolicyLoadError(RuntimeError):
 
 
 def load_policy(name: str, checkpoint: str | Path | None = None, seed: int = 0) -> Any:
-    """A policy by name; learned ones from ``checkpoint`` or the shipped ``policies/pretrained/{name}.pt``."""
-    if name in ("uanoa", "dqn"):
-        import torch
+    """A policy by name (``policies.registry``); learned ones from ``checkpoint`` or the shipped
+    ``policies/pretrained/{name}.pt``. Raises PolicyLoadError with what to pass instead."""
+    import torch
 
-        from policies.agents import QPolicy, pretrained_path
-        from policies.checkpoint import CheckpointError
+    from policies.checkpoint import CheckpointError
+    from policies.registry import make_policy
 
-        torch.set_num_threads(1)
-        path = Path(checkpoint) if checkpoint else pretrained_path(name)
-        if not path.exists():
-            raise PolicyLoadError(f"no checkpoint for --policy {name} at {path}: pass --checkpoint PATH "
-                                  "(uanoa-train writes one) or use --policy gap/apf")
-        try:
-            policy = QPolicy.load(path)
-        except CheckpointError as exc:
-            raise PolicyLoadError(str(exc)) from exc
-        if policy.algo != name:
-            raise PolicyLoadError(f"{path} holds a {policy.algo} network, not {name}: pass --policy {policy.algo}")
-        return policy
-    if name == "apf":
-        from policies.classical import PotentialFieldPolicy
-
-        return PotentialFieldPolicy()
-    if name == "gap":
-        from policies.classical import GapFollowerPolicy
-
-        return GapFollowerPolicy()
-    if name == "random":
-        from policies.base import RandomPolicy
-
-        return RandomPolicy(seed)
-    raise PolicyLoadError(f"unknown policy {name!r}: choose one of {', '.join(POLICY_NAMES)}")
+    torch.set_num_threads(1)  # a small net on a shared onboard CPU: one thread is fastest
+    if name not in POLICY_NAMES:
+        raise PolicyLoadError(f"unknown policy {name!r}: choose one of {', '.join(POLICY_NAMES)}")
+    try:
+        return make_policy(name, checkpoint, seed)
+    except (CheckpointError, ValueError, FileNotFoundError) as exc:
+        raise PolicyLoadError(f"{exc} (or use --policy gap/apf, which need no checkpoint)") from exc
 
 
 class PolicyRuntime:
