@@ -105,7 +105,7 @@ class RoverSitl:
         self.boot_wall = time.monotonic()
         self.recorder = self._new_recorder()
         self.history: list[dict] = []
-        self.deferred: list[tuple[Link, int]] = []
+        self.deferred: list[tuple[Link, object]] = []
         self.stopping = False
         self._hb_sim = -math.inf
         self._hb_wall = -math.inf
@@ -297,17 +297,17 @@ class RoverSitl:
         log.info("STATUSTEXT %s", text)
         self.broadcast(self.telemetry.statustext(severity, text))
 
-    def send_deferred(self, link: Link, msgid: int) -> None:
-        """Send ``msgid`` once on ``link`` after the current command's ACK."""
-        self.deferred.append((link, msgid))
+    def send_deferred(self, link: Link, msgid_or_msg) -> None:
+        """Send a message (or message id, built then) once on ``link`` after the current command's ACK."""
+        self.deferred.append((link, msgid_or_msg))
 
     def after_command(self, link: Link, cmd, result: int) -> None:
         self._flush_deferred()
 
     def _flush_deferred(self) -> None:
         pending, self.deferred = self.deferred, []
-        for link, msgid in pending:
-            for m in self.telemetry.build(msgid):
+        for link, what in pending:
+            for m in self.telemetry.build(what) if isinstance(what, int) else [what]:
                 link.send(m)
 
     def process_events(self) -> None:
@@ -427,9 +427,10 @@ class RoverSitl:
         self._flush_deferred()
 
     # params
-    def _param_value(self, name: str):
+    def _param_value(self, name: str, index: int | None = None):
+        """PARAM_VALUE of ``name``; a reply to PARAM_SET carries index 65535 (ArduPilot sends −1)."""
         return mavlink.MAVLink_param_value_message(name.encode("ascii"), self.params[name], self.params.type_of(name),
-                                                   len(self.params), self.params.index(name))
+                                                   len(self.params), self.params.index(name) if index is None else index)
 
     def _send_params(self) -> None:
         for link in self.links.links:
@@ -480,7 +481,7 @@ class RoverSitl:
         else:
             log.info("param %s = %s (from %d/%d%s)", name, held, msg.get_srcSystem(), msg.get_srcComponent(),
                      f", saved to {self.params.path}" if self.params.path else "")
-        self.broadcast(self._param_value(name))
+        self.broadcast(self._param_value(name, 65535))
 
     # commands and modes
     def _on_command(self, link: Link, msg) -> None:

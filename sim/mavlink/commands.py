@@ -217,7 +217,7 @@ class CommandHandler:
             return DENIED
         msgid = int(c.p(1))
         us = 1_000_000 if msgid == 0 else link.streams.interval_us(msgid)
-        link.send(mavlink.MAVLink_message_interval_message(msgid, us))
+        self.core.send_deferred(link, mavlink.MAVLink_message_interval_message(msgid, us))
         return ACCEPTED
 
     def get_home(self, link, c: Command) -> int:

@@ -1,0 +1,250 @@
+"""The simulator as a real subprocess, driven by a pymavlink ground station: identity, commands,
+parameters (and their persistence across a restart), missions, stream rates, episode results."""
+
+from __future__ import annotations
+
+import json
+import socket
+import time
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim.geodesy import DEFAULT_ORIGIN
+from sim.mavlink.params import ParamStore
+from sitl_helpers import (OPEN_WATER, SitlFactory, arm, command, recv, set_mode, set_param, wait_gps)
+
+REQUIRED = ("FRAME_CLASS", "SYSID_THISMAV", "SYSID_MYGCS", "RC_OVERRIDE_TIME", "RC1_MIN", "RC1_TRIM", "RC1_MAX",
+            "RC3_MIN", "RC3_TRIM", "RC3_MAX", "FS_THR_ENABLE", "FS_TIMEOUT", "FS_ACTION", "CRUISE_SPEED",
+            "CRUISE_THROTTLE", "SIM_SPEEDUP")
+
+
+@pytest.fixture
+def sitl(tmp_path):
+    factory = SitlFactory(tmp_path)
+    yield factory
+    factory.stop_all()
+
+
+@pytest.fixture(scope="module")
+def shared(tmp_path_factory):
+    """One simulator at 5× for the read-mostly tests of this module."""
+    factory = SitlFactory(tmp_path_factory.mktemp("shared"))
+    proc = factory(speedup=5)
+    conn = proc.gcs()
+    assert wait_gps(conn)
+    yield proc, conn
+    conn.close()
+    factory.stop_all()
+
+
+def drain(conn, seconds: float, types=None) -> list:
+    out, end = [], time.monotonic() + seconds
+    while time.monotonic() < end:
+        m = conn.recv_match(type=types, blocking=True, timeout=0.1)
+        if m is not None:
+            out.append(m)
+    return out
+
+
+def test_first_frame_is_mavlink2_and_heartbeat_says_ardupilot_boat(shared):
+    proc, conn = shared
+    with socket.create_connection(("127.0.0.1", proc.port), timeout=5) as s:
+        first = s.recv(1)
+    assert first == b"\xfd"
+    assert conn.mavlink20()
+    hb = recv(conn, "HEARTBEAT", 3, lambda m: m.get_srcComponent() == 1)
+    assert (hb.type, hb.autopilot, hb.custom_mode) == (mavlink.MAV_TYPE_SURFACE_BOAT, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0)
+    assert hb.base_mode == 1 | 64 and hb.system_status == mavlink.MAV_STATE_ACTIVE
+    assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
+
+
+def test_autopilot_version_home_and_acks_addressed_to_sender(shared):
+    _, conn = shared
+    ack = command(conn, 512, 148)
+    assert (ack.result, ack.target_system, ack.target_component) == (0, 255, 190)
+    av = recv(conn, "AUTOPILOT_VERSION", 3)
+    for bit in (1, 2, 4, 8, 256, 8192, 16384, 32768):
+        assert av.capabilities & bit, bit
+    assert not av.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_FTP
+    assert av.flight_sw_version >> 24 == 4 and av.flight_sw_version & 0xFF == 255
+    assert command(conn, 520, 1).result == 0 and recv(conn, "AUTOPILOT_VERSION", 3) is not None
+    assert command(conn, 410).result == 0
+    home = recv(conn, "HOME_POSITION", 3)
+    start_lat, start_lon = DEFAULT_ORIGIN.to_latlon_e7(150.0, 40.0)  # open_water start
+    assert abs(home.latitude - start_lat) <= 2 and abs(home.longitude - start_lon) <= 2
+    assert command(conn, 31337).result == mavlink.MAV_RESULT_UNSUPPORTED
+
+
+def test_params_list_read_and_set_rules(shared):
+    _, conn = shared
+    conn.mav.param_request_list_send(1, 0)
+    seen, counts = {}, set()
+    end = time.monotonic() + 10
+    total = len(ParamStore())
+    while len(seen) < total and time.monotonic() < end:
+        m = recv(conn, "PARAM_VALUE", 2)
+        if m is None:
+            break
+        seen[m.param_index] = m.param_id
+        counts.add(m.param_count)
+    assert counts == {total} and sorted(seen) == list(range(total))
+    assert set(REQUIRED) <= set(seen.values())
+    assert any(n.startswith("SIM_") for n in seen.values())
+    conn.mav.param_request_read_send(1, 1, b"FRAME_CLASS", -1)
+    m = recv(conn, "PARAM_VALUE", 3, lambda m: m.param_id == "FRAME_CLASS")
+    assert m.param_value == 2 and m.param_type == mavlink.MAV_PARAM_TYPE_INT8
+    conn.mav.param_request_read_send(1, 1, b"", 0)
+    assert recv(conn, "PARAM_VALUE", 3, lambda m: m.param_index == 0) is not None
+    m = set_param(conn, "WP_RADIUS", 3.25)
+    assert m.param_value == 3.25 and m.param_index == 65535  # ArduPilot answers a set with index −1
+    m = set_param(conn, "SYSID_MYGCS", 254.6, mavlink.MAV_PARAM_TYPE_INT16)  # integer type: rounded
+    assert m.param_value == 255.0 and m.param_type == mavlink.MAV_PARAM_TYPE_INT16
+    assert set_param(conn, "NO_SUCH_PARAM", 1.0, timeout_s=1.0) is None  # unknown name: no answer
+    set_param(conn, "WP_RADIUS", 2.0)
+
+
+def test_commands_modes_arming_and_prearm_failures(shared):
+    _, conn = shared
+    assert set_mode(conn, 99).result == mavlink.MAV_RESULT_FAILED
+    assert command(conn, 176, 0, 4).result == mavlink.MAV_RESULT_FAILED  # custom-mode flag missing
+    assert set_mode(conn, 4).result == 0
+    assert recv(conn, "HEARTBEAT", 3, lambda m: m.custom_mode == 4 and m.system_status == 3) is not None
+    conn.mav.set_mode_send(1, 1, 0)  # legacy SET_MODE → MANUAL, acked as command 11
+    assert recv(conn, "COMMAND_ACK", 3, lambda m: m.command == 11).result == 0
+    assert set_mode(conn, 11).result == 0  # RTL is not armable
+    ack = arm(conn)
+    assert ack.result == mavlink.MAV_RESULT_FAILED
+    set_param(conn, "SIM_GPS_DISABLE", 1, mavlink.MAV_PARAM_TYPE_INT8)
+    assert set_mode(conn, 0).result == 0
+    assert recv(conn, "SYS_STATUS", 4, lambda m: not m.onboard_control_sensors_health & 0x20) is not None
+    conn.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+    msgs = drain(conn, 1.5, ["COMMAND_ACK", "STATUSTEXT"])
+    assert any(m.get_type() == "COMMAND_ACK" and m.result == mavlink.MAV_RESULT_FAILED for m in msgs)
+    assert any(m.get_type() == "STATUSTEXT" and m.text == "PreArm: GPS 1: Bad fix" for m in msgs)
+    set_param(conn, "SIM_GPS_DISABLE", 0, mavlink.MAV_PARAM_TYPE_INT8)
+    assert recv(conn, "SYS_STATUS", 4, lambda m: m.onboard_control_sensors_health & 0x10000020 == 0x10000020)
+    # a retry of the same command (confirmation 1) gets the same answer
+    conn.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
+    conn.mav.command_long_send(1, 1, 400, 1, 1, 0, 0, 0, 0, 0, 0)
+    msgs = drain(conn, 1.5, ["COMMAND_ACK", "STATUSTEXT"])
+    assert [m.result for m in msgs if m.get_type() == "COMMAND_ACK"] == [0, 0]
+    assert any(m.get_type() == "STATUSTEXT" and m.text == "Throttle armed" for m in msgs)
+    assert recv(conn, "HEARTBEAT", 3, lambda m: m.base_mode & 128) is not None
+    assert arm(conn, False).result == 0
+
+
+def test_mission_download_upload_clear(shared):
+    _, conn = shared
+
+    def download():
+        conn.mav.mission_request_list_send(1, 1)
+        n = recv(conn, "MISSION_COUNT", 3).count
+        items = []
+        for seq in range(n):
+            conn.mav.mission_request_int_send(1, 1, seq)
+            items.append(recv(conn, "MISSION_ITEM_INT", 3, lambda m, s=seq: m.seq == s))
+        return items
+
+    items = download()
+    goal_lat, goal_lon = DEFAULT_ORIGIN.to_latlon_e7(150.0, 200.0)
+    assert len(items) == 2 and items[1].command == 16 and items[1].param2 == 5.0
+    assert abs(items[1].x - goal_lat) <= 1 and abs(items[1].y - goal_lon) <= 1
+    lat0, lon0 = items[0].x, items[0].y
+    plan = [(lat0, lon0), (lat0 + 3000, lon0), (lat0 + 3000, lon0 + 5000)]
+    conn.mav.mission_count_send(1, 1, len(plan))
+    for seq, (lat, lon) in enumerate(plan):
+        req = recv(conn, ["MISSION_REQUEST_INT", "MISSION_REQUEST"], 3)
+        assert req.get_type() == "MISSION_REQUEST_INT" and req.seq == seq
+        conn.mav.mission_item_int_send(1, 1, seq, 3, 16, 0, 1, 0, 0, 0, 0, lat, lon, 0)
+    assert recv(conn, "MISSION_ACK", 3).type == mavlink.MAV_MISSION_ACCEPTED
+    got = download()
+    assert [(m.x, m.y) for m in got[1:]] == plan[1:]
+    assert recv(conn, "MISSION_CURRENT", 3).total == 2
+    conn.mav.mission_clear_all_send(1, 1)
+    assert recv(conn, "MISSION_ACK", 3).type == mavlink.MAV_MISSION_ACCEPTED
+    assert len(download()) == 1  # home only
+    assert set_mode(conn, 10).result == mavlink.MAV_RESULT_FAILED
+
+
+def _rate_hz(msgs, time_attr: str, scale: float) -> float:
+    t = [getattr(m, time_attr) * scale for m in msgs]
+    return (len(t) - 1) / (t[-1] - t[0])
+
+
+def test_stream_rates_in_simulation_time(shared):
+    _, conn = shared
+    assert command(conn, 511, 30, 200_000).result == 0  # ATTITUDE at 5 Hz
+    conn.mav.request_data_stream_send(1, 1, mavlink.MAV_DATA_STREAM_POSITION, 4, 1)
+    assert command(conn, 511, 74, -1).result == 0  # VFR_HUD off
+    drain(conn, 0.5)
+    msgs = drain(conn, 3.0)  # about 15 s of simulation time at 5×
+    by = {}
+    for m in msgs:
+        by.setdefault(m.get_type(), []).append(m)
+    assert _rate_hz(by["ATTITUDE"], "time_boot_ms", 1e-3) == pytest.approx(5.0, rel=0.2)
+    assert _rate_hz(by["GLOBAL_POSITION_INT"], "time_boot_ms", 1e-3) == pytest.approx(4.0, rel=0.2)
+    assert _rate_hz(by["OBSTACLE_DISTANCE"], "time_usec", 1e-6) == pytest.approx(10.0, rel=0.2)
+    sim_s = (by["ATTITUDE"][-1].time_boot_ms - by["ATTITUDE"][0].time_boot_ms) * 1e-3
+    assert len(by["SYS_STATUS"]) == pytest.approx(sim_s * 1.0, rel=0.2)  # EXT_STAT stays at its default 1 Hz
+    assert "VFR_HUD" not in by
+    assert command(conn, 510, 30).result == 0
+    assert recv(conn, "MESSAGE_INTERVAL", 3, lambda m: m.message_id == 30).interval_us == 200_000
+    command(conn, 511, 74, 0)  # back to default
+    command(conn, 511, 30, 0)
+
+
+def test_params_persist_across_a_restart(sitl, tmp_path):
+    path = tmp_path / "sitl.parm"
+    proc = sitl("--params", str(path), speedup=5)
+    conn = proc.gcs()
+    assert set_param(conn, "CRUISE_SPEED", 4.5).param_value == 4.5
+    assert set_param(conn, "SYSID_MYGCS", 200, mavlink.MAV_PARAM_TYPE_INT16).param_value == 200
+    conn.close()
+    assert "CRUISE_SPEED,4.5" in path.read_text() and "SYSID_MYGCS,200" in path.read_text()
+    proc.stop()
+    proc2 = sitl("--params", str(path), speedup=5)
+    conn = proc2.gcs()
+    conn.mav.param_request_read_send(1, 1, b"CRUISE_SPEED", -1)
+    assert recv(conn, "PARAM_VALUE", 3, lambda m: m.param_id == "CRUISE_SPEED").param_value == 4.5
+    conn.mav.param_request_read_send(1, 1, b"SYSID_MYGCS", -1)
+    assert recv(conn, "PARAM_VALUE", 3, lambda m: m.param_id == "SYSID_MYGCS").param_value == 200
+    conn.close()
+
+
+def test_auto_to_goal_writes_the_result_and_holds(sitl, tmp_path):
+    result = tmp_path / "result.json"
+    proc = sitl("--result-json", str(result), speedup=25)
+    conn = proc.gcs()
+    assert wait_gps(conn)
+    assert set_mode(conn, 10).result == 0 and arm(conn).result == 0
+    text = recv(conn, "STATUSTEXT", 20, lambda m: m.text.startswith("SIM:"))
+    assert text is not None and text.text.startswith("SIM: goal reached"), proc.log()[-2000:]
+    assert recv(conn, "HEARTBEAT", 3, lambda m: m.custom_mode == 4) is not None
+    for _ in range(50):
+        if result.exists():
+            break
+        time.sleep(0.05)
+    r = json.loads(result.read_text())
+    assert r["outcome"] == "success" and r["closest_distance_to_goal_m"] <= 5.0
+    assert r["goal_ne_m"] == [150.0, 200.0] and r["start_ne_m"] == [150.0, 40.0]
+    assert 150 < r["distance_sailed_m"] < 260 and r["shortest_path_m"] == pytest.approx(155.0, abs=3)
+    assert len(r["trajectory"]) == r["steps"] + 1 and r["rudder_switches"] >= 1
+    assert r["goal_lat_deg"] == pytest.approx(DEFAULT_ORIGIN.to_latlon(150.0, 200.0)[0])
+    assert r["episodes"][0]["outcome"] == "success"
+
+
+def test_timeout_and_restart(sitl, tmp_path):
+    scenario = tmp_path / "short.toml"
+    scenario.write_text(open(OPEN_WATER).read().replace("step_limit = 400", "step_limit = 10"))
+    result = tmp_path / "result.json"
+    proc = sitl("--result-json", str(result), "--on-end", "restart", scenario=str(scenario), seed=4, speedup=10)
+    conn = proc.gcs()
+    assert wait_gps(conn)
+    assert arm(conn).result == 0  # MANUAL with sticks at neutral: drifts, 10 steps = 5 s
+    texts = [m.text for m in drain(conn, 2.0, "STATUSTEXT")]
+    assert any(t.startswith("SIM: timeout after 10 steps") for t in texts), texts
+    assert "SIM: episode 1 (seed 5) ready" in texts
+    assert recv(conn, "HEARTBEAT", 3, lambda m: not m.base_mode & 128) is not None  # disarmed for the next one
+    r = json.loads(result.read_text())
+    assert r["outcome"] == "timeout" and r["steps"] == 10 and r["seed"] == 4 and len(r["episodes"]) == 1
