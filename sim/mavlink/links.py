@@ -250,6 +250,8 @@ class TcpLink(Link):
             data = self.sock.recv(RECV_BYTES)
         except (BlockingIOError, InterruptedError):
             return b""
+        except ConnectionResetError:
+            return None  # the peer closed with data unread: an ordinary disconnect
         except OSError as exc:
             log.info("%s: receive failed (%s)", self, exc)
             return None
