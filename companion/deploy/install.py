@@ -1,0 +1,113 @@
+"""``uanoa-deploy install``: validated config, systemd unit and sysusers entry, written under a root folder.
+
+Everything is checked before anything is written: the config, the companion executable, the checkpoint,
+and every target file. A target that exists with other content is left alone unless ``force``; one with
+the same content is reported unchanged, so installing twice is harmless. Files are written atomically
+(temporary file, then rename).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from companion.deploy.config import ConfigError, DeployConfig, load_config, to_toml
+from companion.deploy.systemd import (CONFIG_PATH, SYSUSERS_PATH, UNIT_PATH, UnsupportedOption, companion_argv,
+                                      default_exec, render_sysusers, render_unit)
+
+CONFIG_HEADER = ("UANOA companion config, written by `uanoa-deploy install` (reference: docs/deployment.md).\n"
+                 "After editing, run `uanoa-deploy install --config THIS_FILE --force` to validate it and\n"
+                 "regenerate the service, then `sudo systemctl restart uanoa-companion`.")
+
+
+class InstallError(RuntimeError):
+    """Nothing was written; the message says why and what to do."""
+
+
+@dataclass(frozen=True)
+class Planned:
+    path: Path  # where it is written (under root)
+    target: str  # where it lives on the boat
+    text: str
+    status: str  # "new", "unchanged", "differs"
+
+
+def _under(root: Path, absolute: str) -> Path:
+    return root / absolute.lstrip("/")
+
+
+def _exists(root: Path, path: str) -> bool:
+    return Path(path).exists() or _under(root, path).exists()
+
+
+def plan(cfg: DeployConfig, root: Path, options: set[str] | None = None) -> list[Planned]:
+    """The files to write for ``cfg`` under ``root`` and how each compares with what is there."""
+    exec_path = cfg.exec_path or default_exec()
+    if not _exists(root, exec_path):
+        raise InstallError(f"[service] exec: {exec_path} does not exist; install the package on the boat "
+                           "(pip install uanoa-companion) or set [service] exec to uanoa-companion's path")
+    if cfg.checkpoint and not _exists(root, cfg.checkpoint):
+        raise InstallError(f"[policy] checkpoint: {cfg.checkpoint} does not exist; copy the checkpoint there "
+                           "(uanoa-deploy export makes a TorchScript one) or fix the path")
+    cfg = replace(cfg, exec_path=exec_path)
+    try:
+        argv = companion_argv(cfg, options)
+    except UnsupportedOption as exc:
+        raise InstallError(str(exc)) from None
+    texts = [(CONFIG_PATH, to_toml(cfg, CONFIG_HEADER)), (UNIT_PATH, render_unit(cfg, exec_path, argv, options)),
+             (SYSUSERS_PATH, render_sysusers(cfg))]
+    out = []
+    for target, text in texts:
+        path = _under(root, target)
+        if not path.exists():
+            status = "new"
+        else:
+            try:
+                status = "unchanged" if path.read_text() == text else "differs"
+            except (OSError, UnicodeDecodeError):
+                status = "differs"
+        out.append(Planned(path, target, text, status))
+    return out
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def install(config_file: str | Path, root: str | Path | None = None, force: bool = False,
+            options: set[str] | None = None) -> list[Planned]:
+    """Install under ``root`` (default ``/``, which needs root privileges). Returns the files with their
+    status before writing; raises ConfigError or InstallError, in which case nothing was written."""
+    cfg = load_config(config_file)
+    if root is None:
+        if hasattr(os, "geteuid") and os.geteuid() != 0:
+            raise InstallError("writing /etc needs root: run `sudo uanoa-deploy install ...`, or pass --root DIR "
+                               "to write into a folder")
+        root_path = Path("/")
+    else:
+        root_path = Path(root)
+        if root_path.resolve() == Path("/"):
+            raise InstallError("--root / would write the real /etc; leave --root out (and use sudo) for that")
+    planned = plan(cfg, root_path, options)
+    differs = [p for p in planned if p.status == "differs"]
+    if differs and not force:
+        raise InstallError("refusing to overwrite " + ", ".join(str(p.path) for p in differs) +
+                           " (different content); compare it with the new one, then rerun with --force")
+    for p in planned:
+        if p.status != "unchanged":
+            _write_atomic(p.path, p.text)
+    return planned
+
+
+__all__ = ["ConfigError", "InstallError", "Planned", "install", "plan"]
