@@ -14,8 +14,11 @@ Surface Vehicles", NTNU MSc thesis, as used in the public `asv_simulator` ROS pa
 sway force limit ±645 N and the rudder arm of 4 m.
 
 Rudder: the lift of a rudder grows with the square of the water speed past it and linearly with a
-small angle (Fossen 2011, §9.5). We take the asv_simulator's full side force (645 N at the 4 m arm,
-2580 N·m) as the value at full rudder (30°) and cruise speed (5 m/s) and scale it by (u_r/5)²·(δ/30°).
+small angle (Fossen 2011, §9.5): F = ½ ρ A_r C_Lα δ u_r². With an assumed rudder of A_r = 0.11 m² and
+lift slope C_Lα = 2.0 /rad (a low-aspect-ratio rudder) this gives 1.5 kN at full rudder (30°) and
+cruise speed (5 m/s), applied at the asv_simulator's 4 m rudder arm. (The asv_simulator caps the side
+force at 645 N; with that value the boat needs 28 m of headway to sidestep 5.5 m, nearly the whole
+30 m laser range, which leaves no room to avoid anything it sees; with 1.5 kN it needs 20 m.)
 The actuator is a first-order lag with a rate limit (servo model; time constant and rate assumed).
 
 Integration: semi-implicit (symplectic) Euler at ``PHYSICS_DT_S``: velocities first, then positions
@@ -48,12 +51,12 @@ class BoatParams:
     n_rrr: float = -3224.0  # cubic yaw damping (N·m·s³/rad³)
     surge_force_max_n: float = 13100.0
     surge_force_min_n: float = -6550.0
-    rudder_side_force_n: float = 645.0  # side force at full rudder and reference speed
+    rudder_side_force_n: float = 1500.0  # side force at full rudder and reference speed (see above)
     rudder_arm_m: float = 4.0  # distance rudder - centre of gravity
     rudder_ref_speed_mps: float = 5.0
     rudder_max_rad: float = np.deg2rad(30.0)
     rudder_rate_max_radps: float = np.deg2rad(30.0)  # assumed servo rate
-    rudder_time_constant_s: float = 1.0  # assumed first-order actuator lag
+    rudder_time_constant_s: float = 0.5  # assumed first-order actuator lag
     length_m: float = 8.3  # hull length over all (Loe 2008)
     beam_m: float = 2.9  # hull beam (approximate, for the collision outline)
 

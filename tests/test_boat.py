@@ -69,7 +69,7 @@ def _steady_turn(rudder_rad: float, throttle: float) -> np.ndarray:
     def residual(nu):
         return body_accelerations(nu, zero, rudder_rad, force, zero, P)
 
-    nu, info, ier, msg = fsolve(residual, x0=[5.0, 0.0, 0.1], full_output=True, xtol=1e-12)
+    nu, info, ier, msg = fsolve(residual, x0=[4.0, 0.0, 0.3 * np.sign(rudder_rad)], full_output=True, xtol=1e-12)
     assert ier == 1, msg
     assert np.abs(residual(nu)).max() < 1e-9
     return nu
@@ -139,11 +139,14 @@ def test_rudder_rate_limit_and_saturation():
     trace = np.rad2deg(np.array(trace))
     rates = np.diff(np.r_[-30.0, trace]) / dt
     assert rates.max() <= 30.0 + 1e-9  # never faster than the servo (30°/s)
-    # While the error exceeds T · rate_max = 30°, the rudder slews at exactly the limit: −30° → 0° in 1 s.
-    np.testing.assert_allclose(trace[:99], -30.0 + 30.0 * dt * np.arange(1, 100), atol=1e-9)
-    assert trace[99] == pytest.approx(0.0, abs=1e-9)
-    # Then the first-order tail: after 1 more T, 63 % of the remaining 30°.
-    assert trace[199] == pytest.approx(30.0 * (1 - math.exp(-1.0)), abs=0.3)
+    # While the error exceeds T · rate_max, the rudder slews at exactly the limit.
+    band_deg = P.rudder_time_constant_s * 30.0
+    n_slew = int(round((60.0 - band_deg) / 30.0 / dt))
+    np.testing.assert_allclose(trace[:n_slew - 1], -30.0 + 30.0 * dt * np.arange(1, n_slew), atol=1e-9)
+    assert trace[n_slew - 1] == pytest.approx(30.0 - band_deg, abs=1e-9)
+    # Then the first-order tail: after one more T, 63 % of the remaining error is gone.
+    n_tail = int(round(P.rudder_time_constant_s / dt))
+    assert trace[n_slew - 1 + n_tail] == pytest.approx(30.0 - band_deg * math.exp(-1.0), abs=0.3)
     # A command beyond the mechanical stop saturates at ±30°.
     d = 0.0
     for _ in range(2000):
@@ -153,13 +156,21 @@ def test_rudder_rate_limit_and_saturation():
     assert rudder_step(np.deg2rad(29.0), np.deg2rad(-200.0), P, 5.0) == pytest.approx(-P.rudder_max_rad)
 
 
+def _hand_rudder_deg(cmd_deg: float, seconds: float, dt: float = 0.1) -> float:
+    """Explicit Euler of the rate-limited first-order lag, by hand."""
+    d = 0.0
+    for _ in range(int(round(seconds / dt))):
+        d += dt * max(-30.0, min(30.0, (cmd_deg - d) / P.rudder_time_constant_s))
+    return d
+
+
 def test_integrator_drives_the_actuator():
-    # Through step_boats: 0.5 s of a +30° command from amidships, T = 1 s, dt = 0.1 s (explicit Euler
-    # of the lag, below the rate limit): δ = 30° (1 − 0.9⁵).
+    # Through step_boats: 0.5 s of a +30° command from amidships (explicit Euler of the lag at dt = 0.1 s).
     st = BoatState.zeros(1)
     st.nu[0, 0] = 5.0
     sail(st, 0.5, rudder_rad=np.deg2rad(30.0), throttle=P.throttle_for_speed(5.0))
-    assert np.rad2deg(st.rudder_rad[0]) == pytest.approx(30.0 * (1 - 0.9 ** 5), abs=1e-9)
+    assert np.rad2deg(st.rudder_rad[0]) == pytest.approx(_hand_rudder_deg(30.0, 0.5), abs=1e-9)
+    assert 0.0 < _hand_rudder_deg(30.0, 0.5) < 30.0
 
 
 # ------------------------------------------------------------------------------------ current

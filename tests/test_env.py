@@ -159,10 +159,13 @@ def test_info_keys_and_values(calm_path):
     assert info["heading_rad"] == 0.0 and info["speed_mps"] == pytest.approx(CRUISE_SPEED_MPS)
     assert info["distance_to_goal_m"] == pytest.approx(110.0 * np.sqrt(2))
     assert info["outcome"] is None and info["rudder_deg"] == 0.0
-    # One decision at +30° from amidships: the actuator lag (T = 1 s, dt = 0.1 s) gives 30° (1 − 0.9⁵).
+    # One decision at +30° from amidships: the rate-limited lag, integrated by hand at dt = 0.1 s.
     obs, reward, terminated, truncated, info = env.step(12)
     assert INFO_KEYS <= set(info)
-    assert info["rudder_deg"] == pytest.approx(30.0 * (1 - 0.9 ** 5), abs=1e-9)
+    d = 0.0
+    for _ in range(5):
+        d += 0.1 * max(-30.0, min(30.0, (30.0 - d) / BoatParams().rudder_time_constant_s))
+    assert info["rudder_deg"] == pytest.approx(d, abs=1e-9) and 0.0 < d < 30.0
     assert info["heading_rad"] > 0  # turning to starboard
     assert info["distance_to_goal_m"] == pytest.approx(np.linalg.norm(np.array([130.0, 130.0]) - info["position_ne_m"]))
     assert info["steps"] == 1 and info["outcome"] is None
