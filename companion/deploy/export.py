@@ -15,7 +15,9 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import json
+import warnings
 import zipfile
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Tuple
 
@@ -30,6 +32,15 @@ META_NAME = "uanoa_meta.json"
 META_FORMAT = "uanoa-torchscript"
 META_VERSION = 1
 FORMATS = ("torchscript", "onnx")
+
+
+@contextmanager
+def _quiet_jit():
+    """torch 2.13 marks torch.jit as deprecated (in favour of torch.export); it works, and libtorch and
+    small boards still run TorchScript, so the warning is kept out of the companion's log."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=DeprecationWarning, message=r".*torch\.jit.*")
+        yield
 
 
 class ExportError(RuntimeError):
@@ -95,7 +106,8 @@ def export_torchscript(checkpoint: str | Path, out: str | Path | None = None) ->
     meta = _meta(policy, checkpoint)
     eager = DecisionNet(policy.net).eval()
     try:
-        scripted = torch.jit.script(eager)
+        with _quiet_jit():
+            scripted = torch.jit.script(eager)
     except Exception as exc:  # TorchScript's frontend raises many types
         raise ExportError(f"TorchScript cannot compile the {policy.algo} network: {exc}") from exc
     obs = torch.rand(4, meta["obs_size"], generator=torch.Generator().manual_seed(0))
@@ -108,7 +120,8 @@ def export_torchscript(checkpoint: str | Path, out: str | Path | None = None) ->
     out = Path(out) if out is not None else default_out(checkpoint, "torchscript")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
-    torch.jit.save(scripted, str(tmp), _extra_files={META_NAME: json.dumps(meta, indent=1)})
+    with _quiet_jit():
+        torch.jit.save(scripted, str(tmp), _extra_files={META_NAME: json.dumps(meta, indent=1)})
     tmp.replace(out)
     return out
 
@@ -186,7 +199,8 @@ class TorchScriptPolicy:
                                   "`uanoa-deploy export --checkpoint CKPT --format torchscript`")
         extra = {META_NAME: ""}
         try:
-            module = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
+            with _quiet_jit():
+                module = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
         except Exception as exc:  # torch.jit.load raises RuntimeError and others on damaged files
             raise CheckpointError(f"{path} is not a loadable TorchScript file ({type(exc).__name__}: {exc}); "
                                   "export it again with uanoa-deploy export") from exc

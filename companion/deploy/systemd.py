@@ -140,7 +140,7 @@ def render_unit(cfg: DeployConfig, exec_path: str, argv: list[str], options: set
                 "# SIGTERM: the companion releases the RC channels before it exits",
                 "KillSignal=SIGTERM", "TimeoutStopSec=5",
                 "Environment=PYTHONUNBUFFERED=1 OMP_NUM_THREADS=1",
-                "NoNewPrivileges=yes", "ProtectSystem=full", "PrivateTmp=yes"]
+                "NoNewPrivileges=yes", "ProtectSystem=full"]
     if cfg.log_folder:
         log_dir = Path(cfg.log_folder)
         if log_dir.is_relative_to("/var/log") and log_dir != Path("/var/log"):
