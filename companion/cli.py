@@ -11,9 +11,11 @@ block releases the RC channels.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import signal
 import sys
+from pathlib import Path
 
 from companion.clock import Clock
 from companion.controller import Companion, CompanionConfig
@@ -59,6 +61,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-range", type=float, default=FanConfig.max_range_m,
                    help="range (m) of the fan the policy was trained with")
     p.add_argument("--seed", type=int, default=0, help="seed of the random policy")
+    p.add_argument("--cruise-throttle", type=float, default=None, metavar="PCT",
+                   help="throttle (%%) to hold while steering (default: the vehicle's CRUISE_THROTTLE)")
+    p.add_argument("--sensor-stale", type=float, default=0.5, metavar="S",
+                   help="rangefinder age (s) that triggers the failsafe")
+    p.add_argument("--position-stale", type=float, default=0.5, metavar="S",
+                   help="position age (s) that triggers the failsafe")
+    p.add_argument("--compid", type=int, default=MAV_COMP_ID_ONBOARD_COMPUTER, help="component id to send as")
+    p.add_argument("--target-system", type=int, default=None,
+                   help="sysid of the vehicle to steer (default: the first autopilot heard)")
+    p.add_argument("--target-component", type=int, default=None, help="compid of the vehicle's autopilot")
+    p.add_argument("--dry-run", action="store_true",
+                   help="decide and report (STATUSTEXT, NAMED_VALUE_FLOAT) but send no RC override, mode or arm command")
+    p.add_argument("--log-dir", default=None, help="also write the log to DIR/companion.log")
+    p.add_argument("--stats-json", metavar="FILE", help="at exit, write counters and decision latencies here")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
 
@@ -83,20 +99,28 @@ def run(companion: Companion, link, clock, max_wait_s: float = MAX_WAIT_S) -> No
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    handlers: list[logging.Handler] = [logging.StreamHandler()]
+    if args.log_dir:
+        Path(args.log_dir).mkdir(parents=True, exist_ok=True)
+        handlers.append(logging.FileHandler(Path(args.log_dir) / "companion.log"))
+    logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
+                        handlers=handlers)
     try:
         policy = load_policy(args.policy, args.checkpoint, args.seed)
     except PolicyLoadError as exc:
         log.error("%s", exc)
         return 2
     cfg = CompanionConfig(goal_latlon=args.goal, arm=args.arm, sysid=args.sysid, wp_radius_m=args.wp_radius,
-                          time_scale=args.time_scale, fan=FanConfig(max_range_m=args.max_range))
+                          time_scale=args.time_scale, fan=FanConfig(max_range_m=args.max_range),
+                          sensor_stale_s=args.sensor_stale, position_stale_s=args.position_stale,
+                          cruise_throttle_pct=args.cruise_throttle, dry_run=args.dry_run, compid=args.compid,
+                          target_system=args.target_system, target_component=args.target_component)
     clock = Clock(args.time_scale or 1.0)
-    link = MavlinkLink(args.connect, args.sysid or 255, MAV_COMP_ID_ONBOARD_COMPUTER, baud=args.baud)
+    link = MavlinkLink(args.connect, args.sysid or 255, args.compid, baud=args.baud)
     companion = Companion(cfg, link, clock, PolicyRuntime(policy))
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, _on_signal)
-    log.info("companion up: policy %s, link %s", args.policy, args.connect)
+    log.info("companion up: policy %s, link %s%s", args.policy, args.connect, " (dry run)" if args.dry_run else "")
     code = 0
     try:
         run(companion, link, clock)
@@ -110,6 +134,13 @@ def main(argv: list[str] | None = None) -> int:
             signal.signal(sig, signal.SIG_IGN)  # let the release go out whole
         companion.shutdown()
         link.close()
+        stats = companion.stats()
+        if stats["latency_ms"]:
+            lat = stats["latency_ms"]
+            log.info("%d decisions; sensor frame in -> override out: p50 %.2f ms, p99 %.2f ms, max %.2f ms",
+                     stats["decisions"], lat["p50"], lat["p99"], lat["max"])
+        if args.stats_json:
+            Path(args.stats_json).write_text(json.dumps(stats, indent=1))
     return code
 
 

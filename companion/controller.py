@@ -9,7 +9,7 @@ Rules (MAVLINK-ROVER.md §7, §9):
 - it steers only while the vehicle is armed in MANUAL, has a goal, and rangefinder and position are
   fresh; with ``arm`` it sets MANUAL and arms once by itself when everything else is ready;
 - a mode change by the pilot (or disarming) releases every channel at once (0 on ch1-8) and it stands by;
-- rangefinder or position older than ``stale_s``: rudder amidships, HOLD, channels released,
+- rangefinder older than ``sensor_stale_s`` or position older than ``position_stale_s``: rudder amidships, HOLD, channels released,
   STATUSTEXT; it steers again only after the pilot leaves MANUAL and selects it again;
 - at the last waypoint it releases and sets HOLD; ``shutdown`` releases whatever way the process ends.
 """
@@ -60,7 +60,13 @@ class CompanionConfig:
     wp_radius_m: float = 5.0
     decision_period_s: float = DECISION_PERIOD_S
     override_period_s: float = 0.05  # 20 Hz, twice the 10 Hz minimum
-    stale_s: float = 0.5
+    sensor_stale_s: float = 0.5
+    position_stale_s: float = 0.5
+    cruise_throttle_pct: float | None = None  # None: the vehicle's CRUISE_THROTTLE
+    dry_run: bool = False  # decide and report, but never touch the sticks (no overrides, no arming)
+    compid: int = P.MAV_COMP_ID_ONBOARD_COMPUTER
+    target_system: int | None = None  # None: the first autopilot heard
+    target_component: int | None = None
     heartbeat_period_s: float = 1.0
     param_timeout_s: float = 3.0
     home_wait_s: float = 2.0
@@ -80,7 +86,7 @@ class Companion:
         self.clock = clock
         self.runtime = runtime
         self.build = P.MessageBuilder()
-        self.perception = Perception(cfg.fan, cfg.stale_s)
+        self.perception = Perception(cfg.fan, cfg.sensor_stale_s)
         self.ekf = BoatEKF(cfg.estimator)
         t0 = clock.now()
         self._t0 = t0
@@ -121,7 +127,7 @@ class Companion:
         # engagement and output
         self.engaged = False
         self.latched = False  # after a failsafe or the mission end: wait for the pilot to leave MANUAL
-        self._arm_done = not cfg.arm
+        self._arm_done = not cfg.arm or cfg.dry_run
         self._arm_cmd_s = -np.inf
         self.rudder_deg = 0.0
         self.steer_pwm = 1500
@@ -142,9 +148,13 @@ class Companion:
     # ============================================================================= identity and output
     def _set_source(self, sysid: int) -> None:
         if hasattr(self.link, "set_source"):
-            self.link.set_source(sysid, P.MAV_COMP_ID_ONBOARD_COMPUTER)
+            self.link.set_source(sysid, self.cfg.compid)
 
     def _send(self, msg) -> None:
+        if self.cfg.dry_run and msg.get_type() in ("RC_CHANNELS_OVERRIDE", "COMMAND_LONG") and \
+                (msg.get_type() == "RC_CHANNELS_OVERRIDE" or msg.command in (P.MAV_CMD_DO_SET_MODE,
+                                                                             P.MAV_CMD_COMPONENT_ARM_DISARM)):
+            return  # dry run: the sticks and the mode stay the pilot's
         self.link.send(msg)
 
     def _status(self, severity: int, text: str) -> None:
@@ -176,6 +186,9 @@ class Companion:
         if msg.autopilot == P.MAV_AUTOPILOT_INVALID or msg.type in (P.MAV_TYPE_GCS, P.MAV_TYPE_ONBOARD_CONTROLLER):
             return
         if self.vehicle is None:
+            if (self.cfg.target_system is not None and src[0] != self.cfg.target_system) or \
+                    (self.cfg.target_component is not None and src[1] != self.cfg.target_component):
+                return
             self.vehicle = src
             log.info("vehicle sysid %d compid %d (type %d)", src[0], src[1], msg.type)
         if src != self.vehicle:
@@ -221,7 +234,10 @@ class Companion:
 
     def _update_output_calibration(self) -> None:
         cal3 = ChannelCal.from_params(self.params, 3)
-        self.throttle_pwm = throttle_pwm(self.params.get("CRUISE_THROTTLE", DEFAULT_CRUISE_THROTTLE_PCT), cal3)
+        pct = self.cfg.cruise_throttle_pct
+        if pct is None:
+            pct = self.params.get("CRUISE_THROTTLE", DEFAULT_CRUISE_THROTTLE_PCT)
+        self.throttle_pwm = throttle_pwm(pct, cal3)
 
     def _on_home_position(self, msg, now: float) -> None:
         if self.origin is None and (msg.latitude or msg.longitude):
@@ -278,7 +294,7 @@ class Companion:
             self._on_new_ranges(now)
 
     def _on_distance_sensor(self, msg, now: float) -> None:
-        if self.perception.handle_distance_sensor(msg, now) and now - self.perception.obstacle_time_s > self.cfg.stale_s:
+        if self.perception.handle_distance_sensor(msg, now) and now - self.perception.obstacle_time_s > self.cfg.sensor_stale_s:
             self._on_new_ranges(now)
 
     def _on_new_ranges(self, now: float) -> None:
@@ -314,7 +330,9 @@ class Companion:
 
     def _on_command_ack(self, msg, now: float) -> None:
         if msg.target_system in (0, self.sysid) and msg.result != P.MAV_RESULT_ACCEPTED:
-            log.info("command %d answered with result %d", msg.command, msg.result)
+            # SET_MESSAGE_INTERVAL for HEARTBEAT is refused by ArduPilot (it is always 1 Hz): not news
+            (log.debug if msg.command == P.MAV_CMD_SET_MESSAGE_INTERVAL else log.info)(
+                "command %d answered with result %d", msg.command, msg.result)
 
     def _on_statustext(self, msg, now: float) -> None:
         log.debug("vehicle: %s", msg.text)
@@ -364,7 +382,7 @@ class Companion:
             return False, "no goal"
         if self.perception.ranges(now) is None:
             return False, "no fresh rangefinder"
-        if not self.ekf.initialised or now - self.position_s > self.cfg.stale_s:
+        if not self.ekf.initialised or now - self.position_s > self.cfg.position_stale_s:
             return False, "no fresh position"
         if self.ekf.P[PSI, PSI] >= HEADING_KNOWN_VAR:
             return False, "no heading"
@@ -432,7 +450,7 @@ class Companion:
         why = None
         if self.perception.ranges(now) is None:
             why = f"rangefinder {self.perception.age_s(now):.1f}s old"
-        elif now - self.position_s > self.cfg.stale_s:
+        elif now - self.position_s > self.cfg.position_stale_s:
             why = f"position {now - self.position_s:.1f}s old"
         if why is not None:
             self.failsafes += 1
@@ -452,6 +470,8 @@ class Companion:
         action = self.runtime.decide(obs[0])
         self.last_observation = obs[0]
         self.rudder_deg = self.runtime.rudder_deg(action)
+        log.debug("decision t=%.2f pos=(%.1f, %.1f) psi=%.1f° goal=(%.1f, %.1f) ranges=%s -> rudder %+.0f°", now,
+                  pos[0], pos[1], np.rad2deg(heading), goal[0], goal[1], np.round(ranges, 1).tolist(), self.rudder_deg)
         self.steer_pwm = rudder_pwm(self.rudder_deg, ChannelCal.from_params(self.params, 1))
         self._send_override(now)
         if self._new_range and self._range_rx_perf is not None:
@@ -482,7 +502,8 @@ class Companion:
         t = [self._heartbeat_s + self.cfg.heartbeat_period_s]
         if self.engaged:
             t += [self._override_s + self.cfg.override_period_s, self.decision_due_s + 0.1,
-                  self.position_s + self.cfg.stale_s, self.perception.last_update_s() + self.cfg.stale_s]
+                  self.position_s + self.cfg.position_stale_s,
+                  self.perception.last_update_s() + self.cfg.sensor_stale_s]
         if self._release_left > 0:
             t.append(self._release_next_s)
         return min(t)
@@ -577,6 +598,17 @@ class Companion:
         elif not self.armed:
             log.info("--arm: arming")
             self._send(self.build.arm(*self.vehicle))
+
+    def stats(self) -> dict:
+        """Counters and the decision latency (sensor frame handled → override sent), for logs and benchmarks."""
+        lat = np.array(self.latencies_s) * 1e3
+        out = {"decisions": self.runtime.decisions, "failsafes": self.failsafes,
+               "ekf_rejected": dict(self.ekf.rejected), "ekf_accepted": dict(self.ekf.accepted),
+               "latency_ms": None, "latency_samples_ms": [round(float(x), 4) for x in lat]}
+        if len(lat):
+            out["latency_ms"] = {"p50": float(np.percentile(lat, 50)), "p99": float(np.percentile(lat, 99)),
+                                 "max": float(lat.max()), "n": int(len(lat))}
+        return out
 
     # =================================================================================== shutdown
     def shutdown(self, why: str = "exiting") -> None:

@@ -33,8 +33,13 @@ def load_policy(name: str, checkpoint: str | Path | None = None, seed: int = 0) 
     if name not in POLICY_NAMES:
         raise PolicyLoadError(f"unknown policy {name!r}: choose one of {', '.join(POLICY_NAMES)}")
     try:
+        if checkpoint is not None:
+            # TorchScript exports (``uanoa-deploy export``) load too, through the same interface
+            from companion.deploy.export import load_any_policy
+
+            return load_any_policy(name, checkpoint, seed)
         return make_policy(name, checkpoint, seed)
-    except (CheckpointError, ValueError, FileNotFoundError) as exc:
+    except (CheckpointError, ValueError, FileNotFoundError, RuntimeError) as exc:
         raise PolicyLoadError(f"{exc} (or use --policy gap/apf, which need no checkpoint)") from exc
 
 

@@ -28,6 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from companion.policy_runtime import POLICY_NAMES
+from sim.boat import CRUISE_SPEED_MPS
 from sim.vector_env import DECISION_PERIOD_S
 
 log = logging.getLogger("uanoa.sitl")
@@ -50,6 +51,7 @@ class SitlConfig:
     png_dir: str | None = None
     log_dir: str | None = None
     episode_timeout_s: float | None = None  # wall clock; None: from the scenario's step limit
+    start_speed_mps: float = CRUISE_SPEED_MPS  # the training env starts every episode at cruise speed
     companion_args: tuple[str, ...] = ()
 
 
@@ -122,7 +124,11 @@ def run_episode(cfg: SitlConfig, index: int, workdir: Path, step_limit: int) -> 
     sim = companion = None
     record: dict = {"seed": seed}
     try:
-        sim = _start(sim_command(cfg.scenario, seed, port, cfg.speedup, result_path), sim_log)
+        params = workdir / f"params-{seed}.parm"
+        params.write_text(f"# uanoa-sitl: like the training env, start at {cfg.start_speed_mps:g} m/s\n"
+                          f"SIM_START_SPD,{cfg.start_speed_mps:g}\n")
+        sim = _start(sim_command(cfg.scenario, seed, port, cfg.speedup, result_path, ("--params", str(params))),
+                     sim_log)
         # both start at once (their imports overlap); the companion retries until the simulator listens
         companion = _start(companion_command(port, cfg.policy, cfg.checkpoint, cfg.companion_args), comp_log)
         wait_ready(sim, sim_log)
@@ -231,6 +237,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", required=True, metavar="OUT", help="write the metrics and episode records here")
     p.add_argument("--png-dir", help="write one trajectory PNG per episode here")
     p.add_argument("--log-dir", help="keep the simulator and companion logs and results here")
+    p.add_argument("--start-speed", type=float, default=CRUISE_SPEED_MPS,
+                   help="surge speed (m/s) the boat has at arming (SIM_START_SPD), as in the training env")
     p.add_argument("--episode-timeout", type=float, default=None,
                    help="wall seconds per episode before it counts as an error (default: from the step limit)")
     return p
@@ -253,8 +261,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     scenario = str(Path(args.scenario).resolve()) if Path(args.scenario).is_file() else args.scenario
     checkpoint = str(Path(args.checkpoint).resolve()) if args.checkpoint else None
-    cfg = SitlConfig(scenario, args.episodes, args.seed, args.speedup, args.policy, checkpoint, args.jobs,
-                     args.png_dir, args.log_dir, args.episode_timeout)
+    cfg = SitlConfig(scenario, episodes=args.episodes, seed=args.seed, speedup=args.speedup, policy=args.policy,
+                     checkpoint=checkpoint, jobs=args.jobs, png_dir=args.png_dir, log_dir=args.log_dir,
+                     episode_timeout_s=args.episode_timeout, start_speed_mps=args.start_speed)
     result = _json_safe(run(cfg))
     print(json.dumps({k: v for k, v in result.items() if k != "episodes"}, indent=2))
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)

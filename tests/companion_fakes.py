@@ -67,8 +67,28 @@ class FixedPolicy:
         return np.full(np.atleast_2d(observation).shape[0], self.action), state + 1
 
 
+class SeekGoalPolicy:
+    """Pure pursuit: rudder = bearing of the goal off the bow (deg), saturated and quantised."""
+
+    name = "seek"
+
+    def initial_state(self, n: int) -> None:
+        return None
+
+    def reset_state(self, state, mask):
+        return None
+
+    def act(self, observation, state):
+        from policies.base import split_observation
+        from sim.vector_env import RUDDER_ACTIONS_DEG
+
+        _, _, bearing = split_observation(observation)
+        rudder = np.clip(np.rad2deg(bearing), -30.0, 30.0)
+        return np.rint((rudder - RUDDER_ACTIONS_DEG[0]) / 5.0).astype(int), None
+
+
 class FakeVehicle:
-    """Sysid 1 / compid 1 Rover (boat). Kinematic: heading rate = speed · rudder / 8 m (turning circle 15 m at 30°)."""
+    """Sysid 1 / compid 1 Rover (boat). Kinematic: heading rate = speed · rudder / 5 m (turning radius 9.5 m at 30°)."""
 
     def __init__(self, origin: GeoOrigin = DEFAULT_ORIGIN, sysid: int = 1) -> None:
         self.tx = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
@@ -168,7 +188,7 @@ class FakeVehicle:
 
     def advance(self, dt_s: float) -> None:
         if self.moving and self.armed and self.mode == MANUAL:
-            self.yaw_rate = self.speed * np.deg2rad(self.rudder_deg) / 8.0
+            self.yaw_rate = self.speed * np.deg2rad(self.rudder_deg) / 5.0
             self.heading += self.yaw_rate * dt_s
             self.ne = self.ne + self.speed * dt_s * np.array([np.cos(self.heading), np.sin(self.heading)])
 

@@ -13,7 +13,7 @@ import torch
 
 from companion import cli
 from companion.controller import CompanionConfig
-from companion_fakes import HOLD, MANUAL, FakeLink, FakeVehicle, FixedPolicy, Harness
+from companion_fakes import HOLD, MANUAL, FakeLink, FakeVehicle, FixedPolicy, Harness, SeekGoalPolicy
 from policies.agents import NetConfig, QPolicy, build_net
 from sim.vector_env import RUDDER_ACTIONS_DEG, USVNavBatch
 
@@ -218,9 +218,7 @@ def test_failsafe_stays_latched_while_the_mode_never_left_manual():
 
 # ----------------------------------------------------------------------------------------- missions
 def test_a_three_waypoint_mission_is_sailed_in_order_then_hold():
-    from policies.classical import PotentialFieldPolicy
-
-    h = Harness(CompanionConfig(arm=True), PotentialFieldPolicy())
+    h = Harness(CompanionConfig(arm=True), SeekGoalPolicy())
     h.vehicle.mission = [(40.0, 0.0), (40.0, 40.0), (0.0, 40.0)]
     h.vehicle.moving = True
     h.run(60.0, dt_s=0.02)
@@ -350,3 +348,40 @@ def test_every_way_out_releases_the_channels(monkeypatch, exit_how, code):
     assert all(_is_release(m) for m in ov[last_steer + 1:])
     assert any("released" in m.text for m in link.of_type("STATUSTEXT"))
     assert link.closed
+
+
+# ----------------------------------------------------------------------------------- field options
+def test_dry_run_decides_and_reports_but_never_touches_sticks_mode_or_arming():
+    h = Harness(CompanionConfig(dry_run=True, arm=True))
+    h.vehicle.mission = [(200.0, 0.0)]
+    h.vehicle.mode = HOLD
+    h.run(3.0)
+    assert h.vehicle.mode == HOLD and not h.vehicle.armed  # --arm ignored in a dry run
+    h.vehicle.mode, h.vehicle.armed = MANUAL, True
+    h.run(3.0)
+    assert h.companion.engaged and h.companion.runtime.decisions >= 5
+    assert h.link.of_type("NAMED_VALUE_FLOAT")
+    assert h.link.of_type("RC_CHANNELS_OVERRIDE") == []
+    assert all(m.command not in (176, 400) for m in h.link.of_type("COMMAND_LONG"))
+
+
+def test_cruise_throttle_option_overrides_the_parameter():
+    h = _engaged_harness(CompanionConfig(cruise_throttle_pct=50.0))
+    assert h.link.of_type("RC_CHANNELS_OVERRIDE")[-1].chan3_raw == 1530 + 235
+
+
+def test_target_system_picks_the_vehicle_among_several():
+    other = FakeVehicle(sysid=7)
+    h = Harness(CompanionConfig(target_system=1))
+    h.deliver(other.heartbeat())
+    h.run(1.5)
+    assert h.companion.vehicle == (1, 1)
+
+
+def test_position_staleness_has_its_own_limit():
+    h = _engaged_harness(CompanionConfig(position_stale_s=1.5))
+    h.vehicle.send_position = False
+    h.run(1.0)
+    assert h.companion.engaged
+    h.run(1.0)
+    assert not h.companion.engaged and h.companion.failsafes == 1
