@@ -59,7 +59,7 @@ async def _session(port: int) -> dict:
 def test_mavsdk_connects_arms_changes_mode_and_runs_a_mission(tmp_path):
     factory = SitlFactory(tmp_path)
     try:
-        proc = factory(speedup=1)
+        proc = factory(speedup=2)
         out = asyncio.run(asyncio.wait_for(_session(proc.port), 60))
     finally:
         factory.stop_all()

@@ -8,6 +8,7 @@ import socket
 import time
 
 import pytest
+from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim.geodesy import DEFAULT_ORIGIN
@@ -26,11 +27,19 @@ def sitl(tmp_path):
     factory.stop_all()
 
 
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 @pytest.fixture(scope="module")
 def shared(tmp_path_factory):
-    """One simulator at 5× for the read-mostly tests of this module."""
+    """One simulator at 5× for the read-mostly tests of this module (with a UDP output to a GCS)."""
     factory = SitlFactory(tmp_path_factory.mktemp("shared"))
-    proc = factory(speedup=5)
+    udp_port = free_udp_port()
+    proc = factory("--out", f"udp:127.0.0.1:{udp_port}", speedup=5)
+    proc.udp_port = udp_port
     conn = proc.gcs()
     assert wait_gps(conn)
     yield proc, conn
@@ -242,9 +251,46 @@ def test_timeout_and_restart(sitl, tmp_path):
     conn = proc.gcs()
     assert wait_gps(conn)
     assert arm(conn).result == 0  # MANUAL with sticks at neutral: drifts, 10 steps = 5 s
-    texts = [m.text for m in drain(conn, 2.0, "STATUSTEXT")]
+    texts = []
+    while "SIM: episode 1 (seed 5) ready" not in texts:
+        m = recv(conn, "STATUSTEXT", 5)
+        assert m is not None, texts
+        texts.append(m.text)
     assert any(t.startswith("SIM: timeout after 10 steps") for t in texts), texts
     assert "SIM: episode 1 (seed 5) ready" in texts
     assert recv(conn, "HEARTBEAT", 3, lambda m: not m.base_mode & 128) is not None  # disarmed for the next one
     r = json.loads(result.read_text())
     assert r["outcome"] == "timeout" and r["steps"] == 10 and r["seed"] == 4 and len(r["episodes"]) == 1
+
+
+def test_udp_output_reaches_a_gcs_and_its_requests_are_answered(shared):
+    proc, _ = shared
+    udp = mavutil.mavlink_connection(f"udpin:127.0.0.1:{proc.udp_port}", source_system=254, source_component=190,
+                                     dialect="ardupilotmega")
+    try:
+        assert udp.wait_heartbeat(timeout=5) is not None
+        udp.mav.param_request_read_send(1, 1, b"FRAME_CLASS", -1)
+        m = recv(udp, "PARAM_VALUE", 3, lambda m: m.param_id == "FRAME_CLASS")
+        assert m is not None and m.param_value == 2
+    finally:
+        udp.close()
+
+
+def test_messages_are_routed_between_links_like_ardupilot(shared):
+    proc, gcs = shared
+    companion = mavutil.mavlink_connection(f"tcp:127.0.0.1:{proc.port}", source_system=1, source_component=191,
+                                           dialect="ardupilotmega")
+    try:
+        assert companion.wait_heartbeat(timeout=5) is not None
+        # like ArduPilot, broadcasts go to links where some system has been seen: the GCS says hello first
+        gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+        time.sleep(0.2)
+        companion.mav.heartbeat_send(mavlink.MAV_TYPE_ONBOARD_CONTROLLER, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 4)
+        hb = recv(gcs, "HEARTBEAT", 3, lambda m: (m.get_srcSystem(), m.get_srcComponent()) == (1, 191))
+        assert hb is not None and hb.type == mavlink.MAV_TYPE_ONBOARD_CONTROLLER  # forwarded to the GCS
+        gcs.mav.command_long_send(1, 191, 31000, 0, 7, 0, 0, 0, 0, 0, 0)  # for the companion, not the autopilot
+        fwd = recv(companion, "COMMAND_LONG", 3, lambda m: m.command == 31000)
+        assert fwd is not None and fwd.param1 == 7 and fwd.get_srcSystem() == 255
+        assert recv(gcs, "COMMAND_ACK", 1.0, lambda m: m.command == 31000) is None  # the autopilot stays out
+    finally:
+        companion.close()

@@ -327,3 +327,56 @@ def test_goal_mission_and_obstacle_distance_encoding(core):
     assert sorted(sectors) == [0, 1, 2, 6, 7] and sectors[0] == 2000 and sectors[2] == 3001
     assert all(m.id == 10 + m.orientation for m in core.telemetry.distance_sensor())
     core.plant.state.eta[0] = [w.start_ne_m[0], w.start_ne_m[1], w.start_heading_rad]
+
+
+def test_gnss_noise_follows_the_scenario():
+    plant = Plant(load_scenario("primary"), 3)  # gnss_noise_std_m 0.3, compass 1°
+    plant.release()
+    errors, headings = [], []
+    for _ in range(400):
+        plant.measure_gnss(noise=True)
+        errors.append(plant.gnss_ne_m - plant.position_ne_m)
+        headings.append(plant.compass_rad - plant.heading_rad)
+    assert np.std(errors) == pytest.approx(0.3, rel=0.15)
+    assert np.degrees(np.std(headings)) == pytest.approx(1.0, rel=0.15)
+    plant.measure_gnss(noise=False)
+    np.testing.assert_array_equal(plant.gnss_ne_m, plant.position_ne_m)
+
+
+def _sail(sim: RoverSitl, seconds: float, until=None) -> None:
+    for _ in range(int(seconds / 0.1)):
+        sim.physics_step()
+        if until is not None and until():
+            return
+
+
+def test_guided_rtl_and_auto_steer_straight_to_their_targets():
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    _sail(sim, 1.5)
+    v = sim.vehicle
+    assert v.set_mode(vh.GUIDED) and v.arm(force=False, gps_ok=sim.gps_ok)
+    target = (210.0, 60.0)
+    assert v.set_guided_target(target)
+    pos = lambda: sim.plant.position_ne_m  # noqa: E731
+    hold = sim.params["WP_RADIUS"] + vh.ARRIVAL_MARGIN_M  # "past the finish line" at worst, then it holds
+    _sail(sim, 30.0, lambda: v._arrived_at is not None)
+    assert v._arrived_at == target and np.hypot(*(pos() - target)) < hold
+    _sail(sim, 30.0)
+    assert np.hypot(*(pos() - target)) < sim.params["WP_RADIUS"] + vh.REAPPROACH_M and abs(sim.plant.state.nu[0, 0]) < 0.5
+    assert v.set_mode(vh.RTL)
+    _sail(sim, 60.0, lambda: v._arrived_at is not None)
+    assert np.hypot(*(pos() - v.home_ne)) < hold
+    # AUTO: a waypoint is reached (MISSION_ITEM_REACHED event), then the goal ends the episode
+    lat, lon = sim.origin.to_latlon_e7(150.0, 120.0)
+    wp = ms.MissionItem(1, 3, 16, x=lat, y=lon)
+    sim.missions.replace(0, [sim._home_item(), wp, sim.goal_mission()[1]])
+    sim.vehicle.mission_changed()
+    sent = []
+    sim.broadcast = sent.append  # what would go out on every link
+    assert v.set_mode(vh.AUTO)
+    _sail(sim, 120.0, lambda: sim.recorder.outcome is not None)
+    reached = [m.seq for m in sent if m.get_type() == "MISSION_ITEM_REACHED"]
+    texts = [m.text for m in sent if m.get_type() == "STATUSTEXT"]
+    assert reached == [1] and any(t.startswith("Reached waypoint #1") for t in texts)
+    assert sim.recorder.outcome == "success" and any(t.startswith("SIM: goal reached") for t in texts)
+    assert v.mode == vh.HOLD

@@ -9,7 +9,9 @@ what a boat SITL needs:
   feedforward plus a P term on the turn-rate error; throttle holds the target speed (CRUISE_THROTTLE
   feedforward plus ATC_SPEED_P). No obstacle avoidance (that is the companion's job);
 - a waypoint counts as reached within WP_RADIUS or once the boat has passed the line through it
-  square to the leg (ArduPilot's "past the finish line");
+  square to the leg (ArduPilot's "past the finish line"); at the end of GUIDED, RTL and LOITER legs the
+  boat brakes (reverse thrust) and then idles until it has drifted REAPPROACH_M beyond the radius, then
+  it motors back (the Viknes turns wide at low speed, so a short re-approach would only circle);
 - radio failsafe: no RC frame for 0.5 s, or throttle PWM below FS_THR_VALUE, for FS_TIMEOUT s
   → FS_ACTION (clears overrides; fires when disarmed too).
 Side effects for the link layer (STATUSTEXT, MISSION_ITEM_REACHED, home changes) are queued in
@@ -43,6 +45,8 @@ NEEDS_POSITION = {AUTO, GUIDED, RTL, SMART_RTL, LOITER}
 INITIALISING_S = 0.5
 NO_RC_FRAME_S = 0.5
 DECEL_MPS2 = 0.5
+ARRIVAL_MARGIN_M = 3.0  # a final target passed abeam closer than radius + this counts as reached
+REAPPROACH_M = 10.0  # a held final target is approached again beyond radius + this (the boat turns wide)
 NAV_COMMANDS_WITH_POSITION = {16, 17, 18, 19, 21, 31, 82}
 
 # MAV_STATE
@@ -92,6 +96,7 @@ class Vehicle:
         self.nav_bearing_deg = 0.0
         self.nav_dist_m = 0.0
         self.nav_err_deg = 0.0
+        self._arrived_at: tuple[float, float] | None = None
         self._k: Kinematics | None = None
 
     # ---------------------------------------------------------------------------------- helpers
@@ -221,6 +226,7 @@ class Vehicle:
             self.leg_origin = (k.north_m, k.east_m)
         old = self.mode
         self.mode = mode
+        self._arrived_at = None
         self.events.append(("mode", (old, mode)))
         log.info("mode %s -> %s (%s)", self.mode_name(old), self.mode_name(mode), reason)
         return True
@@ -232,6 +238,7 @@ class Vehicle:
         k = self._k
         self.guided_target = (float(ne[0]), float(ne[1]))
         self.leg_origin = (k.north_m, k.east_m) if k is not None else self.guided_target
+        self._arrived_at = None
         return True
 
     def set_mission_current(self, seq: int) -> bool:
@@ -371,10 +378,21 @@ class Vehicle:
         return along >= length  # past the finish line
 
     def _goto(self, target: tuple[float, float], k: Kinematics, final: bool, hold_radius: float) -> tuple[float, float]:
+        """Steer for ``target``; a ``final`` target is held: once reached (within ``hold_radius`` or past the
+        finish line, at most ARRIVAL_MARGIN_M outside it) the boat brakes and idles until it has drifted
+        REAPPROACH_M beyond ``hold_radius``, then comes back."""
         dist = math.hypot(target[0] - k.north_m, target[1] - k.east_m)
-        if final and dist <= hold_radius:
-            self.nav_target, self.nav_dist_m = target, dist
-            return 0.0, 0.0
+        if final:
+            if self._arrived_at == target:
+                if dist <= hold_radius + REAPPROACH_M:
+                    self.nav_target, self.nav_dist_m = target, dist
+                    return 0.0, min(self._speed_to_throttle(0.0, k), 0.0)  # brake (reverse), then idle
+                self._arrived_at = None
+                self.leg_origin = (k.north_m, k.east_m)
+            elif hold_radius > 0 and dist <= hold_radius + ARRIVAL_MARGIN_M and self._reached(target, k, hold_radius):
+                self._arrived_at = target
+                self.nav_target, self.nav_dist_m = target, dist
+                return 0.0, min(self._speed_to_throttle(0.0, k), 0.0)
         speed = self._target_speed()
         if final:
             speed = min(speed, math.sqrt(2.0 * DECEL_MPS2 * max(dist - 0.5 * hold_radius, 0.0)))
