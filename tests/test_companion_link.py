@@ -1,0 +1,82 @@
+"""The real pymavlink link: MAVLink 2 frames as the companion's sysid/compid, and reconnection."""
+
+from __future__ import annotations
+
+import socket
+import time
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+from companion.link import MavlinkLink
+from companion.protocol import MessageBuilder
+
+
+def _server() -> tuple[socket.socket, int]:
+    srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(2)
+    srv.settimeout(5.0)
+    return srv, srv.getsockname()[1]
+
+
+def _heartbeat_bytes() -> bytes:
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    return mav.heartbeat_encode(11, 3, 1, 0, 4).pack(mav)
+
+
+def _recv_type(link: MavlinkLink, kind: str, timeout_s: float = 5.0):
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        msg = link.recv(0.05)
+        if msg is not None and msg.get_type() == kind:
+            return msg
+    return None
+
+
+def test_link_sends_mavlink2_as_the_companion_and_reconnects_after_the_peer_closes():
+    srv, port = _server()
+    link = MavlinkLink(f"tcp:127.0.0.1:{port}", 42, 191, silence_timeout_s=0)
+    try:
+        peer, _ = srv.accept()
+        assert link.generation == 1
+        link.send(MessageBuilder().heartbeat(False))
+        peer.settimeout(5.0)
+        frame = peer.recv(1024)
+        assert frame[0] == 0xFD  # MAVLink 2 from the first frame
+        msg = mavlink2.MAVLink(None).parse_char(frame)
+        assert (msg.get_srcSystem(), msg.get_srcComponent(), msg.type) == (42, 191, 18)
+        peer.sendall(_heartbeat_bytes())
+        assert _recv_type(link, "HEARTBEAT") is not None
+        peer.close()  # the vehicle goes away ...
+        deadline = time.monotonic() + 5.0
+        while link.generation == 1 and time.monotonic() < deadline:
+            link.recv(0.05)
+        peer2, _ = srv.accept()  # ... and the link is open again by itself
+        assert link.generation == 2
+        peer2.sendall(_heartbeat_bytes())
+        assert _recv_type(link, "HEARTBEAT") is not None
+        peer2.close()
+    finally:
+        link.close()
+        srv.close()
+
+
+def test_link_keeps_trying_while_nothing_listens():
+    srv, port = _server()
+    srv.close()  # nothing listens on the port now
+    link = MavlinkLink(f"tcp:127.0.0.1:{port}", 255, 191)
+    assert link.conn is None and link.generation == 0
+    assert link.recv(0.01) is None
+    srv2 = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    srv2.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+    srv2.bind(("127.0.0.1", port))
+    srv2.listen(1)
+    try:
+        deadline = time.monotonic() + 5.0
+        while link.generation == 0 and time.monotonic() < deadline:
+            link.recv(0.1)
+        assert link.generation == 1
+    finally:
+        link.close()
+        srv2.close()
