@@ -102,8 +102,10 @@ def test_policy_names_and_defaults_agree_with_the_companion():
     from companion.policy_runtime import POLICY_NAMES as RUNTIME_NAMES
 
     assert set(POLICY_NAMES) == set(RUNTIME_NAMES)
-    stale = getattr(CompanionConfig(), "stale_s", 0.5)
-    assert DeployConfig("x").sensor_stale_s == DeployConfig("x").position_stale_s == stale
+    cc = CompanionConfig()
+    ours = DeployConfig("x")
+    assert ours.sensor_stale_s == getattr(cc, "sensor_stale_s", getattr(cc, "stale_s", None))
+    assert ours.position_stale_s == getattr(cc, "position_stale_s", getattr(cc, "stale_s", None))
 
 
 def test_every_config_key_is_documented():
@@ -211,7 +213,8 @@ def test_install_writes_unit_and_config_idempotently_and_refuses_to_overwrite(tm
 
 def test_install_for_a_network_link_and_its_refusals(tmp_path, checkpoint):
     root = tmp_path / "root"
-    cfg_file = _write(tmp_path / "c.toml", '[link]\nconnection = "udpin:0.0.0.0:14550"\n[log]\nfolder = "/srv/uanoa"\n')
+    cfg_file = _write(tmp_path / "c.toml", '[link]\nconnection = "udpin:0.0.0.0:14550"\n[policy]\nname = "gap"\n'
+                                           '[log]\nfolder = "/srv/uanoa"\n')
     install(cfg_file, root)
     lines = _unit_lines(root / UNIT_PATH.lstrip("/"))
     assert "After=network-online.target" in lines and not any(line.startswith("BindsTo=") for line in lines)
@@ -221,7 +224,13 @@ def test_install_for_a_network_link_and_its_refusals(tmp_path, checkpoint):
     missing = _write(tmp_path / "m.toml", '[link]\nconnection = "/dev/ttyUSB0"\n[policy]\ncheckpoint = "/nope/u.pt"\n')
     with pytest.raises(InstallError, match=r"\[policy\] checkpoint: /nope/u.pt does not exist"):
         install(missing, tmp_path / "r2")
-    shadow = _write(tmp_path / "s.toml", '[link]\nconnection = "/dev/ttyUSB0"\n[companion]\ndry_run = true\n')
+    corrupt = tmp_path / "corrupt.pt"
+    corrupt.write_bytes(b"\x00" * 64)
+    broken = _write(tmp_path / "b.toml", f'[link]\nconnection = "/dev/ttyUSB0"\n[policy]\ncheckpoint = "{corrupt}"\n')
+    with pytest.raises(InstallError, match="corrupted"):  # a service that could only exit 2 is not installed
+        install(broken, tmp_path / "r2")
+    shadow = _write(tmp_path / "s.toml", '[link]\nconnection = "/dev/ttyUSB0"\n[companion]\ndry_run = true\n'
+                                         '[policy]\nname = "apf"\n')
     with pytest.raises(InstallError, match="--dry-run"):
         install(shadow, tmp_path / "r3", options=set())
     assert not (tmp_path / "r2").exists() and not (tmp_path / "r3").exists()  # nothing written on refusal

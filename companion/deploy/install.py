@@ -42,8 +42,23 @@ def _exists(root: Path, path: str) -> bool:
     return Path(path).exists() or _under(root, path).exists()
 
 
-def plan(cfg: DeployConfig, root: Path, options: set[str] | None = None) -> list[Planned]:
-    """The files to write for ``cfg`` under ``root`` and how each compares with what is there."""
+def _check_policy_loads(cfg: DeployConfig, root: Path) -> None:
+    """Load the policy with the companion's own loader, so a service that could only exit 2 is never installed."""
+    from companion.deploy.preflight import load_like_companion
+    from companion.policy_runtime import PolicyLoadError
+
+    ckpt = cfg.checkpoint
+    if ckpt and not Path(ckpt).exists():
+        ckpt = str(_under(root, ckpt))
+    try:
+        load_like_companion(cfg.policy, ckpt)
+    except PolicyLoadError as exc:
+        raise InstallError(f"[policy]: the companion could not load it: {exc}") from None
+
+
+def plan(cfg: DeployConfig, root: Path, options: set[str] | None = None, check_policy: bool = True) -> list[Planned]:
+    """The files to write for ``cfg`` under ``root`` and how each compares with what is there.
+    ``check_policy``: load the policy as the companion will (imports torch)."""
     exec_path = cfg.exec_path or default_exec()
     if not _exists(root, exec_path):
         raise InstallError(f"[service] exec: {exec_path} does not exist; install the package on the boat "
@@ -51,6 +66,8 @@ def plan(cfg: DeployConfig, root: Path, options: set[str] | None = None) -> list
     if cfg.checkpoint and not _exists(root, cfg.checkpoint):
         raise InstallError(f"[policy] checkpoint: {cfg.checkpoint} does not exist; copy the checkpoint there "
                            "(uanoa-deploy export makes a TorchScript one) or fix the path")
+    if check_policy:
+        _check_policy_loads(cfg, root)
     cfg = replace(cfg, exec_path=exec_path)
     try:
         argv = companion_argv(cfg, options)
@@ -86,7 +103,7 @@ def _write_atomic(path: Path, text: str) -> None:
 
 
 def install(config_file: str | Path, root: str | Path | None = None, force: bool = False,
-            options: set[str] | None = None) -> list[Planned]:
+            options: set[str] | None = None, check_policy: bool = True) -> list[Planned]:
     """Install under ``root`` (default ``/``, which needs root privileges). Returns the files with their
     status before writing; raises ConfigError or InstallError, in which case nothing was written."""
     cfg = load_config(config_file)
@@ -99,7 +116,7 @@ def install(config_file: str | Path, root: str | Path | None = None, force: bool
         root_path = Path(root)
         if root_path.resolve() == Path("/"):
             raise InstallError("--root / would write the real /etc; leave --root out (and use sudo) for that")
-    planned = plan(cfg, root_path, options)
+    planned = plan(cfg, root_path, options, check_policy)
     differs = [p for p in planned if p.status == "differs"]
     if differs and not force:
         raise InstallError("refusing to overwrite " + ", ".join(str(p.path) for p in differs) +

@@ -423,22 +423,30 @@ def check_mode_switch(probe: Probe, opts: PreflightOptions) -> CheckResult:
     return CheckResult(name, True, detail)
 
 
+def load_like_companion(name: str, checkpoint: str | None):
+    """The policy exactly as ``uanoa-companion`` loads it (``companion.policy_runtime.load_policy``);
+    raises PolicyLoadError with the checkpoint loader's message (CheckpointError) inside."""
+    from companion.policy_runtime import load_policy
+
+    return load_policy(name, checkpoint)
+
+
 def check_policy(opts: PreflightOptions) -> CheckResult:
-    """Load the policy as the companion will and time one decision."""
+    """Load the policy as the companion will and time a few decisions."""
     name = "policy/checkpoint"
     import numpy as np
 
-    from companion.deploy.export import load_any_policy
-    from policies.checkpoint import CheckpointError
+    from companion.deploy.export import is_torchscript
+    from companion.policy_runtime import PolicyLoadError
 
     try:
-        import torch
-
-        torch.set_num_threads(1)
-        policy = load_any_policy(opts.policy, opts.checkpoint)
-    except (CheckpointError, ValueError, FileNotFoundError) as exc:
-        return CheckResult(name, False, f"{opts.policy}: {exc}",
-                           "pass a checkpoint written by uanoa-train or uanoa-deploy export ([policy] checkpoint)")
+        policy = load_like_companion(opts.policy, opts.checkpoint)
+    except PolicyLoadError as exc:
+        fix = "pass a checkpoint written by uanoa-train or uanoa-deploy export ([policy] checkpoint)"
+        if opts.checkpoint and is_torchscript(opts.checkpoint):
+            fix = ("this uanoa-companion cannot run TorchScript files yet; give it the .pt checkpoint the file "
+                   "was exported from")
+        return CheckResult(name, False, f"{opts.policy}: {exc}", fix)
     what = opts.checkpoint or ("shipped checkpoint" if opts.policy in ("uanoa", "dqn") else "no checkpoint needed")
     obs = np.zeros((1, 16), dtype=np.float32)
     obs[0, 15] = 1.0  # goal dead ahead, nothing in sight
