@@ -3,7 +3,7 @@
 Names, types and defaults follow ArduPilot Rover 4.5 (Rover/Parameters.cpp and the libraries) where
 the parameter exists there; ``SIM_*`` entries belong to the simulator. The steering gains (ATC_STR_*)
 keep ArduPilot's names but are this simulator's controller, tuned on the Viknes 830 model for a
-90° heading step (settles in about 8 s, < 1° overshoot at 5 m/s). Values travel as floats
+90° heading step (within 3° after about 6 s, no overshoot, at 5 m/s with sim.boat's 1.5 kN rudder). Values travel as floats
 (MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT) and are coerced to the declared type on every set: integers are
 rounded and clamped to the type range, REAL32 values rounded to float32.
 
@@ -83,9 +83,9 @@ def default_params() -> list[ParamDef]:
         ParamDef("WP_SPEED", 0.0, REAL32, 0, 20, "waypoint speed (m/s), 0 = CRUISE_SPEED"),
         ParamDef("WP_RADIUS", 2.0, REAL32, 0.1, 100, "waypoint reached radius (m)"),
         ParamDef("LOIT_RADIUS", 2.0, REAL32, 0.5, 100, "loiter/hold-position radius (m)"),
-        ParamDef("ATC_STR_ANG_P", 0.4, REAL32, 0, 10, "heading error (rad) → turn rate (rad/s)"),
+        ParamDef("ATC_STR_ANG_P", 0.6, REAL32, 0, 10, "heading error (rad) → turn rate (rad/s)"),
         ParamDef("ATC_STR_RAT_MAX", 20.0, REAL32, 1, 360, "turn rate limit (deg/s)"),
-        ParamDef("ATC_STR_RAT_FF", 0.5, REAL32, 0, 10, "steering per turn rate (1/(rad/s)), feedforward"),
+        ParamDef("ATC_STR_RAT_FF", 1.0, REAL32, 0, 10, "steering per turn rate (1/(rad/s)), feedforward"),
         ParamDef("ATC_STR_RAT_P", 8.0, REAL32, 0, 10, "steering per turn-rate error (1/(rad/s))"),
         ParamDef("ATC_SPEED_P", 0.2, REAL32, 0, 10, "throttle per speed error (1/(m/s))"),
         ParamDef("ACRO_TURN_RATE", 20.0, REAL32, 1, 360, "ACRO full-stick turn rate (deg/s)"),
