@@ -2,10 +2,11 @@
 
 Names, types and defaults follow ArduPilot Rover 4.5 (Rover/Parameters.cpp and the libraries) where
 the parameter exists there; ``SIM_*`` entries belong to the simulator. The steering gains (ATC_STR_*)
-keep ArduPilot's names but are this simulator's controller, tuned on the Viknes 830 model for a
-90° heading step (within 3° after about 6 s, no overshoot, at 5 m/s with sim.boat's 1.5 kN rudder). Values travel as floats
-(MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT) and are coerced to the declared type on every set: integers are
-rounded and clamped to the type range, REAL32 values rounded to float32.
+keep ArduPilot's names but are this simulator's controller, tuned on the Viknes 830 model for a 90°
+heading step (within 3° after about 6 s, no overshoot, at 5 m/s with sim.boat's 1.5 kN rudder).
+
+Values travel as floats (MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT) and are coerced to the declared type on
+every set: integers are rounded and clamped to the type range, REAL32 values rounded to float32.
 
 Like ArduPilot SITL's eeprom.bin, values set over MAVLink are kept across restarts: with a file, every
 accepted set rewrites it (atomically). The file holds ``NAME,VALUE`` lines (``#`` comments); whitespace
