@@ -204,9 +204,16 @@ class RoverSitl:
         """Loop until ``stop()`` (or for ``duration_wall_s``); closes the links at the end."""
         end = None if duration_wall_s is None else time.monotonic() + duration_wall_s
         self._anchor(time.monotonic())
+        last_error = -math.inf
         try:
             while not self.stopping and (end is None or time.monotonic() < end):
-                self.iterate()
+                try:
+                    self.iterate()
+                except Exception:  # a bug must not take the vehicle down: log (at most every 5 s) and go on
+                    if time.monotonic() - last_error > 5.0:
+                        log.exception("error in the main loop; continuing")
+                        last_error = time.monotonic()
+                    time.sleep(0.01)
         finally:
             self.links.close()
             log.info("stopped at sim time %.1f s", self.t)

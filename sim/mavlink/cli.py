@@ -20,11 +20,12 @@ from sim.scenario import ScenarioError
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="uanoa-sim", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    p.add_argument("--scenario", default="primary", help="shipped scenario name or path of a .toml file")
+    p = argparse.ArgumentParser(prog="uanoa-sim", description="Run the boat simulator as an ArduPilot Rover "
+                                "(boat frame) MAVLink vehicle for SITL: ground stations and the companion connect "
+                                "over TCP (and UDP).")
+    p.add_argument("--scenario", default="primary", help="shipped scenario name or path of a .toml file (default: primary)")
     p.add_argument("--seed", type=int, default=0,
-                   help="map seed: the map equals USVNavEnv.reset(seed=SEED)'s (episode k uses SEED + k)")
+                   help="map seed: the map equals USVNavEnv.reset(seed=SEED)'s; episode k uses SEED + k (default: 0)")
     p.add_argument("--master", action="append", metavar="ENDPOINT",
                    help=f"listening endpoint, repeatable: tcp:HOST:PORT or udpin:HOST:PORT "
                         f"(default: {' '.join(DEFAULT_MASTERS)}, like ArduPilot SITL)")
@@ -37,7 +38,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--wipe", action="store_true", help="ignore the values in --params (start from defaults)")
     p.add_argument("--result-json", default=None, metavar="FILE", help="write the episode result here")
     p.add_argument("--on-end", choices=("hold", "restart"), default="hold",
-                   help="after goal/collision/timeout: hold, or restart with the next map")
+                   help="after goal/collision/timeout: hold (default), or restart with the next map")
     p.add_argument("--max-episodes", type=int, default=None, help="with --on-end restart: stop restarting after N")
     p.add_argument("--home", default=None, metavar="LAT,LON[,ALT]",
                    help="latitude, longitude (deg) and altitude (m) of the world's local origin (0, 0) "
