@@ -221,6 +221,11 @@ def test_install_for_a_network_link_and_its_refusals(tmp_path, checkpoint):
     assert "--baud" not in _exec_argv(root / UNIT_PATH.lstrip("/"))
     with pytest.raises(InstallError, match="real /etc"):
         install(cfg_file, "/")
+    escape = tmp_path / "escape"
+    (escape / "etc").mkdir(parents=True)
+    (escape / "etc" / "uanoa").symlink_to(tmp_path / "elsewhere")
+    with pytest.raises(InstallError, match="outside --root"):
+        install(cfg_file, escape)
     missing = _write(tmp_path / "m.toml", '[link]\nconnection = "/dev/ttyUSB0"\n[policy]\ncheckpoint = "/nope/u.pt"\n')
     with pytest.raises(InstallError, match=r"\[policy\] checkpoint: /nope/u.pt does not exist"):
         install(missing, tmp_path / "r2")

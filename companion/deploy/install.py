@@ -78,6 +78,9 @@ def plan(cfg: DeployConfig, root: Path, options: set[str] | None = None, check_p
     out = []
     for target, text in texts:
         path = _under(root, target)
+        if root != Path("/") and not path.resolve().is_relative_to(root.resolve()):
+            raise InstallError(f"{path} resolves to {path.resolve()}, outside --root {root} (a symlink?); "
+                               "refusing to write there")
         if not path.exists():
             status = "new"
         else:
