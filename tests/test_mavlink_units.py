@@ -380,3 +380,22 @@ def test_guided_rtl_and_auto_steer_straight_to_their_targets():
     assert reached == [1] and any(t.startswith("Reached waypoint #1") for t in texts)
     assert sim.recorder.outcome == "success" and any(t.startswith("SIM: goal reached") for t in texts)
     assert v.mode == vh.HOLD
+
+
+def test_collision_ends_the_episode_and_leaves_the_hull_aground(tmp_path):
+    import json
+    result = tmp_path / "r.json"
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=(), result_json=str(result)))
+    sent = []
+    sim.broadcast = sent.append
+    _sail(sim, 1.5)
+    assert sim.vehicle.arm(force=False, gps_ok=sim.gps_ok)  # MANUAL, heading north towards the bound at 300 m
+    sim.rc.radio_us[2] = throttle_pct_to_pwm(sim.params["CRUISE_THROTTLE"])  # radio throttle stick at cruise
+    _sail(sim, 60.0, lambda: sim.recorder.outcome is not None)
+    r = json.loads(result.read_text())
+    assert r["outcome"] == "collision" and r["final_ne_m"][0] > 290.0
+    assert any(m.get_type() == "STATUSTEXT" and m.text.startswith("SIM: collision") for m in sent)
+    assert sim.vehicle.mode == vh.HOLD and sim.plant.moored
+    where = sim.plant.position_ne_m.copy()
+    _sail(sim, 5.0)
+    np.testing.assert_array_equal(sim.plant.position_ne_m, where)
