@@ -64,11 +64,22 @@ def test_rudder_override_turns_the_boat_the_commanded_way_then_expires(boat):
     assert math.degrees(att[-1].yaw) > 15 and att[-1].yawspeed > 0.05  # clockwise = to starboard
     att = steer(conn, rudder_deg_to_pwm(-20), CRUISE_PWM, 6.0 / SPEEDUP)
     assert att[-1].yawspeed < -0.05  # port rudder turns it back
-    last = recv(conn, "SERVO_OUTPUT_RAW", 2)
-    assert last.servo1_raw == pytest.approx(1500 - 500 * 20 / 30, abs=2)
-    t_last = last.time_usec * 1e-6
-    released = recv(conn, "SERVO_OUTPUT_RAW", 10, lambda m: m.servo1_raw == 1500)
-    assert released.time_usec * 1e-6 - t_last == pytest.approx(3.0, abs=0.4)  # RC_OVERRIDE_TIME
+    port_pwm = 1500 - 500 * 20 / 30
+    fresh = None
+    while (m := conn.recv_match(type="SERVO_OUTPUT_RAW", blocking=False)) is not None or fresh is None:
+        fresh = m or recv(conn, "SERVO_OUTPUT_RAW", 2)  # the newest servo report before the last override
+    t_before = fresh.time_usec * 1e-6  # the last override reaches the simulator at or after this time
+    override(conn, rudder_deg_to_pwm(-20), CRUISE_PWM)
+    servo = []
+    while not servo or servo[-1].servo1_raw != 1500:
+        m = recv(conn, "SERVO_OUTPUT_RAW", 10)
+        assert m is not None
+        servo.append(m)
+    t_release = servo[-1].time_usec * 1e-6
+    held = [m for m in servo if m.time_usec * 1e-6 < t_before + 2.8]
+    assert held and all(m.servo1_raw == pytest.approx(port_pwm, abs=2) for m in held)  # still overridden
+    # RC_OVERRIDE_TIME = 3 s after the last override (stamped at the physics step, up to 0.1 s before a report)
+    assert t_before + 2.85 <= t_release <= t_before + 3.6
     rc = recv(conn, "RC_CHANNELS", 5)
     assert rc.chan1_raw == 1500
 
