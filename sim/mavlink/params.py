@@ -70,6 +70,10 @@ def default_params() -> list[ParamDef]:
         ParamDef("RCMAP_ROLL", 1, INT8, 1, 16, "steering channel"),
         ParamDef("RCMAP_THROTTLE", 3, INT8, 1, 16, "throttle channel"),
         ParamDef("MODE_CH", 8, INT8, 0, 16, "mode switch channel (not simulated)"),
+        # Rover's six mode-switch positions (Rover/Parameters.cpp); defaults as a pilot would set a
+        # boat up: MANUAL on the first and last positions, HOLD, AUTO and RTL between.
+        *[ParamDef(f"MODE{i}", m, INT8, 0, 16, f"flight mode of switch position {i}")
+          for i, m in enumerate((0, 4, 10, 11, 4, 0), start=1)],
         ParamDef("INITIAL_MODE", 0, INT8, 0, 16, "mode after initialising"),
         ParamDef("FS_THR_ENABLE", 1, INT8, 0, 2, "radio failsafe: 0 off, 1 on"),
         ParamDef("FS_THR_VALUE", 910, INT16, 800, 2200, "throttle PWM below which the radio failed"),
