@@ -27,7 +27,7 @@ POLICY = "uanoa" if pretrained_path("uanoa").exists() else "gap"
 
 EASY = """
 name = "easy"
-description = "Short run past two buoys, calm water, exact sensors."
+description = "Short run past two buoys 10 m off the direct line, calm water, exact sensors."
 step_limit = 120
 [bounds]
 north_m = [0.0, 100.0]
@@ -41,12 +41,12 @@ north_m = 45.0
 east_m = 85.0
 radius_m = 5.0
 [[obstacles.circles]]
-north_m = 50.0
+north_m = 55.0
 east_m = 45.0
 radius_m = 3.0
 [[obstacles.circles]]
-north_m = 28.0
-east_m = 60.0
+north_m = 30.0
+east_m = 65.0
 radius_m = 3.0
 """
 
