@@ -354,8 +354,10 @@ def _procedural(sp: dict, rng: np.random.Generator, start: np.ndarray, goal: np.
         r = draw_value(rng, p["radius_m"])
         k = _draw_int(rng, p["vertices"])
         center = np.array([rng.uniform(*rn), rng.uniform(*re)])
-        ang = np.sort(rng.uniform(0, 2 * np.pi, k))
-        rad = r * rng.uniform(0.6, 1.0, k)
+        # Vertices spread round the centre (jittered) so that no polygon degenerates into a sliver
+        # thinner than the gaps between laser rays.
+        ang = 2 * np.pi * (np.arange(k) + rng.uniform(-0.3, 0.3, k)) / k + rng.uniform(0, 2 * np.pi)
+        rad = r * rng.uniform(0.7, 1.0, k)
         polys.append(center + np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=1))
     return circles, polys
 
