@@ -53,6 +53,7 @@ class SitlConfig:
     episode_timeout_s: float | None = None  # wall clock; None: from the scenario's step limit
     start_speed_mps: float = CRUISE_SPEED_MPS  # the training env starts every episode at cruise speed
     companion_args: tuple[str, ...] = ()
+    gcs_outputs: tuple[str, ...] = ()  # udp:HOST:PORT outputs of the simulator, for a ground station
 
 
 def free_port() -> int:
@@ -127,7 +128,8 @@ def run_episode(cfg: SitlConfig, index: int, workdir: Path, step_limit: int) -> 
         params = workdir / f"params-{seed}.parm"
         params.write_text(f"# uanoa-sitl: like the training env, start at {cfg.start_speed_mps:g} m/s\n"
                           f"SIM_START_SPD,{cfg.start_speed_mps:g}\n")
-        sim = _start(sim_command(cfg.scenario, seed, port, cfg.speedup, result_path, ("--params", str(params))),
+        gcs = tuple(a for out in cfg.gcs_outputs for a in ("--out", out))
+        sim = _start(sim_command(cfg.scenario, seed, port, cfg.speedup, result_path, ("--params", str(params), *gcs)),
                      sim_log)
         # both start at once (their imports overlap); the companion retries until the simulator listens
         companion = _start(companion_command(port, cfg.policy, cfg.checkpoint, cfg.companion_args), comp_log)
@@ -239,6 +241,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--log-dir", help="keep the simulator and companion logs and results here")
     p.add_argument("--start-speed", type=float, default=CRUISE_SPEED_MPS,
                    help="surge speed (m/s) the boat has at arming (SIM_START_SPD), as in the training env")
+    p.add_argument("--gcs", action="append", default=[], metavar="udp:HOST:PORT",
+                   help="also send the simulator's telemetry here, for a ground station (repeatable), "
+                        "e.g. udp:127.0.0.1:14550 for QGroundControl or MAVProxy")
     p.add_argument("--episode-timeout", type=float, default=None,
                    help="wall seconds per episode before it counts as an error (default: from the step limit)")
     return p
@@ -263,7 +268,8 @@ def main(argv: list[str] | None = None) -> int:
     checkpoint = str(Path(args.checkpoint).resolve()) if args.checkpoint else None
     cfg = SitlConfig(scenario, episodes=args.episodes, seed=args.seed, speedup=args.speedup, policy=args.policy,
                      checkpoint=checkpoint, jobs=args.jobs, png_dir=args.png_dir, log_dir=args.log_dir,
-                     episode_timeout_s=args.episode_timeout, start_speed_mps=args.start_speed)
+                     episode_timeout_s=args.episode_timeout, start_speed_mps=args.start_speed,
+                     gcs_outputs=tuple(args.gcs))
     result = _json_safe(run(cfg))
     print(json.dumps({k: v for k, v in result.items() if k != "episodes"}, indent=2))
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)
