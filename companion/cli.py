@@ -23,6 +23,7 @@ from companion.link import MavlinkLink
 from companion.perception import FanConfig
 from companion.policy_runtime import POLICY_NAMES, PolicyLoadError, PolicyRuntime, load_policy
 from companion.protocol import MAV_COMP_ID_ONBOARD_COMPUTER
+from sim.mavlink.signing import SigningKeyError, load_key
 
 log = logging.getLogger("companion")
 MAX_WAIT_S = 0.02
@@ -73,6 +74,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--target-component", type=int, default=None, help="compid of the vehicle's autopilot")
     p.add_argument("--dry-run", action="store_true",
                    help="decide and report (STATUSTEXT, NAMED_VALUE_FLOAT) but send no RC override, mode or arm command")
+    p.add_argument("--signing-key", metavar="FILE", default=None,
+                   help="MAVLink 2 signing: sign every message with the key in FILE (32 raw bytes, or a passphrase "
+                        "line hashed with SHA-256 as MAVProxy does); the vehicle must have the same key")
+    p.add_argument("--require-signing", action="store_true",
+                   help="with --signing-key: ignore every unsigned or wrongly signed message from the link")
     p.add_argument("--log-dir", default=None, help="also write the log to DIR/companion.log")
     p.add_argument("--stats-json", metavar="FILE", help="at exit, write counters and decision latencies here")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
@@ -98,13 +104,21 @@ def run(companion: Companion, link, clock, max_wait_s: float = MAX_WAIT_S) -> No
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if args.require_signing and not args.signing_key:
+        parser.error("--require-signing needs --signing-key FILE")
     handlers: list[logging.Handler] = [logging.StreamHandler()]
     if args.log_dir:
         Path(args.log_dir).mkdir(parents=True, exist_ok=True)
         handlers.append(logging.FileHandler(Path(args.log_dir) / "companion.log"))
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         handlers=handlers)
+    try:
+        key = load_key(args.signing_key) if args.signing_key else None
+    except SigningKeyError as exc:
+        log.error("%s", exc)
+        return 2
     try:
         policy = load_policy(args.policy, args.checkpoint, args.seed)
     except PolicyLoadError as exc:
@@ -116,11 +130,14 @@ def main(argv: list[str] | None = None) -> int:
                           cruise_throttle_pct=args.cruise_throttle, dry_run=args.dry_run, compid=args.compid,
                           target_system=args.target_system, target_component=args.target_component)
     clock = Clock(args.time_scale or 1.0)
-    link = MavlinkLink(args.connect, args.sysid or 255, args.compid, baud=args.baud)
+    link = MavlinkLink(args.connect, args.sysid or 255, args.compid, baud=args.baud, signing_key=key,
+                       require_signing=args.require_signing)
     companion = Companion(cfg, link, clock, PolicyRuntime(policy))
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, _on_signal)
-    log.info("companion up: policy %s, link %s%s", args.policy, args.connect, " (dry run)" if args.dry_run else "")
+    log.info("companion up: policy %s, link %s%s%s", args.policy, args.connect,
+             " (dry run)" if args.dry_run else "",
+             (", signed, unsigned input ignored" if args.require_signing else ", signed") if key else "")
     code = 0
     try:
         run(companion, link, clock)
@@ -141,6 +158,7 @@ def main(argv: list[str] | None = None) -> int:
                      stats["decisions"], lat["p50"], lat["p99"], lat["max"])
         if args.stats_json:
             Path(args.stats_json).write_text(json.dumps(stats, indent=1))
+        log.info("companion stopped (exit status %d)", code)
     return code
 
 

@@ -26,7 +26,7 @@ import numpy as np
 from companion import protocol as P
 from companion.estimator import PSI, BoatEKF, EstimatorConfig
 from companion.goals import GoalSequence, MissionDownload, Waypoint, waypoints_from_items
-from companion.perception import FanConfig, Perception
+from companion.perception import BODY_FRAMES, FanConfig, Perception
 from companion.policy_runtime import PolicyRuntime
 from companion.pwm import ChannelCal, rudder_pwm, throttle_pwm
 from sim.geodesy import GeoOrigin
@@ -48,6 +48,40 @@ DEFAULT_CRUISE_THROTTLE_PCT = 50.0  # ArduPilot Rover's CRUISE_THROTTLE default
 VEHICLE_TIMEOUT_S = 3.0  # heartbeat silence after which the vehicle counts as gone (MAVSDK's figure)
 HEADING_KNOWN_VAR = 0.1  # rad², heading variance below which the estimate may steer
 PREFIX = "UANOA: "
+PWM_LIMITS_US = (1000, 2000)
+"""Every steering and throttle value the companion sends lies here (also the preflight's RC limits)."""
+MAX_SPEED_MPS = 50.0  # speeds over ground beyond this are corrupt input, not a boat
+MAX_YAW_RATE_RADPS = 10.0
+
+
+def safe_pwm(us: float) -> int:
+    """The last guard before a PWM leaves: an integer within PWM_LIMITS_US (trim if it is not a number)."""
+    if not np.isfinite(us):
+        return 1500
+    return int(min(max(round(float(us)), PWM_LIMITS_US[0]), PWM_LIMITS_US[1]))
+
+
+def latlon_e7_valid(lat_e7: int, lon_e7: int) -> bool:
+    return abs(int(lat_e7)) <= 900_000_000 and abs(int(lon_e7)) <= 1_800_000_000
+
+
+def param_plausible(name: str, value: float) -> bool:
+    """Is a PARAM_VALUE the companion reads usable? (finite and in the range the parameter can have)"""
+    if not np.isfinite(value):
+        return False
+    if name == "SYSID_MYGCS":
+        return 1 <= value <= 255 and value == int(value)
+    if name.endswith(("_MIN", "_TRIM", "_MAX")):
+        return 800 <= value <= 2200
+    if name.endswith("_DZ"):
+        return 0 <= value <= 200
+    if name.endswith("_REVERSED"):
+        return value in (0, 1)
+    if name == "CRUISE_THROTTLE":
+        return 0 <= value <= 100
+    if name == "SIM_SPEEDUP":
+        return 0 < value <= 1000
+    return True
 
 
 @dataclass(frozen=True)
@@ -143,6 +177,10 @@ class Companion:
         self.latencies_s: deque[float] = deque(maxlen=100_000)
         self.events: list[tuple[float, str]] = []
         self.failsafes = 0
+        self.handler_errors = 0
+        self._handler_error_logged_s = -np.inf
+        self.bad_inputs: dict[str, int] = {}
+        self._bad_input_logged_s: dict[str, float] = {}
         self._update_output_calibration()
 
     # ============================================================================= identity and output
@@ -175,12 +213,18 @@ class Companion:
         if kind == "HEARTBEAT":
             self._on_heartbeat(msg, src, now)
             return
-        if self.vehicle is None or src[0] != self.vehicle[0]:
-            return
+        if src != self.vehicle:
+            return  # only the autopilot locked onto at start: not a second vehicle, a GCS or another component
         self._stream_seen_s[msg.get_msgId()] = now
         handler = getattr(self, f"_on_{kind.lower()}", None)
         if handler is not None:
-            handler(msg, now)
+            try:
+                handler(msg, now)
+            except Exception:  # a malformed message must not end the companion; the failsafes still watch
+                self.handler_errors += 1
+                if now - self._handler_error_logged_s > 10.0:
+                    self._handler_error_logged_s = now
+                    log.exception("error handling %s from the vehicle; message ignored", kind)
 
     def _on_heartbeat(self, msg, src: tuple[int, int], now: float) -> None:
         if msg.autopilot == P.MAV_AUTOPILOT_INVALID or msg.type in (P.MAV_TYPE_GCS, P.MAV_TYPE_ONBOARD_CONTROLLER):
@@ -201,16 +245,28 @@ class Companion:
         self.armed = bool(msg.base_mode & P.MAV_MODE_FLAG_SAFETY_ARMED)
         self._update_engagement(now)
 
+    def _bad_input(self, what: str, now: float, detail: str = "") -> None:
+        """Count a field the companion refuses to use (NaN, inf, out of range); log each kind every 10 s."""
+        self.bad_inputs[what] = self.bad_inputs.get(what, 0) + 1
+        if now - self._bad_input_logged_s.get(what, -np.inf) >= 10.0:
+            self._bad_input_logged_s[what] = now
+            log.warning("ignored %s%s (%d so far)", what, f": {detail}" if detail else "", self.bad_inputs[what])
+
     def _on_param_value(self, msg, now: float) -> None:
         name = msg.param_id if isinstance(msg.param_id, str) else msg.param_id.decode(errors="ignore")
         name = name.rstrip("\x00")
-        self.params[name] = float(msg.param_value)
+        if name not in PARAMS:
+            return
+        value = float(msg.param_value)
+        if not param_plausible(name, value):
+            self._bad_input(f"parameter {name}", now, f"{value!r} is not a usable value")
+            return
+        self.params[name] = value
         if name == "SYSID_MYGCS":
             self._check_sysid(now)
-        elif name == "SIM_SPEEDUP" and self.cfg.time_scale is None and msg.param_value > 0 \
-                and abs(self.clock.scale - msg.param_value) > 1e-6:
-            log.info("vehicle runs at SIM_SPEEDUP %.3g: companion periods follow", msg.param_value)
-            self.clock.set_scale(float(msg.param_value))
+        elif name == "SIM_SPEEDUP" and self.cfg.time_scale is None and abs(self.clock.scale - value) > 1e-6:
+            log.info("vehicle runs at SIM_SPEEDUP %.3g: companion periods follow", value)
+            self.clock.set_scale(value)
         elif name.startswith(("RC1_", "RC3_", "CRUISE_THROTTLE")):
             self._update_output_calibration()
 
@@ -241,6 +297,9 @@ class Companion:
 
     def _on_home_position(self, msg, now: float) -> None:
         if self.origin is None and (msg.latitude or msg.longitude):
+            if not latlon_e7_valid(msg.latitude, msg.longitude):
+                self._bad_input("HOME_POSITION", now, f"lat/lon {msg.latitude}, {msg.longitude}")
+                return
             self._set_origin(GeoOrigin(msg.latitude * 1e-7, msg.longitude * 1e-7, msg.altitude * 1e-3), "home")
 
     def _set_origin(self, origin: GeoOrigin, why: str) -> None:
@@ -251,6 +310,16 @@ class Companion:
     def _on_global_position_int(self, msg, now: float) -> None:
         if msg.lat == 0 and msg.lon == 0:
             return  # no fix
+        if not latlon_e7_valid(msg.lat, msg.lon):
+            self._bad_input("GLOBAL_POSITION_INT position", now, f"lat/lon {msg.lat}, {msg.lon}")
+            return
+        hdg = int(msg.hdg)
+        if hdg != P.UINT16_MAX and hdg >= 36000:
+            self._bad_input("GLOBAL_POSITION_INT hdg", now, str(hdg))
+            hdg = P.UINT16_MAX
+        velocity_ok = np.hypot(msg.vx, msg.vy) / 100.0 <= MAX_SPEED_MPS
+        if not velocity_ok:
+            self._bad_input("GLOBAL_POSITION_INT velocity", now, f"{msg.vx}, {msg.vy} cm/s")
         if self.origin is None:
             if self._first_fix_s is None:
                 self._first_fix_s = now
@@ -261,28 +330,39 @@ class Companion:
         self.position_s = now
         if not self.ekf.initialised:
             compass = self._compass if self._compass and now - self._compass[1] < 1.0 else None
-            if compass is None and msg.hdg != P.UINT16_MAX:
-                compass = (np.deg2rad(msg.hdg / 100.0), now)
-            speed = float(np.hypot(msg.vx, msg.vy)) / 100.0
+            if compass is None and hdg != P.UINT16_MAX:
+                compass = (np.deg2rad(hdg / 100.0), now)
+            speed = float(np.hypot(msg.vx, msg.vy)) / 100.0 if velocity_ok else 0.0
             self.ekf.initialise(ne, now, compass[0] if compass else 0.0, speed, heading_known=compass is not None)
             return
         self.ekf.update_position(ne, now)
-        if self.cfg.use_gnss_velocity:
+        if self.cfg.use_gnss_velocity and velocity_ok:
             self.ekf.update_velocity(msg.vx / 100.0, msg.vy / 100.0, now)
             self._velocity_s = now
-        if msg.hdg != P.UINT16_MAX and (self._compass is None or now - self._compass[1] > 1.0):
-            self.ekf.update_heading(np.deg2rad(msg.hdg / 100.0), now)
+        if hdg != P.UINT16_MAX and (self._compass is None or now - self._compass[1] > 1.0):
+            self.ekf.update_heading(np.deg2rad(hdg / 100.0), now)
         if self.engaged:
             self._check_waypoint(now)
 
     def _on_attitude(self, msg, now: float) -> None:
-        self._compass = (float(msg.yaw), now)
-        self.ekf.update_heading(float(msg.yaw), now)
-        self.ekf.update_yaw_rate(float(msg.yawspeed), now)
+        yaw, rate = float(msg.yaw), float(msg.yawspeed)
+        if np.isfinite(yaw) and abs(yaw) <= 2 * np.pi + 1e-6:
+            self._compass = (yaw, now)
+            self.ekf.update_heading(yaw, now)
+        else:
+            self._bad_input("ATTITUDE yaw", now, repr(yaw))
+        if np.isfinite(rate) and abs(rate) <= MAX_YAW_RATE_RADPS:
+            self.ekf.update_yaw_rate(rate, now)
+        else:
+            self._bad_input("ATTITUDE yawspeed", now, repr(rate))
 
     def _on_vfr_hud(self, msg, now: float) -> None:
+        speed = float(msg.groundspeed)
+        if not (np.isfinite(speed) and 0.0 <= speed <= MAX_SPEED_MPS):
+            self._bad_input("VFR_HUD groundspeed", now, repr(speed))
+            return
         if now - self._velocity_s > 1.0:
-            self.ekf.update_speed(float(msg.groundspeed), now)
+            self.ekf.update_speed(speed, now)
 
     def _heading_deg(self) -> float | None:
         if self.ekf.initialised and self.ekf.P[PSI, PSI] < HEADING_KNOWN_VAR:
@@ -292,6 +372,9 @@ class Companion:
     def _on_obstacle_distance(self, msg, now: float) -> None:
         if self.perception.handle_obstacle_distance(msg, now, self._heading_deg()):
             self._on_new_ranges(now)
+        elif msg.frame in BODY_FRAMES or self._heading_deg() is not None:
+            self._bad_input("OBSTACLE_DISTANCE", now, f"increment {msg.increment_f!r}/{msg.increment}, angle_offset "
+                                                      f"{msg.angle_offset!r}, max_distance {msg.max_distance}")
 
     def _on_distance_sensor(self, msg, now: float) -> None:
         if self.perception.handle_distance_sensor(msg, now) and now - self.perception.obstacle_time_s > self.cfg.sensor_stale_s:
@@ -324,8 +407,8 @@ class Companion:
 
     def _on_mission_ack(self, msg, now: float) -> None:
         # An upload by a ground station ends with the vehicle's ACCEPTED ack to it.
-        if self._cli_goal is None and msg.type == 0 and msg.target_system != self.sysid \
-                and getattr(msg, "mission_type", 0) == 0:
+        if self._cli_goal is None and msg.type == 0 and (msg.target_system, msg.target_component) != \
+                (self.sysid, self.cfg.compid) and getattr(msg, "mission_type", 0) == 0:
             self._mission_reread = True
 
     def _on_command_ack(self, msg, now: float) -> None:
@@ -436,7 +519,7 @@ class Companion:
         """Rudder amidships, HOLD, channels released, latched until the pilot re-engages."""
         now = self.clock.now()
         cal1, cal3 = ChannelCal.from_params(self.params, 1), ChannelCal.from_params(self.params, 3)
-        self._send(self.build.rc_override(*self.vehicle, cal1.trim_us, cal3.trim_us))
+        self._send(self.build.rc_override(*self.vehicle, safe_pwm(cal1.trim_us), safe_pwm(cal3.trim_us)))
         self._send(self.build.set_mode(*self.vehicle, P.MODE_HOLD))
         self.engaged = False
         self.latched = True
@@ -467,6 +550,11 @@ class Companion:
         heading = self.ekf.heading_rad()
         goal = self.goals.current_ne()
         obs = encode_observation(ranges[None], self.cfg.fan.max_range_m, pos[None], np.array([heading]), goal[None])
+        if not np.all(np.isfinite(obs)):  # cannot happen with the checks on every input; never let it through
+            self.failsafes += 1
+            self.ekf.t_s = None  # start the estimate again from the next good fix
+            self._failsafe_like_stop("failsafe: invalid estimate, HOLD")
+            return
         action = self.runtime.decide(obs[0])
         self.last_observation = obs[0]
         self.rudder_deg = self.runtime.rudder_deg(action)
@@ -487,7 +575,7 @@ class Companion:
             self.decision_due_s = now + self.cfg.decision_period_s
 
     def _send_override(self, now: float) -> None:
-        self._send(self.build.rc_override(*self.vehicle, self.steer_pwm, self.throttle_pwm))
+        self._send(self.build.rc_override(*self.vehicle, safe_pwm(self.steer_pwm), safe_pwm(self.throttle_pwm)))
         self._override_s = now
         self._overriding = True
 

@@ -124,6 +124,10 @@ class BoatEKF:
     # ------------------------------------------------------------------------------------ prediction
     def initialise(self, ne_m: np.ndarray, t_s: float, heading_rad: float = 0.0, speed_mps: float = 0.0,
                    heading_known: bool = False) -> None:
+        if not (np.all(np.isfinite(ne_m)) and np.isfinite(speed_mps)):
+            raise ValueError(f"cannot initialise the estimate at {ne_m} with speed {speed_mps}")
+        if not np.isfinite(heading_rad):
+            heading_rad, heading_known = 0.0, False
         self.kf.x = np.array([ne_m[0], ne_m[1], wrap_pi(heading_rad), speed_mps, 0.0, 0.0], dtype=float)
         c = self.cfg
         self.kf.P = np.diag([c.gnss_std_m ** 2, c.gnss_std_m ** 2,
@@ -163,6 +167,9 @@ class BoatEKF:
                 y[i] = wrap_pi(y[i])
             return y
 
+        if not np.all(np.isfinite(z)):
+            self.rejected[kind] += 1  # NaN or inf never enters the filter (it would poison every state)
+            return False
         y = residual(z, hx(self.kf.x))
         S = H @ self.kf.P @ H.T + R
         d2 = float(y @ np.linalg.solve(S, y))
@@ -200,6 +207,9 @@ class BoatEKF:
 
     def update_heading(self, psi_rad: float, t_s: float) -> bool:
         if not self.initialised:
+            return False
+        if not np.isfinite(psi_rad):
+            self.rejected["heading"] += 1
             return False
         self.predict_to(t_s)
         if self.kf.P[PSI, PSI] > 1.0:  # heading still unknown: take the compass as it is

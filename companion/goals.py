@@ -22,6 +22,7 @@ NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_LOITER_TURNS, NAV_LOITER_TIME, NAV_SPLINE_WA
 NAV_POSITION_COMMANDS = (NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_LOITER_TURNS, NAV_LOITER_TIME, NAV_SPLINE_WAYPOINT)
 GLOBAL_FRAMES = (0, 3, 5, 6, 10, 11)
 MAV_MISSION_ACCEPTED = 0
+MAX_RADIUS_M = 1000.0  # acceptance radii beyond this (or NaN/inf) are not believed: the default is used
 
 
 @dataclass(frozen=True)
@@ -46,7 +47,11 @@ def waypoints_from_items(items: list, default_radius_m: float) -> list[Waypoint]
             lat, lon = float(it.x), float(it.y)
         if lat == 0.0 and lon == 0.0:
             continue
-        radius = float(it.param2) if it.command == NAV_WAYPOINT and it.param2 > 0 else default_radius_m
+        if not (np.isfinite(lat) and np.isfinite(lon) and abs(lat) <= 90.0 and abs(lon) <= 180.0):
+            log.warning("mission item %d has no usable position (%r, %r): skipped", it.seq, lat, lon)
+            continue
+        radius = float(it.param2) if it.command == NAV_WAYPOINT and 0 < it.param2 <= MAX_RADIUS_M \
+            else default_radius_m
         out.append(Waypoint(int(it.seq), lat, lon, radius))
     return out
 

@@ -3,6 +3,11 @@
 Connection strings pass through to ``pymavlink.mavutil.mavlink_connection`` unchanged
 (``tcp:HOST:PORT``, ``udpin:0.0.0.0:PORT``, ``udpout:HOST:PORT``, ``/dev/ttyUSB0,921600``, …). Tests use
 any object with the same three methods (``recv``, ``send``, ``close``) and a ``generation`` counter.
+
+Signing (``signing_key``, MAVLink 2 message signing, ``sim.mavlink.signing``): every frame sent is signed;
+frames from the vehicle are checked against the key, and with ``require_signing`` unsigned or wrongly
+signed ones are dropped (counted, and logged once per kind every 10 s) before the companion sees them.
+Without ``require_signing`` they are taken as unsigned traffic (for a vehicle not yet keyed).
 """
 
 from __future__ import annotations
@@ -11,6 +16,8 @@ import logging
 import os
 import time
 from typing import Any, Protocol
+
+from sim.mavlink.signing import Signing
 
 log = logging.getLogger(__name__)
 
@@ -37,16 +44,25 @@ class MavlinkLink:
     """A pymavlink connection as sysid/compid of the companion, reopened after any failure."""
 
     def __init__(self, connection: str, source_system: int, source_component: int, baud: int = 921600,
-                 silence_timeout_s: float = 5.0) -> None:
+                 silence_timeout_s: float = 5.0, signing_key: bytes | None = None,
+                 require_signing: bool = False) -> None:
+        if require_signing and signing_key is None:
+            raise ValueError("require_signing needs a signing key")
         self.connection = connection
         self.source_system = int(source_system)
         self.source_component = int(source_component)
         self.baud = baud
         self.silence_timeout_s = silence_timeout_s
+        self.signing = Signing(signing_key) if signing_key is not None else None
+        self.require_signing = require_signing
+        self.refused: dict[int, int] = {}  # message id -> unsigned frames dropped
+        self._refused_logged: dict[int, float] = {}
+        self.unsigned_accepted = 0
         self.generation = 0
         self.conn = None
         self._next_attempt = 0.0
         self._last_rx = 0.0
+        self._last_parse_error = -1e9
         self._open()
 
     def _open(self) -> None:
@@ -68,10 +84,32 @@ class MavlinkLink:
         if hasattr(conn, "handle_eof"):  # TCP: make a closed peer visible instead of spinning
             conn.handle_eof = self._peer_closed
             conn.handle_disconnect = self._peer_closed
+        if self.signing is not None:
+            # one stream table for every reconnection: a recording replayed on a new connection is refused
+            self.signing.attach(conn.mav, 0, self._accept_unsigned)
         self.conn = conn
         self.generation += 1
         self._last_rx = time.monotonic()
         log.info("link %s open (generation %d)", self.connection, self.generation)
+
+    def _accept_unsigned(self, mav, msg_id: int) -> bool:
+        """pymavlink's allow_unsigned_callback: unsigned (or wrongly signed) frame ``msg_id`` in or out?"""
+        if not self.require_signing:
+            if self.unsigned_accepted == 0:
+                log.warning("the vehicle link carries unsigned messages; they are accepted (run with "
+                            "--require-signing once the autopilot signs)")
+            self.unsigned_accepted += 1
+            return True
+        n = self.refused[msg_id] = self.refused.get(msg_id, 0) + 1
+        now = time.monotonic()
+        if now - self._refused_logged.get(msg_id, -1e9) >= 10.0:
+            self._refused_logged[msg_id] = now
+            from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+            kind = mavlink2.mavlink_map[msg_id].msgname if msg_id in mavlink2.mavlink_map else f"message {msg_id}"
+            log.warning("ignored unsigned or wrongly signed %s from the link (--require-signing); %d so far",
+                        kind, n)
+        return False
 
     @staticmethod
     def _peer_closed() -> None:
@@ -109,6 +147,14 @@ class MavlinkLink:
         except (LinkBroken, OSError) as exc:
             self._drop(str(exc))
             return None
+        except Exception as exc:  # pymavlink tripping over a malformed frame must not end the companion
+            now = time.monotonic()
+            if now - self._last_parse_error > 10.0:
+                self._last_parse_error = now
+                log.warning("link %s: malformed input skipped (%s: %s)", self.connection, type(exc).__name__, exc)
+            mav = self.conn.mav  # start parsing afresh after what tripped it
+            mav.buf, mav.buf_index, mav.expected_length = bytearray(), 0, 8
+            return None
         now = time.monotonic()
         if msg is None:
             if self.silence_timeout_s > 0 and now - self._last_rx > self.silence_timeout_s:
@@ -124,6 +170,8 @@ class MavlinkLink:
         if self.conn is None:
             return
         try:
+            if self.signing is not None:
+                Signing.keep_up(self.conn.mav)
             self.conn.mav.send(msg)
         except (LinkBroken, OSError) as exc:
             self._drop(str(exc))

@@ -64,9 +64,13 @@ def ranges_from_obstacle_distance(msg, fan: FanConfig, heading_deg: float | None
     """OBSTACLE_DISTANCE → (n_rays,) ranges in m; None if north-aligned and the heading is unknown."""
     dist = np.asarray(msg.distances, dtype=float)
     inc = float(msg.increment_f) if msg.increment_f > 0 else float(msg.increment)
-    if inc <= 0:
+    offset = float(msg.angle_offset)
+    # a malformed frame says nothing: it must not read as "nothing seen" (NaN angles would match no ray)
+    if not (0 < inc <= 360.0 and np.isfinite(offset) and abs(offset) <= 360.0):
         return None
-    angles = float(msg.angle_offset) + inc * np.arange(len(dist))
+    if msg.max_distance == 0 or msg.max_distance < msg.min_distance or not np.any(dist != UNUSED):
+        return None
+    angles = offset + inc * np.arange(len(dist))
     if msg.frame not in BODY_FRAMES:
         if heading_deg is None:
             return None

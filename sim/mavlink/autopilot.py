@@ -38,6 +38,7 @@ from sim.mavlink.links import Link, LinkManager, parse_endpoint
 from sim.mavlink.params import ParamStore
 from sim.mavlink.plant import DECISION_STEPS, Plant
 from sim.mavlink.rc import RcInput
+from sim.mavlink.signing import UNSIGNED_OK, Signing, load_key
 from sim.mavlink.telemetry import Telemetry
 from sim.scenario import load_scenario
 
@@ -66,6 +67,7 @@ class SitlConfig:
     mission_path: str | None = None
     wipe: bool = False
     max_episodes: int | None = None  # with on_end="restart": stop after this many
+    signing_key: str | None = None  # key file: sign everything, refuse unsigned commands (MAVLink 2 signing)
 
 
 class RoverSitl:
@@ -96,7 +98,9 @@ class RoverSitl:
                                            self._mission_changed)
         self.sysid = int(self.params["SYSID_THISMAV"])
         self.compid = COMPID
-        self.links = LinkManager(self.sysid, self.compid)
+        self.signing = Signing(load_key(cfg.signing_key)) if cfg.signing_key else None
+        self.links = LinkManager(self.sysid, self.compid, self.signing)
+        self._refused: dict[str, list[float]] = {}  # kind -> [count, count at last log, time of last log]
         self.routes: dict[tuple[int, int], Link] = {}
         self.physics_steps = 0
         self.t = 0.0
@@ -172,6 +176,9 @@ class RoverSitl:
             opened.append(self.links.open(parse_endpoint(text, "udpout")))
         for desc in opened:
             log.info("listening on %s" if desc.startswith(("tcp", "udpin")) else "sending to %s", desc)
+        if self.signing is not None:
+            log.info("MAVLink 2 signing on (key from %s): everything sent is signed; unsigned messages other "
+                     "than %s are refused", self.cfg.signing_key, "/".join(sorted(UNSIGNED_OK)))
         log.info("ready: sysid %d, scenario %s, seed %d, speed-up %g, origin %.7f, %.7f", self.sysid,
                  self.scenario.name, self.plant.seed, self.params["SIM_SPEEDUP"], self.origin.lat_deg,
                  self.origin.lon_deg)
@@ -419,6 +426,9 @@ class RoverSitl:
             log.info("%s: first message from %d/%d (%s)", link, msg.get_srcSystem(), msg.get_srcComponent(), kind)
         if (msg.get_srcSystem(), msg.get_srcComponent()) == (self.sysid, self.compid):
             return  # our own echo
+        if self.signing is not None and not msg.get_signed() and kind not in UNSIGNED_OK:
+            self._refuse_unsigned(link, msg)
+            return  # dropped like a bad frame: not handled, not routed, not acknowledged
         try:
             if not self.route(link, msg):
                 return
@@ -432,6 +442,19 @@ class RoverSitl:
                           msg.get_srcComponent())
         self.process_events()
         self._flush_deferred()
+
+    def _refuse_unsigned(self, link: Link, msg) -> None:
+        """Count an unsigned (or wrongly signed) message; one log line per kind, then every 10 s at most."""
+        kind = msg.get_type()
+        entry = self._refused.setdefault(kind, [0, 0, -math.inf])
+        entry[0] += 1
+        now = time.monotonic()
+        if now - entry[2] >= 10.0:
+            how = "with a bad signature" if msg._header.incompat_flags & 0x01 else "unsigned"
+            log.warning("%s: refused %s %s from %d/%d: signing is on (--signing-key) and it is not signed with "
+                        "our key (%d refused, %d since the last report)", link, how, kind, msg.get_srcSystem(),
+                        msg.get_srcComponent(), entry[0], entry[0] - entry[1])
+            entry[1], entry[2] = entry[0], now
 
     # params
     def _param_value(self, name: str, index: int | None = None):

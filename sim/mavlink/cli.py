@@ -16,6 +16,7 @@ import logging
 import sys
 
 from sim.mavlink.autopilot import DEFAULT_MASTERS, RoverSitl, SitlConfig, install_signal_handlers
+from sim.mavlink.signing import SigningKeyError
 from sim.scenario import ScenarioError
 
 
@@ -45,6 +46,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: SIM_OPOS_* parameters, Trondheimsfjord)")
     p.add_argument("--mission", default=None, metavar="FILE",
                    help="QGC WPL 110 waypoint file loaded as the mission (default: home + scenario goal)")
+    p.add_argument("--signing-key", default=None, metavar="FILE",
+                   help="MAVLink 2 signing: key file (32 raw bytes, or a passphrase line hashed with SHA-256 as "
+                        "MAVProxy does). Everything sent is signed; unsigned RC overrides, commands, mode, "
+                        "parameter and mission messages are refused (heartbeats and radio status pass)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
 
@@ -60,11 +65,11 @@ def main(argv: list[str] | None = None) -> int:
     cfg = SitlConfig(scenario=args.scenario, seed=args.seed, masters=tuple(args.master or DEFAULT_MASTERS),
                      outs=tuple(args.out), speedup=args.speedup, params_path=args.params,
                      result_json=args.result_json, on_end=args.on_end, home=args.home, mission_path=args.mission,
-                     wipe=args.wipe, max_episodes=args.max_episodes)
+                     wipe=args.wipe, max_episodes=args.max_episodes, signing_key=args.signing_key)
     try:
         sim = RoverSitl(cfg)
         sim.start()
-    except (ScenarioError, ValueError, OSError) as exc:
+    except (ScenarioError, SigningKeyError, ValueError, OSError) as exc:
         log.error("%s", exc)
         return 2
     install_signal_handlers(sim)

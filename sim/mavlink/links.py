@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from sim.mavlink.signing import Signing
 from sim.mavlink.streams import StreamSchedule
 
 log = logging.getLogger(__name__)
@@ -81,12 +82,18 @@ class Link:
 
     _next_id = 0
 
-    def __init__(self, name: str, sysid: int, compid: int) -> None:
+    def __init__(self, name: str, sysid: int, compid: int, signing: Signing | None = None) -> None:
         Link._next_id += 1
         self.id = Link._next_id
         self.name = name
         self.tx = mavlink.MAVLink(_Sink(self), srcSystem=sysid, srcComponent=compid)
         self.rx = mavlink.MAVLink(None)
+        self.signing = signing
+        if signing is not None:
+            # sign everything sent; take every frame in and let the autopilot decide on unsigned ones
+            # (it looks at msg.get_signed() and the message kind)
+            signing.attach(self.tx, self.id, None)
+            signing.attach(self.rx, self.id, lambda mav, msg_id: True)
         self.rxbuf = bytearray()
         self.outbuf = bytearray()
         self.streams = StreamSchedule()
@@ -107,6 +114,8 @@ class Link:
     def send(self, msg) -> None:
         """Encode and queue ``msg`` (a pymavlink message object)."""
         if not self.closed:
+            if self.signing is not None:
+                Signing.keep_up(self.tx)
             self.tx.send(msg)
 
     def queue(self, data: bytes) -> None:
@@ -189,12 +198,14 @@ def split_frames(mav, buf: bytearray) -> tuple[list, int, int, int]:
             continue
         length = _frame_length(buf, i)
         if length is None or n - i < length:
-            j = _next_valid_frame(mav, buf, i + 1)
-            if j is None:
+            found = _next_valid_frame(mav, buf, i + 1)
+            if found is None:
                 break  # wait for the rest of the frame
+            j, length, msg = found
             junk += j - i
             bad += 1
-            i = j
+            msgs.append(msg)  # decoded once: a signed frame's timestamp may be checked only once
+            i = j + length
             continue
         msg = _try_decode(mav, buf, i, length)
         if msg is None:
@@ -207,22 +218,25 @@ def split_frames(mav, buf: bytearray) -> tuple[list, int, int, int]:
     return msgs, i, junk, bad
 
 
-def _next_valid_frame(mav, buf: bytearray, start: int) -> int | None:
-    """Index of the first complete, valid frame at or after ``start``, None if there is none."""
+def _next_valid_frame(mav, buf: bytearray, start: int):
+    """(index, length, message) of the first complete, valid frame at or after ``start``, or None."""
     n = len(buf)
     i = start
     while i < n:
         if buf[i] == V1 or buf[i] == V2:
             length = _frame_length(buf, i)
-            if length is not None and n - i >= length and _try_decode(mav, buf, i, length) is not None:
-                return i
+            if length is not None and n - i >= length:
+                msg = _try_decode(mav, buf, i, length)
+                if msg is not None:
+                    return i, length, msg
         i += 1
     return None
 
 
 class TcpLink(Link):
-    def __init__(self, sock: socket.socket, addr, server: "TcpServer", sysid: int, compid: int) -> None:
-        super().__init__(f"tcp {addr[0]}:{addr[1]} on :{server.port}", sysid, compid)
+    def __init__(self, sock: socket.socket, addr, server: "TcpServer", sysid: int, compid: int,
+                 signing: Signing | None = None) -> None:
+        super().__init__(f"tcp {addr[0]}:{addr[1]} on :{server.port}", sysid, compid, signing)
         self.sock = sock
         self.sock.setblocking(False)
         self.sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
@@ -269,8 +283,8 @@ class TcpLink(Link):
 class UdpLink(Link):
     """``udpout``: fixed peer; ``udpin``: answers whoever sent last (no output before the first packet)."""
 
-    def __init__(self, endpoint: Endpoint, sysid: int, compid: int) -> None:
-        super().__init__(str(endpoint), sysid, compid)
+    def __init__(self, endpoint: Endpoint, sysid: int, compid: int, signing: Signing | None = None) -> None:
+        super().__init__(str(endpoint), sysid, compid, signing)
         self.endpoint = endpoint
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.setblocking(False)
@@ -353,9 +367,10 @@ class TcpServer:
 class LinkManager:
     """All servers and links; ``poll`` moves bytes and returns decoded (link, message) pairs."""
 
-    def __init__(self, sysid: int, compid: int) -> None:
+    def __init__(self, sysid: int, compid: int, signing: Signing | None = None) -> None:
         self.sysid = sysid
         self.compid = compid
+        self.signing = signing
         self.servers: list[TcpServer] = []
         self.links: list[Link] = []
         self.closed_links: list[Link] = []
@@ -366,7 +381,7 @@ class LinkManager:
             server = TcpServer(endpoint)
             self.servers.append(server)
             return f"tcp:{endpoint.host}:{server.port}"
-        link = UdpLink(endpoint, self.sysid, self.compid)
+        link = UdpLink(endpoint, self.sysid, self.compid, self.signing)
         self.links.append(link)
         return str(endpoint)
 
@@ -413,7 +428,7 @@ class LinkManager:
             except OSError as exc:
                 log.warning("accept on :%d failed: %s", server.port, exc)
                 return
-            link = TcpLink(sock, addr, server, self.sysid, self.compid)
+            link = TcpLink(sock, addr, server, self.sysid, self.compid, self.signing)
             self.links.append(link)
             log.info("%s: client connected", link)
 
