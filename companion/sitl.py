@@ -54,6 +54,7 @@ class SitlConfig:
     start_speed_mps: float = CRUISE_SPEED_MPS  # the training env starts every episode at cruise speed
     companion_args: tuple[str, ...] = ()
     gcs_outputs: tuple[str, ...] = ()  # udp:HOST:PORT outputs of the simulator, for a ground station
+    signing_key: str | None = None  # key file: both processes sign, the companion requires signed input
 
 
 def free_port() -> int:
@@ -102,6 +103,13 @@ def companion_command(port: int, policy: str, checkpoint: str | None, extra: tup
     return cmd + list(extra)
 
 
+def signing_args(key_file: str | None) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(simulator options, companion options) for MAVLink 2 signing with ``key_file`` (none without one)."""
+    if not key_file:
+        return (), ()
+    return ("--signing-key", key_file), ("--signing-key", key_file, "--require-signing")
+
+
 def wait_ready(proc: subprocess.Popen, log_path: Path, timeout_s: float = 60.0) -> None:
     """Until the simulator logs ``ready:`` (it listens from then on)."""
     deadline = time.monotonic() + timeout_s
@@ -129,10 +137,12 @@ def run_episode(cfg: SitlConfig, index: int, workdir: Path, step_limit: int) -> 
         params.write_text(f"# uanoa-sitl: like the training env, start at {cfg.start_speed_mps:g} m/s\n"
                           f"SIM_START_SPD,{cfg.start_speed_mps:g}\n")
         gcs = tuple(a for out in cfg.gcs_outputs for a in ("--out", out))
-        sim = _start(sim_command(cfg.scenario, seed, port, cfg.speedup, result_path, ("--params", str(params), *gcs)),
-                     sim_log)
+        sim_sign, comp_sign = signing_args(cfg.signing_key)
+        sim = _start(sim_command(cfg.scenario, seed, port, cfg.speedup, result_path,
+                                 ("--params", str(params), *gcs, *sim_sign)), sim_log)
         # both start at once (their imports overlap); the companion retries until the simulator listens
-        companion = _start(companion_command(port, cfg.policy, cfg.checkpoint, cfg.companion_args), comp_log)
+        companion = _start(companion_command(port, cfg.policy, cfg.checkpoint, (*cfg.companion_args, *comp_sign)),
+                           comp_log)
         wait_ready(sim, sim_log)
         while not result_path.exists():
             if time.monotonic() - t0 > timeout_s:
@@ -244,6 +254,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--gcs", action="append", default=[], metavar="udp:HOST:PORT",
                    help="also send the simulator's telemetry here, for a ground station (repeatable), "
                         "e.g. udp:127.0.0.1:14550 for QGroundControl or MAVProxy")
+    p.add_argument("--signing-key", metavar="FILE", default=None,
+                   help="MAVLink 2 signing: both the simulator and the companion sign with this key file (32 raw "
+                        "bytes or a passphrase); the companion ignores unsigned input")
     p.add_argument("--episode-timeout", type=float, default=None,
                    help="wall seconds per episode before it counts as an error (default: from the step limit)")
     return p
@@ -258,10 +271,14 @@ def main(argv: list[str] | None = None) -> int:
     from companion.policy_runtime import PolicyLoadError, load_policy
     from sim.scenario import ScenarioError, load_scenario
 
+    from sim.mavlink.signing import SigningKeyError, load_key
+
     try:
         load_scenario(args.scenario)
         load_policy(args.policy, args.checkpoint)  # fail here, not in every episode
-    except (ScenarioError, PolicyLoadError) as exc:
+        if args.signing_key:
+            load_key(args.signing_key)
+    except (ScenarioError, PolicyLoadError, SigningKeyError) as exc:
         print(f"uanoa-sitl: {exc}", file=sys.stderr)
         return 2
     scenario = str(Path(args.scenario).resolve()) if Path(args.scenario).is_file() else args.scenario
@@ -269,7 +286,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg = SitlConfig(scenario, episodes=args.episodes, seed=args.seed, speedup=args.speedup, policy=args.policy,
                      checkpoint=checkpoint, jobs=args.jobs, png_dir=args.png_dir, log_dir=args.log_dir,
                      episode_timeout_s=args.episode_timeout, start_speed_mps=args.start_speed,
-                     gcs_outputs=tuple(args.gcs))
+                     gcs_outputs=tuple(args.gcs),
+                     signing_key=str(Path(args.signing_key).resolve()) if args.signing_key else None)
     result = _json_safe(run(cfg))
     print(json.dumps({k: v for k, v in result.items() if k != "episodes"}, indent=2))
     Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -104,7 +104,8 @@ def _preflight(args) -> int:
             return EXIT_USAGE
         kw = dict(connection=cfg.connection, baud=cfg.baud, companion_sysid=cfg.companion_sysid,
                   companion_compid=cfg.companion_compid, vehicle_sysid=cfg.vehicle_sysid,
-                  vehicle_compid=cfg.vehicle_compid, policy=cfg.policy, checkpoint=cfg.checkpoint)
+                  vehicle_compid=cfg.vehicle_compid, policy=cfg.policy, checkpoint=cfg.checkpoint,
+                  signing_key=cfg.signing_key)
     for key, value in (("connection", args.connect), ("baud", args.baud), ("companion_sysid", args.sysid),
                        ("policy", args.policy), ("checkpoint", args.checkpoint)):
         if value is not None:

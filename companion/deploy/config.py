@@ -52,6 +52,11 @@ SCHEMA: tuple[Key, ...] = (
         "tcp:HOST:PORT or udpin:0.0.0.0:PORT", required=True),
     Key("link", "baud", "baud", int, 921600, "serial baud rate; must match the autopilot's SERIALn_BAUD "
                                               "(921 there = 921600 here)"),
+    Key("link", "signing_key", "signing_key", str, None,
+        "MAVLink 2 signing key file (32 raw bytes, or a passphrase line hashed with SHA-256 as MAVProxy does); "
+        "the autopilot must hold the same key; default: no signing"),
+    Key("link", "require_signing", "require_signing", bool, False,
+        "with signing_key: ignore every unsigned or wrongly signed message from the autopilot"),
     Key("vehicle", "sysid", "vehicle_sysid", int, 1, "the autopilot's SYSID_THISMAV"),
     Key("vehicle", "compid", "vehicle_compid", int, 1, "the autopilot's component id (1 = MAV_COMP_ID_AUTOPILOT1)"),
     Key("companion", "sysid", "companion_sysid", int, 255,
@@ -102,6 +107,8 @@ class DeployConfig:
     service_user: str = "uanoa"
     restart_sec: float = 2.0
     exec_path: str | None = None
+    signing_key: str | None = None
+    require_signing: bool = False
 
     @property
     def serial_device(self) -> str | None:
@@ -199,6 +206,14 @@ def parse_config(data: dict[str, Any], path: str | Path = "<config>", base_dir: 
         hint = (f"; {baud} is ArduPilot's SERIALn_BAUD shorthand, write baud = {shorthand[baud]}"
                 if baud in shorthand else "")
         raise fail("baud", baud, f"not a rate the autopilot offers ({', '.join(map(str, STANDARD_BAUDS))}){hint}")
+
+    # signing
+    if "signing_key" in values:
+        key_path = Path(values["signing_key"]).expanduser()
+        values["signing_key"] = str(key_path if key_path.is_absolute() else (base_dir / key_path).resolve())
+    elif values.get("require_signing"):
+        raise fail("require_signing", True, "needs [link] signing_key = \"/etc/uanoa/signing.key\" (the key the "
+                                            "autopilot signs with)")
 
     # identities
     for field in ("vehicle_sysid", "companion_sysid", "vehicle_compid", "companion_compid"):

@@ -66,6 +66,17 @@ def plan(cfg: DeployConfig, root: Path, options: set[str] | None = None, check_p
     if cfg.checkpoint and not _exists(root, cfg.checkpoint):
         raise InstallError(f"[policy] checkpoint: {cfg.checkpoint} does not exist; copy the checkpoint there "
                            "(uanoa-deploy export makes a TorchScript one) or fix the path")
+    if cfg.signing_key:
+        if not _exists(root, cfg.signing_key):
+            raise InstallError(f"[link] signing_key: {cfg.signing_key} does not exist; write the key there (32 raw "
+                               "bytes or a passphrase line), readable by the service user only")
+        from sim.mavlink.signing import SigningKeyError, load_key
+
+        try:
+            under = _under(root, cfg.signing_key)
+            load_key(under if under.exists() else cfg.signing_key)
+        except SigningKeyError as exc:
+            raise InstallError(f"[link] signing_key: {exc}") from None
     if check_policy:
         _check_policy_loads(cfg, root)
     cfg = replace(cfg, exec_path=exec_path)

@@ -66,6 +66,7 @@ class PreflightOptions:
     min_rate_hz: float = 8.0
     obstacle_rate_hz: float = 10.0
     decision_budget_s: float = 0.5  # the decision period (sim.vector_env.DECISION_PERIOD_S)
+    signing_key: str | None = None  # key file: sign what preflight sends, as the companion will
 
 
 @dataclass
@@ -110,6 +111,15 @@ def probe_vehicle(opts: PreflightOptions, clock: Callable[[], float] = time.mono
     probe = Probe()
     t_start = clock()
     deadline = t_start + opts.timeout_s
+    signing = None
+    if opts.signing_key:
+        from sim.mavlink.signing import Signing, SigningKeyError, load_key
+
+        try:
+            signing = Signing(load_key(opts.signing_key))
+        except SigningKeyError as exc:
+            probe.error = str(exc)
+            return probe
     try:
         conn = mavutil.mavlink_connection(opts.connection, baud=opts.baud, source_system=opts.companion_sysid,
                                           source_component=opts.companion_compid, dialect="ardupilotmega",
@@ -117,6 +127,8 @@ def probe_vehicle(opts: PreflightOptions, clock: Callable[[], float] = time.mono
     except Exception as exc:  # serial.SerialException, OSError, ValueError from pymavlink's many transports
         probe.error = f"cannot open {opts.connection}: {exc}"
         return probe
+    if signing is not None:  # a keyed autopilot ignores unsigned requests; accept whatever it sends
+        signing.attach(conn.mav, 0, lambda mav, msg_id: True)
     try:
         _listen(conn, opts, probe, clock, deadline)
     except (OSError, ConnectionError) as exc:

@@ -81,6 +81,8 @@ HOOKED_OPTIONS = (
     ("sensor_stale_s", "--sensor-stale", 0.5, True),
     ("position_stale_s", "--position-stale", 0.5, True),
     ("companion_compid", "--compid", 191, True),
+    ("signing_key", "--signing-key", None, True),
+    ("require_signing", "--require-signing", False, True),
     ("log_folder", "--log-dir", None, False),
     ("vehicle_sysid", "--target-system", None, False),
     ("vehicle_compid", "--target-component", None, False),
