@@ -21,11 +21,12 @@ class NetConfig:
     n_rays: int = 13
     hidden: int = 128
     head_units: int = 64
+    prev_action: bool = False  # UANOA only: previous rudder command into the GRU (R2D2)
 
 
 def build_net(algo: str, cfg: NetConfig) -> torch.nn.Module:
     if algo == "uanoa":
-        return RecurrentQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units)
+        return RecurrentQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units, cfg.prev_action)
     if algo == "dqn":
         return FeedForwardQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units)
     raise ValueError(f"unknown algo {algo!r}; choose one of {ALGOS}")
@@ -63,6 +64,7 @@ class QPolicy:
         if self.epsilon > 0:
             explore = self.rng.random(len(actions)) < self.epsilon
             actions = np.where(explore, self.rng.integers(0, N_ACTIONS, len(actions)), actions)
+            h = self.net.with_action(torch.as_tensor(h)[None], torch.as_tensor(actions))[0].numpy()
         return actions, h
 
     def save(self, path: str | Path, train_config: dict | None = None, extra: dict | None = None) -> Path:

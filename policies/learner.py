@@ -55,10 +55,10 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
     n = n_step
     obs = torch.as_tensor(batch.obs)
     h0 = torch.as_tensor(batch.hidden0)[None]
-    q_online, _ = online(obs, h0)
-    with torch.no_grad():
-        q_target, _ = target(obs, h0)
     actions = torch.as_tensor(batch.actions)
+    q_online, _ = online(obs, h0, actions)
+    with torch.no_grad():
+        q_target, _ = target(obs, h0, actions)
     rewards = torch.as_tensor(batch.rewards)
     term = torch.as_tensor(batch.terminated)
     mask = torch.as_tensor(batch.mask)

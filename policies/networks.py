@@ -6,6 +6,13 @@ The table gives 128 units for the seventh layer and the text 64; we follow the t
 sets it). The paper's "softmax" on the output is dropped: Q-values are not probabilities, actions are
 taken by argmax.
 
+Optionally (``prev_action=True``, as in R2D2, Kapturowski et al. 2019) the GRU also receives the
+previous rudder command as a one-hot vector. The boat's rudder and yaw respond with a lag of seconds,
+so the command given half a second ago is part of the state the policy has to remember; the
+observation (ranges and goal, as in the paper) does not carry it. The recurrent state is then the GRU
+state followed by that one-hot vector (zeros at the start of an episode), and ``forward`` returns the
+state with the greedy action filled in; a caller that explores overwrites it with the action it took.
+
 DQN (the paper's comparison): the same layers with the GRU removed.
 """
 
@@ -26,25 +33,59 @@ def _head(n_in: int, head_units: int, n_actions: int) -> nn.Sequential:
 
 
 class RecurrentQNet(nn.Module):
-    """UANOA network. ``forward(obs (B, T, R+3), h (1, B, 128)) -> (q (B, T, A), h)``."""
+    """UANOA network. ``forward(obs (B, T, R+3), state (1, B, S), actions (B, T) | None) -> (q (B, T, A), state)``.
+
+    ``actions`` (the commands taken at each step of a replayed sequence) feed the previous-action input
+    from the second step on; without them only one step (T = 1) can be run with ``prev_action``.
+    """
 
     recurrent = True
 
-    def __init__(self, n_rays: int = 13, n_actions: int = 13, hidden: int = 128, head_units: int = 64) -> None:
+    def __init__(self, n_rays: int = 13, n_actions: int = 13, hidden: int = 128, head_units: int = 64,
+                 prev_action: bool = False) -> None:
         super().__init__()
         self.n_rays = n_rays
+        self.n_actions = n_actions
         self.hidden = hidden
+        self.prev_action = prev_action
         self.embed = _embedding(n_rays)
-        self.gru = nn.GRU(128 + 3, hidden, batch_first=True)
+        self.gru = nn.GRU(128 + 3 + (n_actions if prev_action else 0), hidden, batch_first=True)
         self.head = _head(hidden, head_units, n_actions)
 
-    def initial_hidden(self, batch: int) -> torch.Tensor:
-        return torch.zeros(1, batch, self.hidden)
+    @property
+    def state_size(self) -> int:
+        return self.hidden + (self.n_actions if self.prev_action else 0)
 
-    def forward(self, obs: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def initial_hidden(self, batch: int) -> torch.Tensor:
+        return torch.zeros(1, batch, self.state_size)
+
+    def forward(self, obs: torch.Tensor, state: torch.Tensor,
+                actions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         x = torch.cat([self.embed(obs[..., : self.n_rays]), obs[..., self.n_rays:]], dim=-1)
-        out, h = self.gru(x, h)
-        return self.head(out), h
+        h = state[..., : self.hidden].contiguous()
+        if not self.prev_action:
+            out, h = self.gru(x, h)
+            return self.head(out), h
+        prev0 = state[0, :, self.hidden:].unsqueeze(1)  # (B, 1, A)
+        steps = obs.shape[1]
+        if steps > 1:
+            if actions is None:
+                raise ValueError("a sequence needs the actions taken for the previous-action input")
+            later = nn.functional.one_hot(actions[:, : steps - 1].clamp(min=0), self.n_actions).to(obs.dtype)
+            prev = torch.cat([prev0, later], dim=1)
+        else:
+            prev = prev0
+        out, h = self.gru(torch.cat([x, prev], dim=-1), h)
+        q = self.head(out)
+        greedy = nn.functional.one_hot(q[:, -1].argmax(dim=-1), self.n_actions).to(obs.dtype)
+        return q, torch.cat([h, greedy.unsqueeze(0)], dim=-1)
+
+    def with_action(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        """``state`` (1, B, S) with its previous-action part set to ``actions`` (B,) (no-op without it)."""
+        if not self.prev_action:
+            return state
+        onehot = nn.functional.one_hot(actions.long(), self.n_actions).to(state.dtype)
+        return torch.cat([state[..., : self.hidden], onehot.unsqueeze(0)], dim=-1)
 
 
 class FeedForwardQNet(nn.Module):
@@ -62,6 +103,10 @@ class FeedForwardQNet(nn.Module):
     def initial_hidden(self, batch: int) -> torch.Tensor:
         return torch.zeros(1, batch, 1)
 
-    def forward(self, obs: torch.Tensor, h: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    def forward(self, obs: torch.Tensor, h: torch.Tensor,
+                actions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         x = torch.cat([self.embed(obs[..., : self.n_rays]), obs[..., self.n_rays:]], dim=-1)
         return self.head(x), h
+
+    def with_action(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        return state

@@ -57,6 +57,7 @@ class TrainConfig:
     eps_end: float = 0.02
     eps_decay_frac: float = 0.4  # fraction of env_steps over which ε decays linearly
     head_units: int = 64
+    prev_action: bool = True  # UANOA: previous rudder command into the GRU (see policies/networks.py)
     threads: int = 1
     checkpoint_every_s: float = 120.0
 
@@ -71,7 +72,7 @@ class Trainer:
         self.out = out_dir
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
-        self.net_cfg = NetConfig(head_units=cfg.head_units)
+        self.net_cfg = NetConfig(head_units=cfg.head_units, prev_action=cfg.prev_action and cfg.algo == "uanoa")
         self.online = build_net(cfg.algo, self.net_cfg)
         self.target = build_net(cfg.algo, self.net_cfg)
         self.target.load_state_dict(self.online.state_dict())
@@ -146,6 +147,7 @@ class Trainer:
                 actions = q[:, 0].argmax(dim=1).numpy()
                 explore = self.rng.random(c.lanes) < eps
                 actions = np.where(explore, self.rng.integers(0, N_ACTIONS, c.lanes), actions)
+                h_next = self.online.with_action(h_next, torch.as_tensor(actions))
                 next_obs, reward, term, trunc, info = env.step(actions)
                 self.replay.add(obs, hidden[0].numpy(), actions, reward, term.astype(np.float32),
                                 episode_id, episode_step)
@@ -231,7 +233,12 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path]:
             ap.add_argument("--reward", choices=sorted(REWARD_PRESETS), default=defaults.reward,
                             help="reward weights (sim.vector_env.REWARD_PRESETS; default paper)")
             continue
-        ap.add_argument("--" + f.name.replace("_", "-"), type=type(getattr(defaults, f.name)),
+        kind = type(getattr(defaults, f.name))
+        if kind is bool:
+            ap.add_argument("--" + f.name.replace("_", "-"), action=argparse.BooleanOptionalAction,
+                            default=getattr(defaults, f.name), help=f"(default {getattr(defaults, f.name)})")
+            continue
+        ap.add_argument("--" + f.name.replace("_", "-"), type=kind,
                         default=getattr(defaults, f.name), help=f"(default {getattr(defaults, f.name)})")
     args = vars(ap.parse_args(argv))
     out = Path(args.pop("out"))

@@ -206,3 +206,25 @@ def test_n_step_returns_stop_at_termination_and_skip_cut_windows():
     mask_cut = torch.tensor([[1.0, 1.0, 1.0, 1.0, 0.0, 0.0]])
     g, boot, complete = n_step_returns(r, torch.zeros_like(r), mask_cut, gamma, n=2)
     assert complete[0].tolist() == [1.0, 1.0, 0.0, 0.0]
+
+
+def test_previous_action_input_sequence_equals_stepwise():
+    """Replayed sequences (actions given) and acting step by step feed the GRU the same inputs."""
+    torch.manual_seed(0)
+    net = build_net("uanoa", NetConfig(prev_action=True))
+    obs = torch.rand(3, 6, 16)
+    actions = torch.randint(0, 13, (3, 6))
+    state0 = net.initial_hidden(3)
+    q_seq, _ = net(obs, state0, actions)
+    state, q_steps = state0, []
+    for k in range(6):
+        q, state = net(obs[:, k:k + 1], state)
+        state = net.with_action(state, actions[:, k])
+        q_steps.append(q)
+    assert torch.allclose(q_seq, torch.cat(q_steps, dim=1), atol=1e-5)
+    # the input matters: other previous actions give other Q-values
+    q_other, _ = net(obs, state0, (actions + 1) % 13)
+    assert not torch.allclose(q_seq[:, 1:], q_other[:, 1:])
+    # the state carries the greedy action when nobody overrides it
+    q, state = net(obs[:, :1], state0)
+    assert torch.equal(state[0, :, net.hidden:].argmax(-1), q[:, 0].argmax(-1))
