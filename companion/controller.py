@@ -161,6 +161,7 @@ class Companion:
         # engagement and output
         self.engaged = False
         self.latched = False  # after a failsafe or the mission end: wait for the pilot to leave MANUAL
+        self._latch_reason, self._latch_noted_s = "", -np.inf
         self._arm_done = not cfg.arm or cfg.dry_run
         self._arm_cmd_s = -np.inf
         self.rudder_deg = 0.0
@@ -482,6 +483,10 @@ class Companion:
             return
         if self.mode is not None and not in_manual:
             self.latched = False
+        if in_manual and self.armed and self.latched and now - self._latch_noted_s > 30.0:
+            self._latch_noted_s = now
+            log.info("standing by after '%s': the pilot re-engages by leaving MANUAL and selecting it again",
+                     self._latch_reason)
         if in_manual and self.armed and not self.latched and now - self.vehicle_hb_s <= VEHICLE_TIMEOUT_S:
             ok, _ = self._ready(now)
             if ok:
@@ -523,6 +528,7 @@ class Companion:
         self._send(self.build.set_mode(*self.vehicle, P.MODE_HOLD))
         self.engaged = False
         self.latched = True
+        self._latch_reason, self._latch_noted_s = why, -np.inf
         self.decision_due_s = np.inf
         self._release(now)
         self._status(severity, why)

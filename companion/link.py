@@ -63,6 +63,7 @@ class MavlinkLink:
         self._next_attempt = 0.0
         self._last_rx = 0.0
         self._last_parse_error = -1e9
+        self.parse_errors = 0
         self._open()
 
     def _open(self) -> None:
@@ -148,6 +149,7 @@ class MavlinkLink:
             self._drop(str(exc))
             return None
         except Exception as exc:  # pymavlink tripping over a malformed frame must not end the companion
+            self.parse_errors += 1
             now = time.monotonic()
             if now - self._last_parse_error > 10.0:
                 self._last_parse_error = now

@@ -113,6 +113,18 @@ class SitlFactory:
             p.stop()
 
 
+def start_companion(port: int, log_dir: Path, *extra: str, policy: str = "random",
+                    arm: bool = True) -> subprocess.Popen:
+    """``python -m companion.cli`` on 127.0.0.1:``port``, logging to ``log_dir/companion.log`` (and stdout.log)."""
+    log_dir = Path(log_dir)
+    log_dir.mkdir(parents=True, exist_ok=True)
+    cmd = [sys.executable, "-m", "companion.cli", "--connect", f"tcp:127.0.0.1:{port}", "--policy", policy,
+           "--log-dir", str(log_dir), *(["--arm"] if arm else []), *extra]
+    env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS="1")
+    with open(log_dir / "stdout.log", "ab") as out:
+        return subprocess.Popen(cmd, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)
+
+
 # ---------------------------------------------------------------------------------- GCS helpers
 def recv(conn, types, timeout_s: float = 5.0, cond=None):
     """Next message of ``types`` (str or list) satisfying ``cond``; None after ``timeout_s``."""

@@ -11,10 +11,8 @@ companion that requires signatures ignores an unsigned vehicle altogether.
 from __future__ import annotations
 
 import hashlib
-import os
 import socket
 import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -30,7 +28,7 @@ from companion.protocol import MessageBuilder
 from sim.mavlink.links import Link
 from sim.mavlink.rc import throttle_pct_to_pwm
 from sim.mavlink.signing import NEW_STREAM_WINDOW, Signing, SigningKeyError, is_signed, load_key, now_timestamp
-from sitl_helpers import REPO, SitlFactory, recv, wait_gps
+from sitl_helpers import SitlFactory, recv, start_companion, wait_gps
 
 PASSPHRASE = "uanoa boat key"
 KEY = hashlib.sha256(PASSPHRASE.encode()).digest()
@@ -201,15 +199,6 @@ def companions():
     yield procs
     for p in procs:
         sitl._stop(p)
-
-
-def start_companion(port: int, log_dir: Path, *extra: str) -> subprocess.Popen:
-    log_dir.mkdir(parents=True, exist_ok=True)
-    cmd = [sys.executable, "-m", "companion.cli", "--connect", f"tcp:127.0.0.1:{port}", "--policy", "random",
-           "--arm", "--log-dir", str(log_dir), *extra]
-    env = dict(os.environ, PYTHONUNBUFFERED="1", OMP_NUM_THREADS="1")
-    with open(log_dir / "stdout.log", "ab") as out:
-        return subprocess.Popen(cmd, cwd=REPO, stdout=out, stderr=subprocess.STDOUT, env=env, start_new_session=True)
 
 
 def _vehicle(m) -> bool:
