@@ -284,3 +284,18 @@ def test_companion_requiring_signatures_ignores_an_unsigned_vehicle(tmp_path, ke
     assert "ignored unsigned or wrongly signed HEARTBEAT" in comp_log
     assert "vehicle sysid" not in comp_log  # it never locked onto the unsigned autopilot
     assert "interval set" not in sim.log()  # and asked it for nothing (stream requests need a locked vehicle)
+
+
+def test_uanoa_sitl_with_a_signing_key_sails_an_episode_signed_end_to_end(tmp_path, key_file):
+    from test_companion_e2e import EASY, POLICY
+
+    scenario = tmp_path / "easy.toml"
+    scenario.write_text(EASY)
+    cfg = sitl.SitlConfig(str(scenario), episodes=1, seed=0, speedup=10.0, policy=POLICY,
+                          log_dir=str(tmp_path / "logs"), episode_timeout_s=90.0, signing_key=str(key_file))
+    result = sitl.run(cfg)
+    sim_log = (tmp_path / "logs" / "sim-0.log").read_text()
+    comp_log = (tmp_path / "logs" / "companion-0.log").read_text()
+    assert result["episodes"][0]["outcome"] == "success", comp_log[-3000:]
+    assert "MAVLink 2 signing on" in sim_log and "refused unsigned" not in sim_log and "bad signature" not in sim_log
+    assert "signed, unsigned input ignored" in comp_log and "ignored unsigned" not in comp_log
