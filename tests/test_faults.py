@@ -18,7 +18,6 @@ runs this file and lists them.
 
 from __future__ import annotations
 
-import os
 import re
 import select
 import signal
@@ -358,7 +357,8 @@ def test_a_bad_field_is_refused_and_never_reaches_the_policy_or_the_sticks(kind,
 
 def test_waypoints_without_a_usable_position_or_radius_are_not_sailed():
     def item(x, y, p2=0.0, kind="MISSION_ITEM"):
-        cls = mavlink2.MAVLink_mission_item_message if kind == "MISSION_ITEM" else mavlink2.MAVLink_mission_item_int_message
+        cls = (mavlink2.MAVLink_mission_item_message if kind == "MISSION_ITEM"
+               else mavlink2.MAVLink_mission_item_int_message)
         return cls(255, 191, 1, 6, 16, 0, 1, 0.0, p2, 0.0, 0.0, x, y, 0.0, 0)
 
     items = [item(NAN, 10.0), item(63.0, INF), item(95.0, 10.0), item(2**31 - 1, 0, kind="MISSION_ITEM_INT"),
@@ -602,9 +602,7 @@ def test_link_cut_mid_mission_reconnects_and_waits_for_the_pilot(tmp_path, facto
 
 
 def test_a_corrupted_checkpoint_is_a_clear_error_at_start_and_nothing_is_sent(tmp_path, procs):
-    import torch  # noqa: F401  (the checkpoint is a real one, cut in half)
-
-    from policies.agents import NetConfig, QPolicy, build_net
+    from policies.agents import NetConfig, QPolicy, build_net  # a real checkpoint, then cut in half
 
     good = QPolicy("uanoa", build_net("uanoa", NetConfig()), NetConfig()).save(tmp_path / "good.pt")
     bad = tmp_path / "bad.pt"
