@@ -255,14 +255,15 @@ def test_systemd_analyze_accepts_the_unit(tmp_path, checkpoint):
 
 # --------------------------------------------------------------------------------------------- export
 @pytest.mark.filterwarnings("ignore:`torch.jit:DeprecationWarning")
-@pytest.mark.parametrize("algo", ["uanoa", "dqn"])
-def test_torchscript_export_acts_like_the_checkpoint(tmp_path, algo):
+@pytest.mark.parametrize("algo,prev_action", [("uanoa", False), ("uanoa", True), ("dqn", False)])
+def test_torchscript_export_acts_like_the_checkpoint(tmp_path, algo, prev_action):
     torch.manual_seed(0)
-    net = build_net(algo, NetConfig())
+    net_cfg = NetConfig(prev_action=prev_action)
+    net = build_net(algo, net_cfg)
     with torch.no_grad():  # untrained, but with weights large enough that the greedy action varies
         for p in net.parameters():
             p.normal_(0.0, 0.15)
-    ckpt = QPolicy(algo, net, NetConfig()).save(tmp_path / f"{algo}.pt")
+    ckpt = QPolicy(algo, net, net_cfg).save(tmp_path / f"{algo}.pt")
     out = tmp_path / f"{algo}.ts"
     assert main(["export", "--checkpoint", str(ckpt), "--format", "torchscript", "--out", str(out)]) == 0
     assert is_torchscript(out) and not is_torchscript(ckpt)

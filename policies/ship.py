@@ -1,0 +1,45 @@
+"""``uanoa-ship RUN_DIR``: copy a training run's checkpoint into ``policies/pretrained/`` for shipping.
+
+Writes ``ALGO.pt`` (weights, config and encoding version only: no optimiser or target net),
+``ALGO_train_log.csv`` and ``ALGO_summary.json`` (wall time, episodes, steps, updates, and the
+command that produced the run).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+from pathlib import Path
+
+from policies.agents import PRETRAINED_DIR, QPolicy
+from policies.checkpoint import load_checkpoint
+
+
+def ship(run_dir: Path, checkpoint: str = "final.pt", dest: Path = PRETRAINED_DIR) -> Path:
+    payload = load_checkpoint(run_dir / checkpoint)
+    algo = payload["algo"]
+    policy = QPolicy.load(run_dir / checkpoint)
+    train_cfg = payload["config"]["train"]
+    dest.mkdir(parents=True, exist_ok=True)
+    out = policy.save(dest / f"{algo}.pt", train_cfg)
+    shutil.copyfile(run_dir / "train_log.csv", dest / f"{algo}_train_log.csv")
+    summary = json.loads((run_dir / "summary.json").read_text())
+    summary["checkpoint"] = checkpoint
+    summary["train_config"] = train_cfg
+    (dest / f"{algo}_summary.json").write_text(json.dumps(summary, indent=2))
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="uanoa-ship", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("run_dir", type=Path, help="a folder written by uanoa-train")
+    ap.add_argument("--checkpoint", default="final.pt", help="which checkpoint of the run (default final.pt)")
+    args = ap.parse_args(argv)
+    print(ship(args.run_dir, args.checkpoint))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
