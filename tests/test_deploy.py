@@ -262,7 +262,7 @@ def test_torchscript_export_acts_like_the_checkpoint(tmp_path, algo, prev_action
     net = build_net(algo, net_cfg)
     with torch.no_grad():  # untrained, but with weights large enough that the greedy action varies
         for p in net.parameters():
-            p.normal_(0.0, 0.15)
+            p.normal_(0.0, 0.3 if prev_action else 0.15)
     ckpt = QPolicy(algo, net, net_cfg).save(tmp_path / f"{algo}.pt")
     out = tmp_path / f"{algo}.ts"
     assert main(["export", "--checkpoint", str(ckpt), "--format", "torchscript", "--out", str(out)]) == 0
