@@ -2,8 +2,8 @@
 
 Resumable: the run folder holds ``config.json``, ``last.pt`` (weights, target, optimiser, counters;
 written every ``--checkpoint-every-s``), ``best.pt``, ``final.pt`` and ``train_log.csv`` (one row per
-finished episode). Re-running the same command continues from ``last.pt``; the replay memory is not
-saved, it refills after the warm-up.
+finished episode). Re-running the same command continues from ``last.pt`` (a larger ``--env-steps``
+extends a finished run); the replay memory is not saved, it refills after the warm-up.
 """
 
 from __future__ import annotations
@@ -257,7 +257,9 @@ def main(argv: list[str] | None = None) -> int:
     cfg_path = out / "config.json"
     if cfg_path.exists():
         saved = json.loads(cfg_path.read_text())
-        if saved != asdict(cfg):
+        if saved.get("env_steps") != cfg.env_steps and {**saved, "env_steps": cfg.env_steps} == asdict(cfg):
+            log.info("extending the run's budget from %s to %d boat-steps", saved.get("env_steps"), cfg.env_steps)
+        elif saved != asdict(cfg):
             changed = sorted(k for k in saved if saved.get(k) != asdict(cfg).get(k))
             print(f"uanoa-train: {out} holds a run with a different config ({', '.join(changed)}); "
                   "use another --out or the same options", file=sys.stderr)
