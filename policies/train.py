@@ -55,7 +55,7 @@ class TrainConfig:
     n_step: int = 5  # n-step returns (R2D2 uses 5)
     eps_start: float = 1.0
     eps_end: float = 0.02
-    eps_decay_frac: float = 0.4  # fraction of env_steps over which ε decays linearly
+    eps_decay_frac: float = 0.3  # fraction of env_steps over which ε decays linearly
     head_units: int = 64
     prev_action: bool = True  # UANOA: previous rudder command into the GRU (see policies/networks.py)
     threads: int = 1
