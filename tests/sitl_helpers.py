@@ -153,6 +153,16 @@ def arm(conn, on: bool = True, force: bool = False):
     return command(conn, 400, 1 if on else 0, (2989 if on else 21196) if force else 0)
 
 
+def arm_when_ready(conn, timeout_s: float = 10.0):
+    """Arm as a ground-station user does: retry while a pre-arm check (GPS lock, home) still fails."""
+    deadline = time.monotonic() + timeout_s
+    ack = arm(conn)
+    while (ack is None or ack.result != 0) and time.monotonic() < deadline:
+        time.sleep(0.3)
+        ack = arm(conn)
+    return ack
+
+
 def set_param(conn, name: str, value: float, ptype: int = 9, timeout_s: float = 3.0):
     conn.mav.param_set_send(conn.target_system or 1, 1, name.encode(), value, ptype)
     return recv(conn, "PARAM_VALUE", timeout_s, lambda m: m.param_id == name)

@@ -13,7 +13,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim.geodesy import DEFAULT_ORIGIN
 from sim.mavlink.params import ParamStore
-from sitl_helpers import (OPEN_WATER, SitlFactory, arm, command, recv, set_mode, set_param, wait_gps)
+from sitl_helpers import (OPEN_WATER, SitlFactory, arm, arm_when_ready, command, recv, set_mode, set_param,
+                          wait_gps)
 
 REQUIRED = ("FRAME_CLASS", "SYSID_THISMAV", "SYSID_MYGCS", "RC_OVERRIDE_TIME", "RC1_MIN", "RC1_TRIM", "RC1_MAX",
             "RC3_MIN", "RC3_TRIM", "RC3_MAX", "FS_THR_ENABLE", "FS_TIMEOUT", "FS_ACTION", "CRUISE_SPEED",
@@ -226,7 +227,7 @@ def test_auto_to_goal_writes_the_result_and_holds(sitl, tmp_path):
     proc = sitl("--result-json", str(result), speedup=25)
     conn = proc.gcs()
     assert wait_gps(conn)
-    assert set_mode(conn, 10).result == 0 and arm(conn).result == 0
+    assert set_mode(conn, 10).result == 0 and arm_when_ready(conn).result == 0
     text = recv(conn, "STATUSTEXT", 20, lambda m: m.text.startswith("SIM:"))
     assert text is not None and text.text.startswith("SIM: goal reached"), proc.log()[-2000:]
     assert recv(conn, "HEARTBEAT", 3, lambda m: m.custom_mode == 4) is not None

@@ -12,7 +12,7 @@ import pytest
 
 from sim.mavlink.params import ParamStore
 from sim.mavlink.rc import rudder_deg_to_pwm, throttle_pct_to_pwm
-from sitl_helpers import SitlFactory, arm, command, recv, set_mode, set_param, wait_gps
+from sitl_helpers import arm_when_ready, SitlFactory, arm, command, recv, set_mode, set_param, wait_gps
 
 SPEEDUP = 5
 CRUISE_PWM = throttle_pct_to_pwm(ParamStore()["CRUISE_THROTTLE"])
@@ -58,7 +58,7 @@ def servo1(conn, timeout_s: float = 2.0) -> int:
 
 def test_rudder_override_turns_the_boat_the_commanded_way_then_expires(boat):
     _, conn = boat
-    assert set_mode(conn, 0).result == 0 and arm(conn).result == 0
+    assert set_mode(conn, 0).result == 0 and arm_when_ready(conn).result == 0
     att = steer(conn, rudder_deg_to_pwm(20), CRUISE_PWM, 10.0 / SPEEDUP)  # 10 s of starboard rudder
     assert att[0].yaw == pytest.approx(0.0, abs=0.05)  # open_water starts heading north
     assert math.degrees(att[-1].yaw) > 15 and att[-1].yawspeed > 0.05  # clockwise = to starboard
