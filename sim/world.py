@@ -29,9 +29,15 @@ class World:
         return polygon_segments(np.array([[n0, e0], [n1, e0], [n1, e1], [n0, e1]]))
 
     def segments(self) -> np.ndarray:
-        """All line segments (S, 4): polygon edges and the four world bounds."""
-        parts = [polygon_segments(p) for p in self.polygons] + [self.bound_segments()]
-        return np.concatenate(parts, axis=0)
+        """All line segments (S, 4): polygon edges and the four world bounds (cached until the
+        polygon list is replaced or grows)."""
+        key = (id(self.polygons), len(self.polygons), self.north_bounds_m, self.east_bounds_m)
+        cached = self.meta.get("_segments")
+        if cached is None or cached[0] != key:
+            parts = [polygon_segments(p) for p in self.polygons] + [self.bound_segments()]
+            cached = (key, np.concatenate(parts, axis=0))
+            self.meta["_segments"] = cached
+        return cached[1]
 
     @property
     def start_goal_distance_m(self) -> float:
