@@ -55,7 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sysid to send as (default: the vehicle's SYSID_MYGCS, the only sysid whose RC "
                         "overrides it obeys)")
     p.add_argument("--baud", type=int, default=921600, help="serial baud rate when not given in --connect")
-    p.add_argument("--wp-radius", type=float, default=5.0, help="waypoint acceptance radius (m) when the "
+    p.add_argument("--wp-radius", type=float, default=10.0, help="waypoint acceptance radius (m) when the "
                                                                 "mission item gives none")
     p.add_argument("--time-scale", type=float, default=None,
                    help="vehicle seconds per wall second (default: the vehicle's SIM_SPEEDUP, else 1)")

@@ -91,7 +91,7 @@ class CompanionConfig:
     goal_latlon: tuple[float, float] | None = None
     arm: bool = False
     sysid: int | None = None  # None: send as the vehicle's SYSID_MYGCS
-    wp_radius_m: float = 5.0
+    wp_radius_m: float = 10.0  # the goal radius of the training scenarios (sim/scenarios/*.toml)
     decision_period_s: float = DECISION_PERIOD_S
     override_period_s: float = 0.05  # 20 Hz, twice the 10 Hz minimum
     sensor_stale_s: float = 0.5

@@ -156,7 +156,7 @@ def test_a_three_waypoint_mission_uploaded_by_a_ground_station_is_sailed_in_orde
         t_prev = -1
         for wp in wps:
             d = [math.dist(p, wp) for p in track]
-            t_hit = next(i for i, x in enumerate(d) if x <= 5.5 and i > t_prev)
+            t_hit = next(i for i, x in enumerate(d) if x <= 10.5 and i > t_prev)  # the 10 m acceptance radius
             t_prev = t_hit
         hold = _recv(gcs, "HEARTBEAT", 5.0, lambda m: m.get_srcComponent() == 1 and m.custom_mode == 4)
         assert hold is not None
