@@ -8,6 +8,7 @@ MAVLink simulator alike.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -30,7 +31,7 @@ class SensorConfig:
     def from_table(cls, table: dict) -> "SensorConfig":
         return cls(**{k: table[k] for k in cls.__dataclass_fields__})
 
-    @property
+    @cached_property
     def ray_offsets_rad(self) -> np.ndarray:
         """Ray bearings relative to the bow, port to starboard (rad)."""
         span = np.deg2rad(self.laser_span_deg)

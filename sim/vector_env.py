@@ -139,7 +139,7 @@ class USVNavBatch:
         self.state.rudder_rad[i] = 0.0
         self.rudder_cmd_rad[i] = 0.0
         self.steps[i] = 0
-        self.prev_dist[i] = np.linalg.norm(world.goal_ne_m - world.start_ne_m)
+        self.prev_dist[i] = world.start_goal_distance_m
         self.closest_m[i] = self.prev_dist[i]
         self.sailed_m[i] = 0.0
         self.switches[i] = 0
@@ -161,10 +161,11 @@ class USVNavBatch:
         step_boats(self.state, self.rudder_cmd_rad, throttle, current, self.tau_env, self.params,
                    substeps=SUBSTEPS)
         self.steps += 1
-        self.sailed_m += np.linalg.norm(self.state.eta[:, :2] - start_ne, axis=1)
+        self.sailed_m += np.hypot(self.state.eta[:, 0] - start_ne[:, 0], self.state.eta[:, 1] - start_ne[:, 1])
         collided = hull_collides(self.state.eta, self.params.length_m, self.params.beam_m,
                                  self.worlds.circles, self.worlds.segments)
-        dist = np.linalg.norm(self.worlds.goal_ne_m - self.state.eta[:, :2], axis=1)
+        dist = np.hypot(self.worlds.goal_ne_m[:, 0] - self.state.eta[:, 0],
+                        self.worlds.goal_ne_m[:, 1] - self.state.eta[:, 1])
         reached = (dist <= self.worlds.goal_radius_m) & ~collided
         self.closest_m = np.minimum(self.closest_m, dist)
         w = self.reward_weights
@@ -215,7 +216,8 @@ class USVNavBatch:
         return encode_observation(ranges, self.max_range_m, pos, heading, self.worlds.goal_ne_m[idx])
 
     def _info(self) -> dict:
-        dist = np.linalg.norm(self.worlds.goal_ne_m - self.state.eta[:, :2], axis=1)
+        dist = np.hypot(self.worlds.goal_ne_m[:, 0] - self.state.eta[:, 0],
+                        self.worlds.goal_ne_m[:, 1] - self.state.eta[:, 1])
         return {
             "position_ne_m": self.state.eta[:, :2].copy(),
             "heading_rad": self.state.eta[:, 2].copy(),

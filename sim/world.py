@@ -41,7 +41,7 @@ class World:
 
     @property
     def start_goal_distance_m(self) -> float:
-        return float(np.linalg.norm(self.goal_ne_m - self.start_ne_m))
+        return float(np.hypot(*(self.goal_ne_m - self.start_ne_m)))
 
 
 class WorldBatch:
