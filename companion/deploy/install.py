@@ -9,13 +9,13 @@ the same content is reported unchanged, so installing twice is harmless. Files a
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 from companion.deploy.config import ConfigError, DeployConfig, load_config, to_toml
 from companion.deploy.systemd import (CONFIG_PATH, SYSUSERS_PATH, UNIT_PATH, UnsupportedOption, companion_argv,
                                       default_exec, render_sysusers, render_unit)
+from sim.atomic_file import write_text_atomic
 
 CONFIG_HEADER = ("UANOA companion config, written by `uanoa-deploy install` (reference: docs/deployment.md).\n"
                  "After editing, run `uanoa-deploy install --config THIS_FILE --force` to validate it and\n"
@@ -104,16 +104,7 @@ def plan(cfg: DeployConfig, root: Path, options: set[str] | None = None, check_p
 
 
 def _write_atomic(path: Path, text: str) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, text, mode=0o644)
 
 
 def install(config_file: str | Path, root: str | Path | None = None, force: bool = False,

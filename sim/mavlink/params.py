@@ -17,13 +17,12 @@ from __future__ import annotations
 
 import logging
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from sim.atomic_file import write_text_atomic
 from sim.boat import CRUISE_SPEED_MPS, BoatParams
 from sim.geodesy import DEFAULT_ORIGIN
 
@@ -149,14 +148,7 @@ def write_parm_file(path: str | Path, values: list[tuple[str, str]], header: str
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     text = "".join(f"# {h}\n" for h in header.splitlines()) + "".join(f"{n},{v}\n" for n, v in values)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    write_text_atomic(path, text)
 
 
 class ParamStore:
