@@ -12,7 +12,6 @@ import argparse
 import csv
 import json
 import logging
-import os
 import sys
 import time
 from dataclasses import asdict, dataclass, fields

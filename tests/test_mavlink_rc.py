@@ -12,7 +12,7 @@ import pytest
 
 from sim.mavlink.params import ParamStore
 from sim.mavlink.rc import rudder_deg_to_pwm, throttle_pct_to_pwm
-from sitl_helpers import arm_when_ready, SitlFactory, arm, command, recv, set_mode, set_param, wait_gps
+from sitl_helpers import SitlFactory, arm_when_ready, command, recv, set_mode, set_param, wait_gps
 
 SPEEDUP = 5
 CRUISE_PWM = throttle_pct_to_pwm(ParamStore()["CRUISE_THROTTLE"])

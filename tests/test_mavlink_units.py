@@ -11,7 +11,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim.env import USVNavEnv
-from sim.geodesy import DEFAULT_ORIGIN, METRES_PER_DEG_LAT, GeoOrigin, parse_origin
+from sim.geodesy import METRES_PER_DEG_LAT, GeoOrigin, parse_origin
 from sim.mavlink import mission as ms
 from sim.mavlink import streams as st
 from sim.mavlink import vehicle as vh
