@@ -23,7 +23,7 @@ from sim.world import World
 
 SCENARIO_DIR = Path(__file__).parent / "scenarios"
 HULL_CLEARANCE_MARGIN_M = 0.5
-"""Clearance kept around obstacles by the solvability check, beyond the hull's half-beam."""
+"""Clearance kept around obstacles by the shortest-path search, beyond the hull's half-beam (m)."""
 SHORTEST_PATH_CELL_M = 1.0
 """Grid cell of the shortest-path search (m): 16-connected moves keep the length within ~3 %."""
 
@@ -53,6 +53,7 @@ SCHEMA: dict[str, Any] = {
         "clearance_start_m": 15.0,
         "clearance_goal_m": 8.0,
         "check_cell_m": 0.5,
+        "passage_width_m": 3.9,
         "circles": {"count": 0, "radius_m": [2.0, 6.0]},
         "polygons": {"count": 0, "radius_m": [3.0, 8.0], "vertices": [3, 6]},
         "walls": {"count": 0, "gap_m": [8.0, 12.0], "thickness_m": 1.5, "along_frac": [0.3, 0.7]},
@@ -166,7 +167,7 @@ _POSITIVE_KEYS = frozenset({
     "procedural.polygons.radius_m", "procedural.walls.gap_m", "procedural.walls.thickness_m",
     "procedural.traps.width_m", "procedural.traps.depth_m", "procedural.traps.thickness_m",
     "current.time_constant_s", "disturbance.time_constant_s", "sensors.laser_rays", "sensors.laser_range_m",
-    "procedural.check_cell_m",
+    "procedural.check_cell_m", "procedural.passage_width_m",
 })
 _NON_NEGATIVE_KEYS = frozenset({
     "start.heading_jitter_deg", "goal.min_distance_m", "goal.max_distance_m", "procedural.clearance_start_m",
@@ -383,6 +384,7 @@ def generate_world(scenario: Scenario, rng: np.random.Generator, with_shortest_p
     sp = scenario.spec
     bounds = (tuple(sp["bounds"]["north_m"]), tuple(sp["bounds"]["east_m"]))
     clearance = 0.5 * params.beam_m + HULL_CLEARANCE_MARGIN_M
+    passage_clearance = max(clearance, 0.5 * sp["procedural"]["passage_width_m"])
     margin = 0.5 * params.length_m + 2.0
     pr = sp["procedural"]
     for _ in range(max_attempts):
@@ -409,7 +411,7 @@ def generate_world(scenario: Scenario, rng: np.random.Generator, with_shortest_p
             continue
         if _distance_to_obstacles(world, goal) < world.goal_radius_m:
             continue
-        if not is_solvable(world, clearance, pr["check_cell_m"]):
+        if not is_solvable(world, passage_clearance, pr["check_cell_m"]):
             continue
         if with_shortest_path:
             world.shortest_path_m = shortest_path_m(world, clearance, SHORTEST_PATH_CELL_M)

@@ -114,6 +114,24 @@ def test_positive_rudder_turns_to_starboard():
     np.testing.assert_allclose(st.eta[0], st.eta[1] * [1, -1, -1], atol=1e-9)  # mirror symmetric
 
 
+def test_full_rudder_turning_circle_from_cruise():
+    # The manoeuvring figures the scenarios' 10 m passage width rests on (docs/scenarios.md):
+    # 19 m of advance to turn through 90°, a tactical diameter of 11.5 m.
+    st = BoatState.zeros(1)
+    st.nu[0, 0] = 5.0
+    throttle = P.throttle_for_speed(5.0)
+    track = []
+    for _ in range(200):
+        sail(st, PHYSICS_DT_S, rudder_rad=np.deg2rad(30.0), throttle=throttle)
+        track.append(st.eta[0].copy())
+    track = np.array(track)
+    heading = np.unwrap(track[:, 2])
+    advance_m = track[np.argmax(heading >= math.pi / 2), 0]
+    tactical_diameter_m = track[np.argmax(heading >= math.pi), 1]
+    assert 15.0 < advance_m < 25.0
+    assert 10.0 < tactical_diameter_m < 15.0
+
+
 def test_rudder_without_water_speed_gives_no_yaw():
     st = sail(BoatState.zeros(1), 20.0, rudder_rad=np.deg2rad(30.0), throttle=0.0)
     assert np.abs(st.nu).max() < 1e-12 and np.abs(st.eta).max() < 1e-12

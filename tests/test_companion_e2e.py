@@ -39,7 +39,7 @@ heading_deg = "goal"
 [goal]
 north_m = 45.0
 east_m = 85.0
-radius_m = 5.0
+radius_m = 10.0  # the goal radius the policies are trained for
 [[obstacles.circles]]
 north_m = 55.0
 east_m = 45.0
@@ -90,7 +90,7 @@ def test_sitl_boat_reaches_the_goal_of_an_easy_scenario(tmp_path: Path):
                 "mean_closest_distance_to_goal_m", "rudder_switch_rate", "path_efficiency", "episodes"):
         assert key in result
     assert 0.5 < result["path_efficiency"] <= 1.1  # the planner's grid path can be a little longer than sailed
-    assert ep["closest_distance_to_goal_m"] <= 5.0
+    assert ep["closest_distance_to_goal_m"] <= 10.0  # inside the goal circle
     companion_log = (tmp_path / "logs" / "companion-0.log").read_text()
     assert "engaged" in companion_log and "ignored" not in (tmp_path / "logs" / "sim-0.log").read_text()
     assert list((tmp_path / "png").glob("*.png"))

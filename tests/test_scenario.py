@@ -49,7 +49,7 @@ def test_shipped_scenario_loads_and_generates_solvable_maps(name):
     sp = sc.spec
     worlds = [generate_world(sc, np.random.default_rng(seed)) for seed in range(4)]
     for w in worlds:
-        assert is_solvable(w, CLEARANCE_M)
+        assert is_solvable(w, max(CLEARANCE_M, 0.5 * sp["procedural"]["passage_width_m"]))
         # Start and goal drawn from the file's ranges, inside the bounds.
         for point, table in ((w.start_ne_m, sp["start"]), (w.goal_ne_m, sp["goal"])):
             for value, key in zip(point, ("north_m", "east_m")):
@@ -222,6 +222,20 @@ def test_unsolvable_scenario_fails_with_advice(tmp_path):
     sc = load_scenario(write(tmp_path, text))
     with pytest.raises(ScenarioError, match="no solvable map"):
         generate_world(sc, np.random.default_rng(0), max_attempts=3)
+
+
+def test_passage_width_rejects_gaps_the_boat_cannot_turn_through(tmp_path):
+    # A breakwater across the line with a 7 m gap: wide enough for the hull, narrower than the passage
+    # the scenario asks for, so no map is kept.
+    wall = "[procedural]\nwalls = { count = 1, gap_m = 7.0, thickness_m = 1.5, along_frac = 0.5 }\n"
+    hull_only = load_scenario(write(tmp_path, wall))
+    w = generate_world(hull_only, np.random.default_rng(0), max_attempts=3)
+    assert is_solvable(w, CLEARANCE_M) and not is_solvable(w, 5.0)
+    narrow = load_scenario(write(tmp_path, wall + "passage_width_m = 10.0\n"))
+    with pytest.raises(ScenarioError, match="no solvable map"):
+        generate_world(narrow, np.random.default_rng(0), max_attempts=3)
+    wide = load_scenario(write(tmp_path, wall.replace("7.0", "14.0") + "passage_width_m = 10.0\n"))
+    assert is_solvable(generate_world(wide, np.random.default_rng(0), max_attempts=3), 5.0)
 
 
 # ------------------------------------------------------------------------------------ solvability
