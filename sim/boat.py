@@ -113,7 +113,8 @@ def _rudder_step(rudder, command, max_rad, rate_max, time_constant, dt):  # prag
     return min(max(rudder + rate * dt, -max_rad), max_rad)
 
 
-def _coefficients(p: BoatParams) -> np.ndarray:
+def coefficients(p: BoatParams) -> np.ndarray:
+    """The model constants packed for the compiled kernels (``physics_substep``)."""
     return np.array([p.mass_kg, p.inertia_z_kgm2, p.x_u, p.y_v, p.n_r, p.x_uu, p.y_vv, p.n_rrr,
                      p.rudder_side_force_n / (p.rudder_ref_speed_mps ** 2 * p.rudder_max_rad), p.rudder_arm_m,
                      p.rudder_max_rad, p.rudder_rate_max_radps, p.rudder_time_constant_s])
@@ -136,29 +137,33 @@ def body_accelerations(nu: np.ndarray, nu_c: np.ndarray, rudder_rad: float, surg
                        tau_env: np.ndarray, p: BoatParams) -> np.ndarray:
     """ν̇ (3,) of one boat; ``nu_c`` the current in body axes (3,), τ_env (3,)."""
     return np.array(_accelerations(nu[0], nu[1], nu[2], nu_c[0], nu_c[1], rudder_rad, surge_force_n,
-                                   tau_env[0], tau_env[1], tau_env[2], _coefficients(p)))
+                                   tau_env[0], tau_env[1], tau_env[2], coefficients(p)))
+
+
+@njit(cache=True)
+def physics_substep(i, eta, nu, rudder, command, force, current, tau_env, k, dt):  # pragma: no cover
+    """Advance boat ``i`` by one semi-implicit Euler step of ``dt`` in place (compiled; arrays as in
+    ``step_boats``, ``k`` from ``coefficients``)."""
+    n, e, psi = eta[i, 0], eta[i, 1], eta[i, 2]
+    u, v, r = nu[i, 0], nu[i, 1], nu[i, 2]
+    d = _rudder_step(rudder[i], command[i], k[10], k[11], k[12], dt)
+    c, s = math.cos(psi), math.sin(psi)
+    uc = c * current[i, 0] + s * current[i, 1]
+    vc = -s * current[i, 0] + c * current[i, 1]
+    du, dv, dr = _accelerations(u, v, r, uc, vc, d, force[i], tau_env[i, 0], tau_env[i, 1], tau_env[i, 2], k)
+    u, v, r = u + dt * du, v + dt * dv, r + dt * dr
+    eta[i, 0] = n + dt * (c * u - s * v)
+    eta[i, 1] = e + dt * (s * u + c * v)
+    eta[i, 2] = (psi + dt * r + math.pi) % (2.0 * math.pi) - math.pi
+    nu[i, 0], nu[i, 1], nu[i, 2] = u, v, r
+    rudder[i] = d
 
 
 @njit(cache=True)
 def _integrate(eta, nu, rudder, command, force, current, tau_env, k, dt, substeps):  # pragma: no cover
     for i in range(eta.shape[0]):
-        n, e, psi = eta[i, 0], eta[i, 1], eta[i, 2]
-        u, v, r = nu[i, 0], nu[i, 1], nu[i, 2]
-        d = rudder[i]
         for _ in range(substeps):
-            d = _rudder_step(d, command[i], k[10], k[11], k[12], dt)
-            c, s = math.cos(psi), math.sin(psi)
-            uc = c * current[i, 0] + s * current[i, 1]
-            vc = -s * current[i, 0] + c * current[i, 1]
-            du, dv, dr = _accelerations(u, v, r, uc, vc, d, force[i], tau_env[i, 0], tau_env[i, 1],
-                                        tau_env[i, 2], k)
-            u, v, r = u + dt * du, v + dt * dv, r + dt * dr
-            n += dt * (c * u - s * v)
-            e += dt * (s * u + c * v)
-            psi = (psi + dt * r + math.pi) % (2.0 * math.pi) - math.pi
-        eta[i, 0], eta[i, 1], eta[i, 2] = n, e, psi
-        nu[i, 0], nu[i, 1], nu[i, 2] = u, v, r
-        rudder[i] = d
+            physics_substep(i, eta, nu, rudder, command, force, current, tau_env, k, dt)
 
 
 def step_boats(state: BoatState, rudder_command_rad: np.ndarray, throttle_frac: np.ndarray,
@@ -174,7 +179,7 @@ def step_boats(state: BoatState, rudder_command_rad: np.ndarray, throttle_frac: 
                np.ascontiguousarray(np.broadcast_to(rudder_command_rad, (n,)), dtype=np.float64),
                np.ascontiguousarray(np.broadcast_to(p.surge_force_n(throttle_frac), (n,)), dtype=np.float64),
                np.ascontiguousarray(current_ne_mps, dtype=np.float64),
-               np.ascontiguousarray(tau_env, dtype=np.float64), _coefficients(p), float(dt_s), int(substeps))
+               np.ascontiguousarray(tau_env, dtype=np.float64), coefficients(p), float(dt_s), int(substeps))
 
 
 def speed_over_ground_mps(state: BoatState) -> np.ndarray:

@@ -100,37 +100,40 @@ def hull_collides(eta: np.ndarray, length_m: float, beam_m: float, circles: np.n
 @njit(cache=True)
 def _hull_collides(eta, hx, hy, circles, segments, out):  # pragma: no cover - compiled
     for i in range(eta.shape[0]):
-        c, s = math.cos(eta[i, 2]), math.sin(eta[i, 2])
-        n0, e0 = eta[i, 0], eta[i, 1]
-        hit = False
-        for k in range(circles.shape[1]):
-            dn, de = circles[i, k, 0] - n0, circles[i, k, 1] - e0
-            x, y = c * dn + s * de, -s * dn + c * de
-            qx, qy = max(abs(x) - hx, 0.0), max(abs(y) - hy, 0.0)
-            if qx * qx + qy * qy < circles[i, k, 2] ** 2:
-                hit = True
-                break
-        if not hit:
-            for k in range(segments.shape[1]):
-                dn, de = segments[i, k, 0] - n0, segments[i, k, 1] - e0
-                ax, ay = c * dn + s * de, -s * dn + c * de
-                dn, de = segments[i, k, 2] - n0, segments[i, k, 3] - e0
-                dx, dy = c * dn + s * de - ax, -s * dn + c * de - ay
-                # Liang-Barsky: clip the segment a + t d, t in [0, 1], to the box |x| <= hx, |y| <= hy.
-                lo, hi = 0.0, 1.0
-                ok = True
-                for a, d, h in ((ax, dx, hx), (ay, dy, hy)):
-                    if abs(d) < 1e-12:
-                        if abs(a) > h:
-                            ok = False
-                    else:
-                        s1, s2 = (-h - a) / d, (h - a) / d
-                        lo = max(lo, min(s1, s2))
-                        hi = min(hi, max(s1, s2))
-                if ok and lo <= hi:
-                    hit = True
-                    break
-        out[i] = hit
+        out[i] = hull_touches(i, eta, hx, hy, circles, segments)
+
+
+@njit(cache=True)
+def hull_touches(i, eta, hx, hy, circles, segments):  # pragma: no cover - compiled
+    """True if boat ``i``'s hull box (half-length ``hx``, half-beam ``hy``, m) touches one of its
+    circles (N, C, 3) or segments (N, S, 4) (compiled; ``hull_collides`` for all boats)."""
+    c, s = math.cos(eta[i, 2]), math.sin(eta[i, 2])
+    n0, e0 = eta[i, 0], eta[i, 1]
+    for k in range(circles.shape[1]):
+        dn, de = circles[i, k, 0] - n0, circles[i, k, 1] - e0
+        x, y = c * dn + s * de, -s * dn + c * de
+        qx, qy = max(abs(x) - hx, 0.0), max(abs(y) - hy, 0.0)
+        if qx * qx + qy * qy < circles[i, k, 2] ** 2:
+            return True
+    for k in range(segments.shape[1]):
+        dn, de = segments[i, k, 0] - n0, segments[i, k, 1] - e0
+        ax, ay = c * dn + s * de, -s * dn + c * de
+        dn, de = segments[i, k, 2] - n0, segments[i, k, 3] - e0
+        dx, dy = c * dn + s * de - ax, -s * dn + c * de - ay
+        # Liang-Barsky: clip the segment a + t d, t in [0, 1], to the box |x| <= hx, |y| <= hy.
+        lo, hi = 0.0, 1.0
+        ok = True
+        for a, d, h in ((ax, dx, hx), (ay, dy, hy)):
+            if abs(d) < 1e-12:
+                if abs(a) > h:
+                    ok = False
+            else:
+                s1, s2 = (-h - a) / d, (h - a) / d
+                lo = max(lo, min(s1, s2))
+                hi = min(hi, max(s1, s2))
+        if ok and lo <= hi:
+            return True
+    return False
 
 
 def polygon_segments(vertices_ne_m: np.ndarray) -> np.ndarray:

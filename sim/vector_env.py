@@ -8,13 +8,16 @@ observation and statistics are then returned in ``info["final_observation"]`` an
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
+from numba import njit
 from gymnasium.utils import seeding
 
-from sim.boat import CRUISE_SPEED_MPS, PHYSICS_DT_S, BoatParams, BoatState, speed_over_ground_mps, step_boats
-from sim.geometry import hull_collides
+from sim.boat import CRUISE_SPEED_MPS, PHYSICS_DT_S, BoatParams, BoatState, coefficients, physics_substep, \
+    speed_over_ground_mps
+from sim.geometry import hull_touches
 from sim.noise import NoiseStreams, gauss_markov_step
 from sim.observation import encode_observation, observation_size
 from sim.sensors import SensorConfig, gnss_compass, laser_ranges
@@ -53,6 +56,24 @@ REWARD_PRESETS = {
     # as much per step as a direct one, so it pays more in total; the potential form does not.
     "potential": RewardWeights(closer=0.0, farther=0.0, progress_per_m=0.04),
 }
+
+
+@njit(cache=True)
+def _sail(eta, nu, rudder, command, force, current, tau_env, k, dt, substeps, hx, hy, circles, segments,
+          goal, radius, sailed, closest, collided, reached, dist):  # pragma: no cover - compiled
+    for i in range(eta.shape[0]):
+        for _ in range(substeps):
+            n0, e0 = eta[i, 0], eta[i, 1]
+            physics_substep(i, eta, nu, rudder, command, force, current, tau_env, k, dt)
+            sailed[i] += math.hypot(eta[i, 0] - n0, eta[i, 1] - e0)
+            dist[i] = math.hypot(goal[i, 0] - eta[i, 0], goal[i, 1] - eta[i, 1])
+            closest[i] = min(closest[i], dist[i])
+            if hull_touches(i, eta, hx, hy, circles, segments):
+                collided[i] = True
+                break
+            if dist[i] <= radius[i]:
+                reached[i] = True
+                break
 
 
 def seed_generator(seed: int | None) -> np.random.Generator:
@@ -155,19 +176,8 @@ class USVNavBatch:
         self.rudder_cmd_rad = np.deg2rad(RUDDER_ACTIONS_DEG[actions])
         normal, uniform = self.noise.take(self.all_boats)
         self._advance_environment(normal[:, self.n_rays + 3:])
-        start_ne = self.state.eta[:, :2].copy()
-        throttle = np.full(self.n, self.cruise_throttle)
-        current = self.current_mean + self.current_var
-        step_boats(self.state, self.rudder_cmd_rad, throttle, current, self.tau_env, self.params,
-                   substeps=SUBSTEPS)
+        collided, reached, dist = self._sail_decision_period()
         self.steps += 1
-        self.sailed_m += np.hypot(self.state.eta[:, 0] - start_ne[:, 0], self.state.eta[:, 1] - start_ne[:, 1])
-        collided = hull_collides(self.state.eta, self.params.length_m, self.params.beam_m,
-                                 self.worlds.circles, self.worlds.segments)
-        dist = np.hypot(self.worlds.goal_ne_m[:, 0] - self.state.eta[:, 0],
-                        self.worlds.goal_ne_m[:, 1] - self.state.eta[:, 1])
-        reached = (dist <= self.worlds.goal_radius_m) & ~collided
-        self.closest_m = np.minimum(self.closest_m, dist)
         w = self.reward_weights
         reward = w.step + np.where(dist < self.prev_dist, w.closer, w.farther) + w.progress_per_m * (self.prev_dist - dist)
         reward = np.where(collided, w.collision, np.where(reached, w.goal, reward))
@@ -190,6 +200,21 @@ class USVNavBatch:
                 self.reset_boat(int(i))
             info.update({k: v for k, v in self._info().items() if k not in info["final"]})
         return self.obs.copy(), reward.astype(np.float32), terminated, truncated, info
+
+    def _sail_decision_period(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Integrate one decision period, checking hull contact and the goal after every physics step
+        (as the MAVLink simulator does), so a contact in mid-period is not missed; a boat stops at the
+        physics step where it touched or arrived. Returns collided, reached and the goal distance (m)."""
+        n, p = self.n, self.params
+        collided, reached = np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=np.bool_)
+        dist = np.empty(n)
+        force = np.full(n, p.surge_force_n(np.array(self.cruise_throttle)))
+        _sail(self.state.eta, self.state.nu, self.state.rudder_rad, np.ascontiguousarray(self.rudder_cmd_rad), force,
+              np.ascontiguousarray(self.current_mean + self.current_var), np.ascontiguousarray(self.tau_env),
+              coefficients(p), PHYSICS_DT_S, SUBSTEPS, 0.5 * p.length_m, 0.5 * p.beam_m, self.worlds.circles,
+              self.worlds.segments, self.worlds.goal_ne_m, np.ascontiguousarray(self.worlds.goal_radius_m, dtype=np.float64),
+              self.sailed_m, self.closest_m, collided, reached, dist)
+        return collided, reached, dist
 
     def _advance_environment(self, white: np.ndarray) -> None:
         """Current variation and wave/gust forces (Gauss-Markov), held over one decision period.

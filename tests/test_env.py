@@ -13,7 +13,7 @@ import sim
 from sim.boat import CRUISE_SPEED_MPS, BoatParams
 from sim.env import USVNavEnv
 from sim.render import save_trajectory_png
-from sim.vector_env import DECISION_PERIOD_S, RUDDER_ACTIONS_DEG, RewardWeights, USVNavBatch
+from sim.vector_env import DECISION_PERIOD_S, RUDDER_ACTIONS_DEG, SUBSTEPS, RewardWeights, USVNavBatch
 from sim.world import World
 
 AMIDSHIPS = int(np.flatnonzero(RUDDER_ACTIONS_DEG == 0.0)[0])
@@ -215,7 +215,9 @@ def test_success_outcome_and_rewards(calm_path):
     assert terminated and not truncated and info["outcome"][0] == "success"
     assert rewards[-1] == pytest.approx(2.0)
     np.testing.assert_allclose(rewards[:-1], 0.1 - 0.01, atol=1e-6)  # closing each step, −0.01 per step
-    assert info["closest_distance_to_goal_m"][0] == pytest.approx(71.0 - 20.0 - 19 * STEP_M, abs=1e-6)
+    # The episode ends at the physics step (0.5 m at cruise) that enters the circle: 46 m sailed, 5 m left.
+    assert info["closest_distance_to_goal_m"][0] == pytest.approx(5.0, abs=1e-6)
+    assert info["distance_sailed_m"][0] == pytest.approx(46.0, abs=1e-6)
 
 
 def test_opening_distance_reward(calm_path):
@@ -260,7 +262,9 @@ def test_batched_autoreset_reports_final_episode(calm_path):
     assert terminated[0] and not terminated[1]
     assert info["final"]["outcome"][0] == "collision" and info["outcome"][0] == "collision"
     assert info["final"]["steps"][0] == 2 and batch.steps[0] == 0  # boat 0 restarted in this step
-    assert info["final"]["distance_sailed_m"][0] == pytest.approx(2 * STEP_M)
+    # Contact when the bow (4.15 m ahead of centre) reaches the circle at 28 m north: 3.85 m sailed, so
+    # at the 8th physics step of 0.5 m; the boat stops there.
+    assert info["final"]["distance_sailed_m"][0] == pytest.approx(8 * STEP_M / SUBSTEPS)
     np.testing.assert_allclose(info["position_ne_m"][0], [20.0, 20.0])  # back at the calm start
     assert len(batch.worlds.worlds[0].circles) == 0  # on a freshly generated map
 
