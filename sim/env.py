@@ -27,7 +27,8 @@ class USVNavEnv(gym.Env):
 
     Reward (paper §4.1, weights in ``RewardWeights``): −2 on collision, +2 at the goal, else −0.01 per
     step plus +0.1 when the distance to the goal shrank and −0.1 when it grew. ``terminated`` at the goal
-    or on hull contact (both checked after every 0.1 s physics step), ``truncated`` at the scenario's step limit. ``info`` holds ``position_ne_m``,
+    or on hull contact (both checked after every 0.1 s physics step), ``truncated`` at the scenario's
+    step limit. ``info`` holds ``position_ne_m``,
     ``heading_rad``, ``speed_mps``, ``distance_to_goal_m``, ``rudder_deg``, ``ranges_m``, ``outcome``
     (``"success"``, ``"collision"``, ``"timeout"`` or None) and the episode's running statistics.
     """
