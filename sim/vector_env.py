@@ -38,7 +38,9 @@ class RewardWeights:
     """Reward terms of Yan et al. 2021 (§4.1). The paper gives no goal value: ours is configurable.
 
     ``progress_per_m`` adds a potential-based term (Ng et al. 1999) proportional to the metres gained
-    on the goal; it is 0 in the paper's reward (see ``REWARD_PRESETS``).
+    on the goal; ``near`` (≤ 0) is charged in full at contact range and linearly less up to
+    ``near_range_m``, on the nearest laser return after the step. Both are 0 in the paper's reward
+    (see ``REWARD_PRESETS``).
     """
 
     collision: float = -2.0
@@ -47,6 +49,8 @@ class RewardWeights:
     step: float = -0.01
     goal: float = 2.0
     progress_per_m: float = 0.0
+    near: float = 0.0
+    near_range_m: float = 10.0
 
 
 REWARD_PRESETS = {
@@ -55,6 +59,10 @@ REWARD_PRESETS = {
     # (0.04 per m: ±0.1 for one cruise decision of 2.5 m). The sign form pays a slow, winding approach
     # as much per step as a direct one, so it pays more in total; the potential form does not.
     "potential": RewardWeights(closer=0.0, farther=0.0, progress_per_m=0.04),
+    # The paper's reward plus a cost for sailing close to anything: up to −0.1 per decision (as much as
+    # sailing away from the goal) when the nearest return is under 10 m, the room the boat needs to
+    # turn away (its tactical diameter is 11.5 m). A collision still costs −2.
+    "clearance": RewardWeights(near=-0.1, near_range_m=10.0),
 }
 
 
@@ -187,6 +195,10 @@ class USVNavBatch:
         outcome = np.full(self.n, None, dtype=object)
         outcome[reached], outcome[collided], outcome[truncated] = "success", "collision", "timeout"
         self.obs = self._observe(self.all_boats, normal, uniform)
+        if w.near:
+            nearest_m = np.min(self.ranges_m, axis=1)  # inf when nothing is seen
+            closeness = np.clip(1.0 - nearest_m / w.near_range_m, 0.0, 1.0)
+            reward = np.where(terminated, reward, reward + w.near * closeness)
         info = self._info()
         info["outcome"] = outcome
         done = terminated | truncated

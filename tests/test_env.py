@@ -13,7 +13,8 @@ import sim
 from sim.boat import CRUISE_SPEED_MPS, BoatParams
 from sim.env import USVNavEnv
 from sim.render import save_trajectory_png
-from sim.vector_env import DECISION_PERIOD_S, RUDDER_ACTIONS_DEG, SUBSTEPS, RewardWeights, USVNavBatch
+from sim.vector_env import (DECISION_PERIOD_S, REWARD_PRESETS, RUDDER_ACTIONS_DEG, SUBSTEPS, RewardWeights,
+                             USVNavBatch)
 from sim.world import World
 
 AMIDSHIPS = int(np.flatnonzero(RUDDER_ACTIONS_DEG == 0.0)[0])
@@ -236,6 +237,25 @@ def test_reward_weights_are_configurable(calm_path):
     rewards, terminated, _, info = run_until_done(batch, AMIDSHIPS)
     assert info["outcome"][0] == "success" and rewards[-1] == pytest.approx(5.0)
     assert rewards[0] == pytest.approx(0.15, abs=1e-6)
+
+
+def test_clearance_reward_charges_only_near_obstacles(calm_path):
+    # A buoy 7 m to starboard of the track (surface 5 m off the boat's centre line) sailed past at
+    # cruise: the clearance preset differs from the paper's reward only while the nearest return is
+    # under 10 m, by −0.1 × (1 − range / 10 m).
+    world = hand_world(circles=[(50.0, 27.0, 2.0)], goal=(120.0, 20.0))
+    runs = {}
+    for name in ("paper", "clearance"):
+        batch = USVNavBatch(calm_path, 1, seeds=[0], reward=REWARD_PRESETS[name], autoreset=False)
+        batch.reset()
+        batch.set_world(0, world)
+        runs[name] = [(float(r[0]), float(np.min(info["ranges_m"][0])))
+                      for _, r, _, _, info in (batch.step(np.array([AMIDSHIPS])) for _ in range(24))]
+    extra = np.array([c[0] - p[0] for p, c in zip(runs["paper"], runs["clearance"])])
+    nearest = np.array([rng for _, rng in runs["clearance"]])
+    expected = np.where(nearest < 10.0, -0.1 * (1.0 - nearest / 10.0), 0.0)
+    np.testing.assert_allclose(extra, expected, atol=1e-6)
+    assert (extra < -0.01).sum() >= 2 and (extra == 0.0).sum() >= 10  # charged abeam, free elsewhere
 
 
 def test_timeout_at_step_limit(tmp_path):
