@@ -28,8 +28,8 @@ from companion.estimator import PSI, BoatEKF, EstimatorConfig
 from companion.goals import GoalSequence, MissionDownload, Waypoint, waypoints_from_items
 from companion.perception import BODY_FRAMES, FanConfig, Perception
 from companion.policy_runtime import PolicyRuntime
-from companion.pwm import ChannelCal, rudder_pwm, throttle_pwm
 from sim.geodesy import GeoOrigin
+from sim.mavlink.rc import ChannelCal, rudder_deg_to_pwm, throttle_pct_to_pwm
 from sim.observation import encode_observation
 from sim.vector_env import DECISION_PERIOD_S
 
@@ -294,7 +294,7 @@ class Companion:
         pct = self.cfg.cruise_throttle_pct
         if pct is None:
             pct = self.params.get("CRUISE_THROTTLE", DEFAULT_CRUISE_THROTTLE_PCT)
-        self.throttle_pwm = throttle_pwm(pct, cal3)
+        self.throttle_pwm = throttle_pct_to_pwm(pct, cal3)
 
     def _on_home_position(self, msg, now: float) -> None:
         if self.origin is None and (msg.latitude or msg.longitude):
@@ -566,7 +566,7 @@ class Companion:
         self.rudder_deg = self.runtime.rudder_deg(action)
         log.debug("decision t=%.2f pos=(%.1f, %.1f) psi=%.1f° goal=(%.1f, %.1f) ranges=%s -> rudder %+.0f°", now,
                   pos[0], pos[1], np.rad2deg(heading), goal[0], goal[1], np.round(ranges, 1).tolist(), self.rudder_deg)
-        self.steer_pwm = rudder_pwm(self.rudder_deg, ChannelCal.from_params(self.params, 1))
+        self.steer_pwm = rudder_deg_to_pwm(self.rudder_deg, ChannelCal.from_params(self.params, 1))
         self._send_override(now)
         if self._new_range and self._range_rx_perf is not None:
             self.latencies_s.append(time.perf_counter() - self._range_rx_perf)

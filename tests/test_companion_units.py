@@ -10,7 +10,9 @@ from companion.estimator import BoatEKF, EstimatorConfig
 from companion.goals import GoalSequence, MissionDownload, Waypoint, waypoints_from_items
 from companion.perception import DistanceSensorBank, FanConfig, Perception, ranges_from_obstacle_distance
 from companion.protocol import MessageBuilder
-from companion.pwm import ChannelCal, rudder_pwm, throttle_pwm
+from sim.mavlink.rc import ChannelCal, pwm_to_control
+from sim.mavlink.rc import rudder_deg_to_pwm as rudder_pwm
+from sim.mavlink.rc import throttle_pct_to_pwm as throttle_pwm
 from sim.geodesy import DEFAULT_ORIGIN
 from sim.vector_env import RUDDER_ACTIONS_DEG
 
@@ -40,15 +42,15 @@ def test_rudder_pwm_clamps_to_rc1_limits_and_reverses():
 def test_pwm_reads_back_as_the_commanded_angle_and_throttle_in_the_simulator():
     # The sim implements ArduPilot's pwm_to_angle_dz_trim (dead zone 30 µs): every rudder command and
     # the cruise throttle must read back within a PWM step of what was meant.
-    from sim.mavlink.rc import ChannelCal as SimCal
-    from sim.mavlink.rc import pwm_to_control
-
-    sim_cal = SimCal(1000, 1500, 2000, 30)
+    sim_cal = ChannelCal(1000, 1500, 2000, 30)
     for angle in RUDDER_ACTIONS_DEG:
         assert pwm_to_control(rudder_pwm(angle), sim_cal) * 30.0 == pytest.approx(angle, abs=0.07)
     for pct in (27.67, 50.0, -20.0):
         assert pwm_to_control(throttle_pwm(pct), sim_cal) * 100.0 == pytest.approx(pct, abs=0.22)
     assert throttle_pwm(0.0) == 1500
+    reversed_cal = ChannelCal(reversed=True)  # RCn_REVERSED: the same angle comes back through the flip
+    for angle in RUDDER_ACTIONS_DEG:
+        assert pwm_to_control(rudder_pwm(angle, reversed_cal), reversed_cal) * 30.0 == pytest.approx(angle, abs=0.07)
 
 
 # --------------------------------------------------------------------------------------- perception

@@ -3,8 +3,10 @@
 Mapping: ArduPilot's ``RC_Channel::pwm_to_angle_dz_trim`` (libraries/RC_Channel/RC_Channel.cpp): a
 PWM inside trim ± dead zone reads 0; beyond it the remaining travel to MIN/MAX maps linearly onto
 0…±1. Steering (ch1, RCMAP_ROLL) ±1 → rudder ±30° (positive = starboard); throttle (ch3,
-RCMAP_THROTTLE) ±1 → ±100 % (below trim = reverse). ``control_to_pwm`` is the inverse that a
-companion uses to command an exact rudder angle or throttle.
+RCMAP_THROTTLE) ±1 → ±100 % (below trim = reverse); RCn_REVERSED flips the sign. ``control_to_pwm``
+is the inverse, which the companion uses to command an exact rudder angle or throttle (with the dead
+zone of 30 µs that Rover sets, the nominal ``1500 + angle/30°·500`` would give only about 2/3 of
+small angles).
 
 Overrides (GCS_Common.cpp ``handle_rc_channels_override``): channels 1-8, 65535 = leave unchanged,
 0 = release to the radio; channels 9-16, 0 or 65535 = leave, 65534 = release. Each overridden channel
@@ -22,35 +24,50 @@ RUDDER_MAX_DEG = 30.0
 
 @dataclass(frozen=True)
 class ChannelCal:
-    """RCn_MIN / RCn_TRIM / RCn_MAX / RCn_DZ of one channel (µs)."""
+    """One RC channel's calibration: RCn_MIN / RCn_TRIM / RCn_MAX / RCn_DZ (µs) and RCn_REVERSED."""
 
     min_us: int = 1000
     trim_us: int = 1500
     max_us: int = 2000
     dead_zone_us: int = 30
+    reversed: bool = False
+
+    @classmethod
+    def from_params(cls, params: dict[str, float], channel: int) -> "ChannelCal":
+        """From a vehicle's parameters (``RC1_MIN`` …); missing ones keep Rover's defaults."""
+        d = cls()
+        get = lambda key, default: params.get(f"RC{channel}_{key}", default)  # noqa: E731
+        return cls(int(get("MIN", d.min_us)), int(get("TRIM", d.trim_us)), int(get("MAX", d.max_us)),
+                   int(get("DZ", d.dead_zone_us)), bool(get("REVERSED", 0)))
 
 
 def pwm_to_control(pwm_us: float, cal: ChannelCal = ChannelCal()) -> float:
-    """PWM (µs) → control in [−1, 1] with the dead zone around trim (ArduPilot's mapping)."""
+    """PWM (µs) → control in [−1, 1] with the dead zone around trim and the reversal (ArduPilot's mapping)."""
     r_in = min(max(float(pwm_us), cal.min_us), cal.max_us)
     high, low = cal.trim_us + cal.dead_zone_us, cal.trim_us - cal.dead_zone_us
+    value = 0.0
     if pwm_us > high and cal.max_us != high:
-        return (r_in - high) / (cal.max_us - high)
-    if pwm_us < low and low != cal.min_us:
-        return (r_in - low) / (low - cal.min_us)
-    return 0.0
+        value = (r_in - high) / (cal.max_us - high)
+    elif pwm_us < low and low != cal.min_us:
+        value = (r_in - low) / (low - cal.min_us)
+    return -value if cal.reversed else value
 
 
 def control_to_pwm(control: float, cal: ChannelCal = ChannelCal()) -> int:
-    """Control in [−1, 1] → the PWM (µs, integer) that ``pwm_to_control`` reads back closest to it."""
+    """Control in [−1, 1] → the PWM (µs, integer) that ``pwm_to_control`` reads back closest to it,
+    within [RCn_MIN, RCn_MAX] ∩ [1000, 2000]. A companion commands an exact rudder angle with it."""
     c = min(max(float(control), -1.0), 1.0)
+    if cal.reversed:
+        c = -c
     if c > 0:
         high = cal.trim_us + cal.dead_zone_us
-        return int(round(high + c * (cal.max_us - high)))
-    if c < 0:
+        pwm = high + c * (cal.max_us - high)
+    elif c < 0:
         low = cal.trim_us - cal.dead_zone_us
-        return int(round(low + c * (low - cal.min_us)))
-    return cal.trim_us
+        pwm = low + c * (low - cal.min_us)
+    else:
+        pwm = cal.trim_us
+    return int(min(max(round(pwm), max(cal.min_us, 1000)), min(cal.max_us, 2000)))
 
 
 def rudder_deg_to_pwm(rudder_deg: float, cal: ChannelCal = ChannelCal()) -> int:

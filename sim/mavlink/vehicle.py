@@ -107,17 +107,10 @@ class Vehicle:
     def mode_name(mode: int) -> str:
         return MODE_NAMES.get(mode, f"MODE{mode}")
 
-    def _cal(self, ch: int) -> ChannelCal:
-        p = self.p
-        return ChannelCal(int(p[f"RC{ch}_MIN"]), int(p[f"RC{ch}_TRIM"]), int(p[f"RC{ch}_MAX"]), int(p[f"RC{ch}_DZ"]))
-
     def stick(self, ch: int) -> float:
         """Control in [−1, 1] of RC channel ``ch`` (override or radio), reversal applied."""
         enabled = self.p["RC_OVERRIDE_TIME"] != 0
-        value = pwm_to_control(self.rc.value_us(ch, enabled), self._cal(ch) if f"RC{ch}_MIN" in self.p else ChannelCal())
-        if self.p.get(f"RC{ch}_REVERSED", 0):
-            value = -value
-        return value
+        return pwm_to_control(self.rc.value_us(ch, enabled), ChannelCal.from_params(self.p, ch))
 
     @property
     def base_mode(self) -> int:
