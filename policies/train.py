@@ -49,6 +49,7 @@ class TrainConfig:
     updates_per_step: float = 1.0  # gradient updates per batched env step
     gamma: float = 0.99
     lr: float = 3e-4
+    lr_end_frac: float = 1.0  # learning rate at the end of the run, as a fraction of lr (linear decay; 1 = constant)
     grad_clip: float = 10.0
     target_sync_updates: int = 250
     n_step: int = 5  # n-step returns (R2D2 uses 5)
@@ -203,8 +204,15 @@ class Trainer:
         log.info("done: %s", summary)
         return path
 
+    def learning_rate(self) -> float:
+        c = self.cfg
+        frac = min(1.0, self.env_steps / max(1, c.env_steps))
+        return c.lr * (1.0 - frac * (1.0 - c.lr_end_frac))
+
     def update(self, burn: int, learn: int) -> dict:
         c = self.cfg
+        for group in self.opt.param_groups:
+            group["lr"] = self.learning_rate()
         batch = self.replay.sample(self.rng, c.batch, burn, learn, c.n_step)
         loss, stats = sequence_loss(self.online, self.target, batch, c.gamma, c.double, c.n_step)
         self.opt.zero_grad()
@@ -255,7 +263,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     cfg_path = out / "config.json"
     if cfg_path.exists():
-        saved = json.loads(cfg_path.read_text())
+        saved = {**asdict(TrainConfig()), **json.loads(cfg_path.read_text())}  # keys added since: defaults
         if saved.get("env_steps") != cfg.env_steps and {**saved, "env_steps": cfg.env_steps} == asdict(cfg):
             log.info("extending the run's budget from %s to %d boat-steps", saved.get("env_steps"), cfg.env_steps)
         elif saved != asdict(cfg):

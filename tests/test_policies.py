@@ -154,6 +154,17 @@ def test_smoke_train_resume_and_hidden_reset_at_episode_start(tmp_path):
     assert t2.env_steps >= 960 and t2.updates > trainer.updates
 
 
+def test_learning_rate_decays_linearly_to_its_end_fraction(tmp_path):
+    cfg = TrainConfig(env_steps=1000, lanes=4, replay_steps=50, lr=1e-3, lr_end_frac=0.1)
+    trainer = Trainer(cfg, tmp_path)
+    rates = []
+    for steps in (0, 500, 1000, 2000):
+        trainer.env_steps = steps
+        rates.append(trainer.learning_rate())
+    np.testing.assert_allclose(rates, [1e-3, 5.5e-4, 1e-4, 1e-4])
+    assert Trainer(TrainConfig(env_steps=1000, lanes=4, replay_steps=50), tmp_path).learning_rate() == 3e-4
+
+
 def test_checkpoint_loading_rejects_bad_files(tmp_path):
     with pytest.raises(CheckpointError, match="does not exist"):
         load_checkpoint(tmp_path / "missing.pt")
