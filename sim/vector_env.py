@@ -63,6 +63,8 @@ REWARD_PRESETS = {
     # sailing away from the goal) when the nearest return is under 10 m, the room the boat needs to
     # turn away (its tactical diameter is 11.5 m). A collision still costs −2.
     "clearance": RewardWeights(near=-0.1, near_range_m=10.0),
+    # The potential form of the progress term with the same cost for sailing close.
+    "potential_clearance": RewardWeights(closer=0.0, farther=0.0, progress_per_m=0.04, near=-0.1, near_range_m=10.0),
 }
 
 
