@@ -7,7 +7,8 @@ arming, navigation), ``ParamStore``, ``MissionStore``/``MissionProtocol``, ``Com
 1. physics steps of ``PHYSICS_DT_S`` are taken while simulation time lags real time × SIM_SPEEDUP
    (a sleep-based scheduler: ``select`` waits for input until the next step or message is due; when the
    machine cannot keep up, it steps as fast as it can and message rates stay correct in simulation time);
-2. every link's due telemetry is sent, HEARTBEAT at 1 Hz;
+2. every link's due telemetry is sent, right after the physics step it reports (so streams run at
+   most at the physics rate, 10 Hz), HEARTBEAT at 1 Hz;
 3. received messages are routed (MAVLink routing as in ArduPilot: messages for other systems or
    components are forwarded to the link where that system was seen, broadcasts to every other link)
    and handled; a handler that fails is logged and the loop goes on.
@@ -257,12 +258,8 @@ class RoverSitl:
         self.links.flush()
 
     def _wait_s(self, now: float) -> float:
-        """Real seconds until the next physics step or message is due (at most 50 ms)."""
+        """Real seconds until the next physics step (at most 50 ms); streams go out after steps."""
         next_sim = self.t + PHYSICS_DT_S
-        for link in self.links.links:
-            due = link.streams.next_time()
-            if due is not None:
-                next_sim = min(next_sim, due)
         wall_due = self._wall0 + (next_sim - self._sim0) / max(self._speedup, 1e-6)
         return min(max(wall_due - now, 0.0), 0.05)
 
@@ -299,7 +296,10 @@ class RoverSitl:
             self._hb_sim, self._hb_wall = self.clock_s, time.monotonic()
             self.broadcast(self.telemetry.heartbeat())
         for link in self.links.links:
-            for msgid in link.streams.due(self.clock_s):
+            # Streams are served right after the physics step whose state they report (so at most at
+            # the physics rate, 10 Hz): a sensor frame is never a step old when it leaves, and a
+            # companion that answers within a step has its command in the next step, as in training.
+            for msgid in link.streams.due(self.t):
                 for m in self.telemetry.build(msgid):
                     link.send(m)
 
