@@ -38,8 +38,8 @@ class TrainConfig:
     algo: str = "uanoa"
     scenario: str = "train"
     seed: int = 0
-    reward: str = "paper"  # a key of sim.vector_env.REWARD_PRESETS
-    env_steps: int = 2_000_000  # boat-steps (decisions) collected
+    reward: str = "potential_clearance"  # a key of sim.vector_env.REWARD_PRESETS
+    env_steps: int = 2_400_000  # boat-steps (decisions) collected
     lanes: int = 64  # boats stepped together
     replay_steps: int = 4000  # time steps kept per lane
     warmup_steps: int = 20_000  # boat-steps in the replay before learning starts (again after a resume)
@@ -49,7 +49,7 @@ class TrainConfig:
     updates_per_step: float = 1.0  # gradient updates per batched env step
     gamma: float = 0.99
     lr: float = 3e-4
-    lr_end_frac: float = 1.0  # learning rate at the end of the run, as a fraction of lr (linear decay; 1 = constant)
+    lr_end_frac: float = 0.1  # learning rate at the end of the run, as a fraction of lr (linear decay; 1 = constant)
     grad_clip: float = 10.0
     target_sync_updates: int = 250
     n_step: int = 5  # n-step returns (R2D2 uses 5)
@@ -64,6 +64,10 @@ class TrainConfig:
     @property
     def double(self) -> bool:
         return self.algo == "uanoa"
+
+
+BEFORE_OPTION = {"lr_end_frac": 1.0}
+"""How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
 class Trainer:
@@ -238,7 +242,7 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path]:
             continue
         if f.name == "reward":
             ap.add_argument("--reward", choices=sorted(REWARD_PRESETS), default=defaults.reward,
-                            help="reward weights (sim.vector_env.REWARD_PRESETS; default paper)")
+                            help="reward weights (sim.vector_env.REWARD_PRESETS; default potential_clearance)")
             continue
         kind = type(getattr(defaults, f.name))
         if kind is bool:
@@ -263,7 +267,7 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     cfg_path = out / "config.json"
     if cfg_path.exists():
-        saved = {**asdict(TrainConfig()), **json.loads(cfg_path.read_text())}  # keys added since: defaults
+        saved = {**asdict(TrainConfig()), **BEFORE_OPTION, **json.loads(cfg_path.read_text())}
         if saved.get("env_steps") != cfg.env_steps and {**saved, "env_steps": cfg.env_steps} == asdict(cfg):
             log.info("extending the run's budget from %s to %d boat-steps", saved.get("env_steps"), cfg.env_steps)
         elif saved != asdict(cfg):

@@ -162,7 +162,7 @@ def test_learning_rate_decays_linearly_to_its_end_fraction(tmp_path):
         trainer.env_steps = steps
         rates.append(trainer.learning_rate())
     np.testing.assert_allclose(rates, [1e-3, 5.5e-4, 1e-4, 1e-4])
-    assert Trainer(TrainConfig(env_steps=1000, lanes=4, replay_steps=50), tmp_path).learning_rate() == 3e-4
+    assert Trainer(TrainConfig(env_steps=1000, lanes=4, replay_steps=50, lr_end_frac=1.0), tmp_path).learning_rate() == 3e-4
 
 
 def test_checkpoint_loading_rejects_bad_files(tmp_path):
