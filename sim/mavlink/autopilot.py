@@ -284,6 +284,7 @@ class RoverSitl:
         if self.t - self._last_laser_s >= 1.0 / self.params["SIM_LASER_HZ"] - 1e-9:
             p.measure_laser(noise=self.noise_on)
             self._last_laser_s = self.t
+        v.observe(self.kinematics())
         self.recorder.after_physics_step(p.state.eta[0], DECISION_STEPS, v.rudder_cmd_deg)
         outcome = self.recorder.check_end(self.t, p.collided, p.at_goal)
         if outcome is not None:

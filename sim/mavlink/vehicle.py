@@ -254,6 +254,11 @@ class Vehicle:
         self.events.append(("mission_current", self.mission_seq))
 
     # ----------------------------------------------------------------------------------- update
+    def observe(self, k: Kinematics) -> None:
+        """The state after a physics step: commands handled before the next control step (mode changes,
+        arming) judge by it, as the telemetry just sent does."""
+        self._k = k
+
     def update(self, now_s: float, k: Kinematics, radio_frames: bool) -> None:
         """One control step: mode transitions, RC expiry, failsafe, then rudder (deg) and throttle (%)."""
         self._k = k
