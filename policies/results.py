@@ -85,9 +85,14 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
                          f"| {m['mean_distance_sailed_m']:.1f} | {m['mean_closest_distance_to_goal_m']:.1f} | "
                          f"{m['rudder_switch_rate']:.3f} | {m['path_efficiency']:.3f} |")
     lines += ["", "## Training of the shipped checkpoints", "",
-              "| policy | wall time (min) | episodes | boat-steps | gradient updates |", "|---|---|---|---|---|"]
+              "| policy | wall time (min) | episodes | boat-steps | gradient updates | reward | batch | "
+              "learning rate |", "|---|---|---|---|---|---|---|---|"]
     for name, t in training.items():
-        lines.append(f"| {name} | {t['wall_s'] / 60:.1f} | {t['episodes']} | {t['env_steps']} | {t['updates']} |")
+        c = t.get("train_config", {})
+        lr = (f"{c['lr']:g} → {c['lr'] * c.get('lr_end_frac', 1.0):g}" if c.get("lr_end_frac", 1.0) != 1.0
+              else f"{c.get('lr', float('nan')):g}")
+        lines.append(f"| {name} | {t['wall_s'] / 60:.1f} | {t['episodes']} | {t['env_steps']} | {t['updates']} | "
+                     f"{c.get('reward', '?')} | {c.get('batch', '?')} | {lr} |")
     lines += ["", f"![training]({rel}/training.png)", "", "## Figures", "",
               f"![success]({rel}/success_bars.png)", "", f"![distance]({rel}/distance_bars.png)", "",
               f"![switches]({rel}/switch_bars.png)", ""]
