@@ -64,13 +64,17 @@ REWARD_PRESETS = {
     # turn away (its tactical diameter is 11.5 m). A collision still costs −2.
     "clearance": RewardWeights(near=-0.1, near_range_m=10.0),
     # The potential form of the progress term with the same cost for sailing close.
-    "potential_clearance": RewardWeights(closer=0.0, farther=0.0, progress_per_m=0.04, near=-0.1, near_range_m=10.0),
+    "potential_clearance": RewardWeights(closer=0.0, farther=0.0, progress_per_m=0.04,
+                                         near=-0.1, near_range_m=10.0),
 }
 
 
 @njit(cache=True)
 def _sail(eta, nu, rudder, command, force, current, tau_env, k, dt, substeps, hx, hy, circles, segments,
           goal, radius, sailed, closest, collided, reached, dist):  # pragma: no cover - compiled
+    """One decision period for every boat: up to ``substeps`` physics steps of ``dt`` s, a boat stopping
+    at its first hull contact or on entering its goal circle; adds to ``sailed`` (m), lowers ``closest``
+    (m) and sets ``collided``, ``reached`` and the final goal distance ``dist`` (m) in place."""
     for i in range(eta.shape[0]):
         for _ in range(substeps):
             n0, e0 = eta[i, 0], eta[i, 1]
@@ -223,11 +227,12 @@ class USVNavBatch:
         collided, reached = np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=np.bool_)
         dist = np.empty(n)
         force = np.full(n, p.surge_force_n(np.array(self.cruise_throttle)))
-        _sail(self.state.eta, self.state.nu, self.state.rudder_rad, np.ascontiguousarray(self.rudder_cmd_rad), force,
-              np.ascontiguousarray(self.current_mean + self.current_var), np.ascontiguousarray(self.tau_env),
-              coefficients(p), PHYSICS_DT_S, SUBSTEPS, 0.5 * p.length_m, 0.5 * p.beam_m, self.worlds.circles,
-              self.worlds.segments, self.worlds.goal_ne_m, np.ascontiguousarray(self.worlds.goal_radius_m, dtype=np.float64),
-              self.sailed_m, self.closest_m, collided, reached, dist)
+        w = self.worlds
+        _sail(self.state.eta, self.state.nu, self.state.rudder_rad, np.ascontiguousarray(self.rudder_cmd_rad),
+              force, np.ascontiguousarray(self.current_mean + self.current_var), np.ascontiguousarray(self.tau_env),
+              coefficients(p), PHYSICS_DT_S, SUBSTEPS, 0.5 * p.length_m, 0.5 * p.beam_m, w.circles, w.segments,
+              w.goal_ne_m, np.ascontiguousarray(w.goal_radius_m, dtype=np.float64), self.sailed_m, self.closest_m,
+              collided, reached, dist)
         return collided, reached, dist
 
     def _advance_environment(self, white: np.ndarray) -> None:
