@@ -350,6 +350,18 @@ def _sail(sim: RoverSitl, seconds: float, until=None) -> None:
             return
 
 
+def test_commands_right_after_the_first_fix_judge_by_the_state_just_reported():
+    # The physics step that brings the GNSS lock is followed at once by a GPS_RAW_INT with a 3D fix; a
+    # GCS that arms and sets AUTO on that message, before the next control step, must not be refused.
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    while not sim.gps_ok:
+        sim.physics_step()
+    assert sim.telemetry.gps_raw_int().fix_type == 3
+    v = sim.vehicle
+    assert v.home_ne is not None
+    assert v.arm(force=False, gps_ok=sim.gps_ok) and v.set_mode(vh.AUTO)
+
+
 def test_guided_rtl_and_auto_steer_straight_to_their_targets():
     sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
     _sail(sim, 1.5)

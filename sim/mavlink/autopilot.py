@@ -285,6 +285,7 @@ class RoverSitl:
             p.measure_laser(noise=self.noise_on)
             self._last_laser_s = self.t
         v.observe(self.kinematics())
+        self.process_events()
         self.recorder.after_physics_step(p.state.eta[0], DECISION_STEPS, v.rudder_cmd_deg)
         outcome = self.recorder.check_end(self.t, p.collided, p.at_goal)
         if outcome is not None:

@@ -256,20 +256,20 @@ class Vehicle:
     # ----------------------------------------------------------------------------------- update
     def observe(self, k: Kinematics) -> None:
         """The state after a physics step: commands handled before the next control step (mode changes,
-        arming) judge by it, as the telemetry just sent does."""
+        arming) judge by it, as the telemetry just sent does. Home is set at the first GNSS fix."""
         self._k = k
+        if self.home_ne is None and k.gps_ok:
+            self.set_home((k.north_m, k.east_m))
+            self.notify(6, "EKF3 IMU0 is using GPS")
 
     def update(self, now_s: float, k: Kinematics, radio_frames: bool) -> None:
         """One control step: mode transitions, RC expiry, failsafe, then rudder (deg) and throttle (%)."""
-        self._k = k
+        self.observe(k)
         if self.mode == INITIALISING and now_s >= INITIALISING_S:
             initial = int(self.p["INITIAL_MODE"])
             self.mode = initial if initial in SUPPORTED_MODES - NEEDS_POSITION else MANUAL
             self.events.append(("mode", (INITIALISING, self.mode)))
             log.info("initialised: mode %s", self.mode_name(self.mode))
-        if self.home_ne is None and k.gps_ok:
-            self.set_home((k.north_m, k.east_m))
-            self.notify(6, "EKF3 IMU0 is using GPS")
         for ch in self.rc.expire(now_s, self.p["RC_OVERRIDE_TIME"]):
             log.info("RC override of ch%d expired (RC_OVERRIDE_TIME %.1f s)", ch + 1, self.p["RC_OVERRIDE_TIME"])
         self._failsafe(now_s, radio_frames)
