@@ -28,7 +28,7 @@ from companion.protocol import MessageBuilder
 from sim.mavlink.links import Link
 from sim.mavlink.rc import throttle_pct_to_pwm
 from sim.mavlink.signing import NEW_STREAM_WINDOW, Signing, SigningKeyError, is_signed, load_key, now_timestamp
-from sitl_helpers import SitlFactory, recv, start_companion, wait_gps
+from sitl_helpers import recv, start_companion, wait_gps
 
 PASSPHRASE = "uanoa boat key"
 KEY = hashlib.sha256(PASSPHRASE.encode()).digest()
@@ -186,13 +186,6 @@ def test_deploy_config_and_uanoa_sitl_pass_the_key_on(tmp_path, key_file, monkey
 
 
 # ------------------------------------------------------------------------------------ real processes
-@pytest.fixture
-def factory(tmp_path):
-    f = SitlFactory(tmp_path)
-    yield f
-    f.stop_all()
-
-
 @pytest.fixture
 def companions():
     procs: list[subprocess.Popen] = []

@@ -534,13 +534,6 @@ class TcpProxy:
 
 
 @pytest.fixture
-def factory(tmp_path):
-    f = SitlFactory(tmp_path)
-    yield f
-    f.stop_all()
-
-
-@pytest.fixture
 def procs():
     started = []
     yield started
