@@ -51,6 +51,8 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
     Both nets start from the stored actor state and run over the whole sequence (burn-in included, as
     R2D2 does). A step is trained only if its n-step target is complete: the episode terminated inside
     the window, or step k+n is stored in the same episode (targets cut by a time limit are skipped).
+    Each sequence's loss is scaled by its importance-sampling weight; ``stats["priority"]`` (B,) is
+    R2D2's new priority per sequence, 0.9·max + 0.1·mean of |TD error| over its trained steps.
     """
     n = n_step
     obs = torch.as_tensor(batch.obs)
@@ -70,5 +72,8 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
     q_taken = q_online[:, :T].gather(-1, actions[:, :T, None]).squeeze(-1)
     per_step = F.smooth_l1_loss(q_taken, y, reduction="none")
     n = weight.sum().clamp(min=1.0)
-    loss = (per_step * weight).sum() / n
-    return loss, {"loss": float(loss.detach()), "q_mean": float((q_taken.detach() * weight).sum() / n), "trained_steps": float(n)}
+    loss = (per_step * weight * torch.as_tensor(batch.weight)[:, None]).sum() / n
+    td = (q_taken.detach() - y).abs() * weight
+    priority = 0.9 * td.max(dim=1).values + 0.1 * td.sum(dim=1) / weight.sum(dim=1).clamp(min=1.0)
+    return loss, {"loss": float(loss.detach()), "q_mean": float((q_taken.detach() * weight).sum() / n),
+                  "trained_steps": float(n), "priority": priority.numpy()}

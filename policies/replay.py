@@ -1,11 +1,14 @@
-"""Replay memories.
+"""Replay memory.
 
 ``SequenceReplay`` (R2D2, Kapturowski et al. 2019): the transitions of L parallel lanes kept in time
 order with the recurrent state the actor had before each step, so that a sampled sequence starts from
 the stored state, is burned in, and then trained on. A sampled sequence never crosses an episode
 boundary: it starts no earlier than its episode's first step and is masked after its last.
-
-``TransitionReplay``: uniform single transitions for the feed-forward DQN.
+With ``priority_exponent`` α > 0, sequences are drawn in proportion to priority^α (Schaul et al. 2016),
+the priority of a sequence being R2D2's mix of the largest and the mean absolute TD error over its
+trained steps; new steps enter at the largest priority seen, and ``SequenceBatch.weight`` carries the
+importance-sampling correction (N·P)^−β, normalised by the batch's largest.
+The feed-forward DQN uses the same memory with one trained step per sequence and no burn-in.
 """
 
 from __future__ import annotations
@@ -26,13 +29,20 @@ class SequenceBatch:
     mask: np.ndarray  # (B, T) float32: step belongs to the sampled episode and is stored
     learn: np.ndarray  # (B, T) float32: step is trained on (after the burn-in)
     hidden0: np.ndarray  # (B, H) float32: actor's recurrent state before the first step
+    weight: np.ndarray  # (B,) float32: importance-sampling weight (1 when sampling uniformly)
+    start: np.ndarray  # (B, 2) int64: (absolute time, lane) of the first trained step, for priorities
 
 
 class SequenceReplay:
     """Circular time × lane storage of transitions with recurrent states."""
 
-    def __init__(self, capacity_steps: int, lanes: int, obs_size: int, hidden_size: int) -> None:
+    def __init__(self, capacity_steps: int, lanes: int, obs_size: int, hidden_size: int,
+                 priority_exponent: float = 0.0) -> None:
         self.capacity = capacity_steps
+        self.alpha = priority_exponent
+        self.scaled_priority = np.zeros((capacity_steps, lanes))  # priority^α, 0 where nothing is stored
+        self.row_priority = np.zeros(capacity_steps)  # its sums over lanes: sampling draws a row, then a lane
+        self.max_priority = 1.0
         self.lanes = lanes
         self.obs = np.zeros((capacity_steps, lanes, obs_size), dtype=np.float32)
         self.hidden = np.zeros((capacity_steps, lanes, hidden_size), dtype=np.float32)
@@ -53,18 +63,48 @@ class SequenceReplay:
         self.obs[t], self.hidden[t], self.actions[t] = obs, hidden, actions
         self.rewards[t], self.terminated[t] = rewards, terminated
         self.episode_id[t], self.episode_step[t] = episode_id, episode_step
+        self.scaled_priority[t] = self.max_priority ** self.alpha
+        self.row_priority[t] = self.scaled_priority[t].sum()
         self.written += 1
 
-    def sample(self, rng: np.random.Generator, batch: int, burn_in: int, learn: int, n_step: int) -> SequenceBatch:
+    def update_priorities(self, start: np.ndarray, priority: np.ndarray) -> None:
+        """Set the priorities (B,) of the sequences that began their training at ``start`` (B, 2)."""
+        priority = np.maximum(np.asarray(priority, dtype=float), 1e-6)
+        keep = start[:, 0] > self.written - 1 - self.capacity  # not overwritten since they were drawn
+        rows = start[keep, 0] % self.capacity
+        self.scaled_priority[rows, start[keep, 1]] = priority[keep] ** self.alpha
+        self.row_priority[rows] = self.scaled_priority[rows].sum(axis=1)
+        self.max_priority = max(self.max_priority, float(priority.max()))
+
+    def _draw_starts(self, rng: np.random.Generator, batch: int, oldest: int, newest: int,
+                     beta: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """First trained steps (absolute time, lane) in [oldest, newest) and their IS weights."""
+        if self.alpha == 0.0:
+            lane = rng.integers(0, self.lanes, batch)
+            return rng.integers(oldest, newest, batch), lane, np.ones(batch, dtype=np.float32)
+        rows = self.row_priority.copy()
+        rows[newest % self.capacity] = 0.0  # the newest step has no successor stored yet
+        cum = np.cumsum(rows)
+        u = rng.random(batch) * cum[-1]
+        row = np.minimum(np.searchsorted(cum, u, side="right"), self.capacity - 1)
+        in_row = np.cumsum(self.scaled_priority[row], axis=1)
+        lane = np.minimum((in_row <= (u - cum[row] + rows[row])[:, None]).sum(axis=1), self.lanes - 1)
+        t_abs = newest - ((newest - row) % self.capacity)  # the absolute time stored in that row
+        # (N·P)^−β, normalised by the batch's largest weight (N and the total cancel out)
+        weight = self.scaled_priority[row, lane] ** -beta
+        weight = weight / weight.max()
+        return t_abs, lane, weight.astype(np.float32)
+
+    def sample(self, rng: np.random.Generator, batch: int, burn_in: int, learn: int, n_step: int,
+               beta: float = 1.0) -> SequenceBatch:
         """B sequences: up to ``burn_in`` steps before a training window of ``learn`` steps, plus ``n_step``
-        look-ahead steps for the targets, all inside one episode."""
+        look-ahead steps for the targets, all inside one episode. ``beta``: the IS exponent."""
         oldest = max(0, self.written - self.capacity)
         newest = self.written - 1
         if newest - oldest < 1:
             raise ValueError("replay holds too few steps to sample")
         T = burn_in + learn + n_step
-        lane = rng.integers(0, self.lanes, batch)
-        s = rng.integers(oldest, newest, batch)  # first trained step (absolute time)
+        s, lane, weight = self._draw_starts(rng, batch, oldest, newest, beta)  # s: first trained step
         ep = self.episode_id[s % self.capacity, lane]
         ep_first = np.maximum(s - self.episode_step[s % self.capacity, lane], oldest)
         b0 = np.maximum(s - burn_in, ep_first)  # sequence start, never before the episode
@@ -83,4 +123,6 @@ class SequenceReplay:
             mask=mask.astype(np.float32),
             learn=learn_mask.astype(np.float32),
             hidden0=self.hidden[b0 % self.capacity, lane],
+            weight=weight,
+            start=np.stack([s, lane], axis=1),
         )

@@ -53,6 +53,8 @@ class TrainConfig:
     grad_clip: float = 10.0
     target_sync_updates: int = 250
     n_step: int = 5  # n-step returns (R2D2 uses 5)
+    priority_exponent: float = 0.0  # α of prioritised sequence replay (0 = uniform; R2D2 uses 0.9)
+    priority_is_start: float = 0.4  # importance-sampling exponent β, rising linearly to 1 over the run
     eps_start: float = 1.0
     eps_end: float = 0.02
     eps_decay_frac: float = 0.3  # fraction of env_steps over which ε decays linearly
@@ -66,7 +68,7 @@ class TrainConfig:
         return self.algo == "uanoa"
 
 
-BEFORE_OPTION = {"lr_end_frac": 1.0}
+BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_start": 0.4}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -84,7 +86,7 @@ class Trainer:
         seeds = [cfg.seed * 100_003 + i for i in range(cfg.lanes)]
         self.env = USVNavBatch(cfg.scenario, cfg.lanes, seeds=seeds, reward=REWARD_PRESETS[cfg.reward])
         hidden = self.online.initial_hidden(1).shape[-1]
-        self.replay = SequenceReplay(cfg.replay_steps, cfg.lanes, self.env.obs_size, hidden)
+        self.replay = SequenceReplay(cfg.replay_steps, cfg.lanes, self.env.obs_size, hidden, cfg.priority_exponent)
         self.env_steps = 0
         self.updates = 0
         self.episodes = 0
@@ -217,8 +219,12 @@ class Trainer:
         c = self.cfg
         for group in self.opt.param_groups:
             group["lr"] = self.learning_rate()
-        batch = self.replay.sample(self.rng, c.batch, burn, learn, c.n_step)
+        frac = min(1.0, self.env_steps / max(1, c.env_steps))
+        beta = c.priority_is_start + frac * (1.0 - c.priority_is_start)
+        batch = self.replay.sample(self.rng, c.batch, burn, learn, c.n_step, beta)
         loss, stats = sequence_loss(self.online, self.target, batch, c.gamma, c.double, c.n_step)
+        if c.priority_exponent > 0:
+            self.replay.update_priorities(batch.start, stats["priority"])
         self.opt.zero_grad()
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.online.parameters(), c.grad_clip)

@@ -50,12 +50,15 @@ def _fill_replay(replay: SequenceReplay, rng: np.random.Generator, steps: int) -
             next_id += 1
 
 
-def test_sequence_sampler_never_crosses_an_episode_boundary():
+@pytest.mark.parametrize("alpha", [0.0, 0.6])
+def test_sequence_sampler_never_crosses_an_episode_boundary(alpha):
     rng = np.random.default_rng(0)
-    replay = SequenceReplay(capacity_steps=50, lanes=4, obs_size=4, hidden_size=3)
+    replay = SequenceReplay(capacity_steps=50, lanes=4, obs_size=4, hidden_size=3, priority_exponent=alpha)
     _fill_replay(replay, rng, steps=130)  # wraps the circular buffer
     for _ in range(50):
         b = replay.sample(rng, batch=32, burn_in=5, learn=6, n_step=1)
+        if alpha:
+            replay.update_priorities(b.start, rng.uniform(0.0, 3.0, 32))
         ids = b.obs[..., 0]
         first = ids[:, 0]
         assert (b.mask[:, 0] == 1).all()
@@ -69,6 +72,37 @@ def test_sequence_sampler_never_crosses_an_episode_boundary():
         assert ((d == 1) | ~valid[:, 1:]).all()
         # trained steps are a subset of the stored ones and at most `learn` per sequence
         assert (b.learn <= b.mask).all() and (b.learn.sum(1) <= 6).all()
+
+
+def test_prioritised_sampling_follows_priority_and_weights_correct_for_it():
+    rng = np.random.default_rng(1)
+    replay = SequenceReplay(capacity_steps=30, lanes=2, obs_size=4, hidden_size=3, priority_exponent=1.0)
+    _fill_replay(replay, rng, steps=75)  # wrapped: rows hold absolute times 45..74
+    b = replay.sample(rng, batch=8, burn_in=0, learn=1, n_step=1)
+    assert (b.start[:, 0] >= 45).all() and (b.start[:, 0] < 74).all() and (b.weight == 1.0).all()
+    # one sequence start (absolute time 60, lane 1) gets 100x the priority of every other
+    everything = np.stack(np.meshgrid(np.arange(45, 75), np.arange(2), indexing="ij"), -1).reshape(-1, 2)
+    replay.update_priorities(everything, np.ones(len(everything)))
+    replay.update_priorities(np.array([[60, 1]]), np.array([100.0]))
+    b = replay.sample(rng, batch=4000, burn_in=0, learn=1, n_step=1, beta=1.0)
+    hot = (b.start[:, 0] == 60) & (b.start[:, 1] == 1)
+    share = 100.0 / (100.0 + 57)  # 58 valid starts (time 74, the newest, is never a start)
+    assert abs(hot.mean() - share) < 0.03
+    assert (b.obs[hot, 0, 1] == replay.obs[60 % 30, 1, 1]).all()  # the drawn row is the one asked for
+    # full correction: weight ∝ 1/P, normalised so that the batch's least likely start weighs 1
+    assert np.allclose(b.weight[~hot], 1.0) and np.allclose(b.weight[hot], 0.01)
+    # the loss weighs each sequence by its weight; the new priority lies between mean and max |TD error|
+    net, tgt = RecurrentQNet(n_rays=1, hidden=3), RecurrentQNet(n_rays=1, hidden=3)  # obs: 1 ray + 3 goal entries
+    small = replay.sample(rng, batch=6, burn_in=0, learn=3, n_step=1)
+    small.weight[:] = 1.0
+    loss_1, stats = sequence_loss(net, tgt, small, 0.9, double=True)
+    small.weight[:3] = 0.0
+    loss_half, _ = sequence_loss(net, tgt, small, 0.9, double=True)
+    assert 0.0 < loss_half.detach().item() < loss_1.detach().item()
+    assert stats["priority"].shape == (6,) and (stats["priority"] > 0).all()
+    # a start overwritten since it was drawn keeps the priority of the new step
+    replay.update_priorities(np.array([[10, 0]]), np.array([50.0]))
+    assert replay.scaled_priority[10 % 30, 0] == 1.0
 
 
 def test_memory_task_gru_solves_and_mlp_cannot():
