@@ -3,10 +3,15 @@
 The grid marks a cell free when its centre lies farther than ``clearance_m`` from every obstacle and
 from the bounds (Euclidean distance transform, scipy). Reachability is a connected-component test;
 the path length is Dijkstra over 16-connected moves (metric error below 3 % against the continuous
-shortest path, against 8 % for 8-connected moves).
+shortest path, against 8 % for 8-connected moves). ``goal_distance_field`` runs the same search from
+the goal circle over the whole chart: the distance still to sail from anywhere, which training can use
+as a shaping potential that leads round traps and through gaps (the geodesic-distance reward of
+navigation benchmarks such as Habitat PointNav, Savva et al. 2019).
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 from matplotlib.path import Path
@@ -17,6 +22,11 @@ from scipy.sparse.csgraph import dijkstra
 from sim.world import World
 
 _MOVES = [(1, 0), (0, 1), (1, 1), (1, -1), (2, 1), (1, 2), (2, -1), (1, -2)]
+GOAL_FIELD_CELL_M = 2.0
+"""Grid cell of the goal-distance field (m): coarse, since it only shapes the training reward."""
+GOAL_FIELD_CLEARANCE_M = 3.0
+"""Clearance the goal-distance field keeps from obstacles (m): the hull's half-beam and a margin, and
+less than half of the narrowest gap a training map keeps (12 m), so every gap stays open on the grid."""
 
 
 def free_space_grid(world: World, clearance_m: float, cell_m: float = 0.5) -> tuple[np.ndarray, float, float]:
@@ -60,9 +70,8 @@ def is_solvable(world: World, clearance_m: float, cell_m: float = 0.5) -> bool:
     return bool(labels[s] and labels[s] == labels[g])
 
 
-def shortest_path_m(world: World, clearance_m: float, cell_m: float = 0.5) -> float:
-    """Length (m) of the shortest path from the start into the goal circle keeping ``clearance_m``; inf if none."""
-    free, n0, e0 = free_space_grid(world, clearance_m, cell_m)
+def _grid_graph(free: np.ndarray, cell_m: float) -> csr_matrix:
+    """16-connected moves between free cells (weights in m), a knight move only over free cells."""
     rows, cols = free.shape
     index = np.arange(rows * cols).reshape(rows, cols)
     src, dst, cost = [], [], []
@@ -79,16 +88,70 @@ def shortest_path_m(world: World, clearance_m: float, cell_m: float = 0.5) -> fl
         src.append(ia)
         dst.append(ib)
         cost.append(np.full(ia.size, np.hypot(dr, dc) * cell_m))
-    graph = csr_matrix((np.concatenate(cost), (np.concatenate(src), np.concatenate(dst))),
-                       shape=(rows * cols, rows * cols))
+    return csr_matrix((np.concatenate(cost), (np.concatenate(src), np.concatenate(dst))),
+                      shape=(rows * cols, rows * cols))
+
+
+def _goal_cells(world: World, shape: tuple[int, int], n0: float, e0: float, cell_m: float) -> np.ndarray:
+    """Cells whose centre lies in the goal circle (rows, cols) bool."""
+    cn = n0 + (np.arange(shape[0]) + 0.5) * cell_m
+    ce = e0 + (np.arange(shape[1]) + 0.5) * cell_m
+    return ((cn[:, None] - world.goal_ne_m[0]) ** 2 + (ce[None, :] - world.goal_ne_m[1]) ** 2
+            <= world.goal_radius_m ** 2)
+
+
+def shortest_path_m(world: World, clearance_m: float, cell_m: float = 0.5) -> float:
+    """Length (m) of the shortest path from the start into the goal circle keeping ``clearance_m``; inf if none."""
+    free, n0, e0 = free_space_grid(world, clearance_m, cell_m)
+    rows, cols = free.shape
+    index = np.arange(rows * cols).reshape(rows, cols)
     s = index[_cell(free, (n0, e0), world.start_ne_m, cell_m)]
     g = index[_cell(free, (n0, e0), world.goal_ne_m, cell_m)]
     if not (free.flat[s] and free.flat[g]):
         return float("inf")
-    dist = dijkstra(graph, directed=False, indices=s).reshape(rows, cols)
+    dist = dijkstra(_grid_graph(free, cell_m), directed=False, indices=s).reshape(rows, cols)
     # The episode ends on entering the goal circle: the path ends at its nearest cell.
-    cn = n0 + (np.arange(rows) + 0.5) * cell_m
-    ce = e0 + (np.arange(cols) + 0.5) * cell_m
-    in_goal = ((cn[:, None] - world.goal_ne_m[0]) ** 2 + (ce[None, :] - world.goal_ne_m[1]) ** 2
-               <= world.goal_radius_m ** 2)
+    in_goal = _goal_cells(world, free.shape, n0, e0, cell_m)
     return float(dist[in_goal].min()) if in_goal.any() else float(dist.flat[g])
+
+
+@dataclass(frozen=True)
+class GoalDistanceField:
+    """Distance (m) still to sail into the goal circle, at the centres of a grid over the chart."""
+
+    distance_m: np.ndarray  # (rows, cols), rows north
+    origin_ne_m: tuple[float, float]  # the chart's south-west corner
+    cell_m: float
+
+    def at(self, points_ne_m: np.ndarray) -> np.ndarray:
+        """Bilinear interpolation between cell centres at points (P, 2) → (P,) m."""
+        f = self.distance_m
+        x = (points_ne_m[:, 0] - self.origin_ne_m[0]) / self.cell_m - 0.5
+        y = (points_ne_m[:, 1] - self.origin_ne_m[1]) / self.cell_m - 0.5
+        r = np.clip(np.floor(x).astype(int), 0, f.shape[0] - 2)
+        c = np.clip(np.floor(y).astype(int), 0, f.shape[1] - 2)
+        tx, ty = np.clip(x - r, 0.0, 1.0), np.clip(y - c, 0.0, 1.0)
+        return ((1 - tx) * (1 - ty) * f[r, c] + tx * (1 - ty) * f[r + 1, c]
+                + (1 - tx) * ty * f[r, c + 1] + tx * ty * f[r + 1, c + 1])
+
+
+def goal_distance_field(world: World, clearance_m: float = GOAL_FIELD_CLEARANCE_M,
+                        cell_m: float = GOAL_FIELD_CELL_M) -> GoalDistanceField:
+    """Shortest-path distance to the goal circle from every cell, keeping ``clearance_m`` from obstacles.
+
+    A cell within the clearance takes the value of its nearest free cell plus the way to it, so that
+    the field stays finite and keeps rising into obstacles; free cells cut off from the goal take the
+    largest distance found.
+    """
+    free, n0, e0 = free_space_grid(world, clearance_m, cell_m)
+    goal = _goal_cells(world, free.shape, n0, e0, cell_m) & free
+    if not goal.any():
+        goal = np.zeros_like(free)
+        goal[_cell(free, (n0, e0), world.goal_ne_m, cell_m)] = True
+    sources = np.flatnonzero(goal)
+    dist = dijkstra(_grid_graph(free, cell_m), directed=False, indices=sources, min_only=True).reshape(free.shape)
+    reachable = np.isfinite(dist) & free
+    dist = np.where(reachable, dist, dist[reachable].max() if reachable.any() else 0.0)
+    away, (nr, nc) = ndimage.distance_transform_edt(~reachable, return_indices=True)
+    dist = np.where(reachable, dist, dist[nr, nc] + away * cell_m)
+    return GoalDistanceField(dist.astype(np.float64), (n0, e0), cell_m)

@@ -20,6 +20,7 @@ from sim.boat import CRUISE_SPEED_MPS, PHYSICS_DT_S, BoatParams, BoatState, coef
 from sim.geometry import hull_touches
 from sim.noise import NoiseStreams, gauss_markov_step
 from sim.observation import encode_observation, observation_size
+from sim.planning import goal_distance_field
 from sim.sensors import SensorConfig, gnss_compass, laser_ranges
 from sim.scenario import Scenario, draw_value as _draw, generate_world, load_scenario
 from sim.world import World, WorldBatch
@@ -38,9 +39,10 @@ class RewardWeights:
     """Reward terms of Yan et al. 2021 (§4.1). The paper gives no goal value: ours is configurable.
 
     ``progress_per_m`` adds a potential-based term (Ng et al. 1999) proportional to the metres gained
-    on the goal; ``near`` (≤ 0) is charged in full at contact range and linearly less up to
-    ``near_range_m``, on the nearest laser return after the step. Both are 0 in the paper's reward
-    (see ``REWARD_PRESETS``).
+    on the goal: in straight-line distance, or with ``geodesic`` in the distance still to sail round
+    the obstacles (``sim.planning.goal_distance_field``; known to the trainer only, never observed).
+    ``near`` (≤ 0) is charged in full at contact range and linearly less up to ``near_range_m``, on the
+    nearest laser return after the step. Both are 0 in the paper's reward (see ``REWARD_PRESETS``).
     """
 
     collision: float = -2.0
@@ -51,6 +53,7 @@ class RewardWeights:
     progress_per_m: float = 0.0
     near: float = 0.0
     near_range_m: float = 10.0
+    geodesic: bool = False
 
 
 REWARD_PRESETS = {
@@ -66,6 +69,10 @@ REWARD_PRESETS = {
     # The potential form of the progress term with the same cost for sailing close.
     "potential_clearance": RewardWeights(closer=0.0, farther=0.0, progress_per_m=0.04,
                                          near=-0.1, near_range_m=10.0),
+    # The same with progress measured along the shortest way round the obstacles, so that sailing into
+    # a U trap or at a breakwater beside its gap is not paid as progress.
+    "geodesic_clearance": RewardWeights(closer=0.0, farther=0.0, progress_per_m=0.04,
+                                        near=-0.1, near_range_m=10.0, geodesic=True),
 }
 
 
@@ -127,6 +134,7 @@ class USVNavBatch:
         self.tau_env_std = np.zeros((num_boats, 3))
         self.steps = np.zeros(num_boats, dtype=int)
         self.prev_dist = np.zeros(num_boats)
+        self.prev_potential_m = np.zeros(num_boats)  # distance the progress reward is measured on
         self.sailed_m = np.zeros(num_boats)
         self.closest_m = np.zeros(num_boats)
         self.switches = np.zeros(num_boats, dtype=int)
@@ -175,6 +183,10 @@ class USVNavBatch:
         self.rudder_cmd_rad[i] = 0.0
         self.steps[i] = 0
         self.prev_dist[i] = world.start_goal_distance_m
+        if self.reward_weights.geodesic and world.goal_field is None:
+            world.goal_field = goal_distance_field(world)
+        self.prev_potential_m[i] = self._potential_m(np.array([i]))[0] if self.reward_weights.geodesic \
+            else self.prev_dist[i]
         self.closest_m[i] = self.prev_dist[i]
         self.sailed_m[i] = 0.0
         self.switches[i] = 0
@@ -193,9 +205,11 @@ class USVNavBatch:
         collided, reached, dist = self._sail_decision_period()
         self.steps += 1
         w = self.reward_weights
-        reward = w.step + np.where(dist < self.prev_dist, w.closer, w.farther) + w.progress_per_m * (self.prev_dist - dist)
+        potential = self._potential_m(self.all_boats) if w.geodesic else dist
+        reward = (w.step + np.where(dist < self.prev_dist, w.closer, w.farther)
+                  + w.progress_per_m * (self.prev_potential_m - potential))
         reward = np.where(collided, w.collision, np.where(reached, w.goal, reward))
-        self.prev_dist = dist
+        self.prev_dist, self.prev_potential_m = dist, potential
         terminated = collided | reached
         truncated = (self.steps >= self.scenario.step_limit) & ~terminated
         outcome = np.full(self.n, None, dtype=object)
@@ -234,6 +248,11 @@ class USVNavBatch:
               w.goal_ne_m, np.ascontiguousarray(w.goal_radius_m, dtype=np.float64), self.sailed_m, self.closest_m,
               collided, reached, dist)
         return collided, reached, dist
+
+    def _potential_m(self, idx: np.ndarray) -> np.ndarray:
+        """Distance still to sail round the obstacles (m) for boats ``idx``, from their goal fields."""
+        eta = self.state.eta
+        return np.array([self.worlds.worlds[i].goal_field.at(eta[i:i + 1, :2])[0] for i in idx])
 
     def _advance_environment(self, white: np.ndarray) -> None:
         """Current variation and wave/gust forces (Gauss-Markov), held over one decision period.

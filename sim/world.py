@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -22,6 +23,7 @@ class World:
     goal_ne_m: np.ndarray  # (2,)
     goal_radius_m: float
     shortest_path_m: float = float("nan")  # hull-clearance shortest path start → goal, if computed
+    goal_field: Any = None  # sim.planning.GoalDistanceField, if computed (training's geodesic reward)
     meta: dict = field(default_factory=dict)
 
     def bound_segments(self) -> np.ndarray:

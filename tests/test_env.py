@@ -258,6 +258,26 @@ def test_clearance_reward_charges_only_near_obstacles(calm_path):
     assert (extra < -0.01).sum() >= 2 and (extra == 0.0).sum() >= 10  # charged abeam, free elsewhere
 
 
+def test_geodesic_reward_does_not_pay_for_sailing_into_a_trap(calm_path):
+    # A U trap open towards the start on the direct line: sailing straight into it closes the straight
+    # distance to the goal, so the potential_clearance reward pays for it, but the way round the trap
+    # grows, so the geodesic reward charges for it. Elsewhere both pay the same progress.
+    u = np.array([[60.0, 10.0], [72.0, 10.0], [72.0, 30.0], [60.0, 30.0],
+                  [60.0, 28.5], [70.5, 28.5], [70.5, 11.5], [60.0, 11.5]])
+    world = hand_world(polygons=[u], goal=(130.0, 20.0))
+    gained = {}
+    for name in ("potential_clearance", "geodesic_clearance"):
+        batch = USVNavBatch(calm_path, 1, seeds=[0], reward=REWARD_PRESETS[name], autoreset=False)
+        batch.reset()
+        batch.set_world(0, world)
+        rewards, _, _, info = run_until_done(batch, AMIDSHIPS)
+        assert info["outcome"][0] == "collision"  # into the bottom of the U
+        gained[name] = np.array(rewards[:-1])
+    assert gained["potential_clearance"][:3] == pytest.approx(gained["geodesic_clearance"][:3], abs=0.01)
+    assert gained["potential_clearance"][-3:].min() > 0.0  # still paid: the goal is straight ahead
+    assert gained["geodesic_clearance"][-3:].max() < -0.05  # charged inside the U: the way out grows
+
+
 def test_timeout_at_step_limit(tmp_path):
     path = tmp_path / "short.toml"
     path.write_text(CALM.format(step_limit=4))

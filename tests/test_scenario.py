@@ -10,7 +10,7 @@ import pytest
 
 from sim.boat import BoatParams
 from sim.geometry import hull_collides
-from sim.planning import is_solvable, shortest_path_m
+from sim.planning import goal_distance_field, is_solvable, shortest_path_m
 from sim.scenario import (HULL_CLEARANCE_MARGIN_M, SCHEMA, Scenario, ScenarioError, available_scenarios,
                           draw_value, generate_world, load_scenario)
 from sim.world import World
@@ -291,6 +291,28 @@ def test_circle_on_the_line_costs_a_little():
     arc = r * (math.pi - 2 * math.atan2(leg, r))
     assert length == pytest.approx(2 * leg + arc - w.goal_radius_m, rel=0.03)
     assert length > straight - w.goal_radius_m + 1.0
+
+
+def test_goal_distance_field_is_the_way_still_to_sail():
+    # Open water: the straight distance to the goal circle's edge, anywhere on the chart.
+    w = open_world()
+    field = goal_distance_field(w)
+    points = np.array([w.start_ne_m, [60.0, 120.0], [130.0, 20.0]])
+    straight = np.linalg.norm(points - w.goal_ne_m, axis=1) - w.goal_radius_m
+    np.testing.assert_allclose(field.at(points), straight, rtol=0.05)
+    assert field.at(w.goal_ne_m[None])[0] == 0.0
+    # A wall from the west bound to east = 100 between start and goal: south of the wall the way rounds
+    # its end, as the shortest-path search from there finds; north of it the way is straight.
+    wall = [rect(69.25, 70.75, -1.0, 100.0)]
+    goal = np.array([120.0, 20.0])
+    field = goal_distance_field(open_world(start=np.array([20.0, 20.0]), goal=goal, polygons=wall))
+    south, north = np.array([60.0, 20.0]), np.array([80.0, 20.0])
+    way_round = shortest_path_m(open_world(start=south, goal=goal, polygons=wall), 3.0)
+    assert way_round > 2 * np.linalg.norm(goal - south)
+    assert field.at(south[None])[0] == pytest.approx(way_round, rel=0.05)
+    assert field.at(north[None])[0] == pytest.approx(np.linalg.norm(goal - north) - w.goal_radius_m, abs=2.5)  # ~a cell
+    assert field.at(np.array([[68.5, 20.0]]))[0] > field.at(np.array([[65.0, 20.0]]))[0]  # rises into the wall
+    assert np.isfinite(field.distance_m).all()
 
 
 def test_goal_enclosed_is_unsolvable():
