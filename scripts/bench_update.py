@@ -1,0 +1,63 @@
+"""Time one UANOA gradient update (sample, double-DQN sequence loss, backward, Adam step).
+
+Prints the median over ``--repeats`` updates per batch size, for the torch thread count given. The
+replay is filled with random transitions of the training shape (64 lanes, 4000 steps, 16 inputs);
+sequences are the shipped recipe's 5 burn-in + 10 trained + 5 look-ahead steps.
+
+    OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 64 128
+    python scripts/bench_update.py --threads 2 --batch 32 64 128
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from policies.agents import NetConfig, build_net
+from policies.learner import sequence_loss
+from policies.replay import SequenceReplay
+from policies.train import TrainConfig
+
+
+def filled_replay(cfg: TrainConfig, obs_size: int, hidden: int, rng: np.random.Generator) -> SequenceReplay:
+    replay = SequenceReplay(cfg.replay_steps, cfg.lanes, obs_size, hidden)
+    for t in range(cfg.replay_steps):
+        replay.add(rng.random((cfg.lanes, obs_size), dtype=np.float32), np.zeros((cfg.lanes, hidden), np.float32),
+                   rng.integers(0, 13, cfg.lanes), rng.random(cfg.lanes, dtype=np.float32),
+                   (rng.random(cfg.lanes) < 0.02).astype(np.float32),
+                   np.arange(cfg.lanes) + cfg.lanes * (t // 40), np.full(cfg.lanes, t % 40))
+    return replay
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--batch", type=int, nargs="+", default=[32, 64])
+    ap.add_argument("--repeats", type=int, default=40)
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    cfg = TrainConfig()
+    net_cfg = NetConfig(head_units=cfg.head_units, prev_action=cfg.prev_action)
+    online, target = build_net("uanoa", net_cfg), build_net("uanoa", net_cfg)
+    opt = torch.optim.Adam(online.parameters(), lr=cfg.lr)
+    rng = np.random.default_rng(0)
+    replay = filled_replay(cfg, 16, online.initial_hidden(1).shape[-1], rng)
+    print(f"torch threads {args.threads}; median of {args.repeats} updates")
+    for batch in args.batch:
+        times = []
+        for _ in range(args.repeats + 5):
+            t0 = time.perf_counter()
+            b = replay.sample(rng, batch, cfg.burn_in, cfg.learn_len, cfg.n_step)
+            loss, _ = sequence_loss(online, target, b, cfg.gamma, True, cfg.n_step)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            times.append(time.perf_counter() - t0)
+        print(f"batch {batch:4d}: {1e3 * np.median(times[5:]):6.1f} ms per update")
+
+
+if __name__ == "__main__":
+    main()
