@@ -1,7 +1,7 @@
 """Time one UANOA gradient update (sample, double-DQN sequence loss, backward, Adam step).
 
 Prints the median over ``--repeats`` updates per batch size, for the torch thread count given. The
-replay is filled with random transitions of the training shape (64 lanes, 4000 steps, 16 inputs);
+replay is filled with random transitions of the training shape (64 lanes, 4000 steps, 13 rays);
 sequences are the shipped recipe's 5 burn-in + 10 trained + 5 look-ahead steps.
 
     OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 64 128
@@ -17,16 +17,18 @@ import numpy as np
 import torch
 
 from policies.agents import NetConfig, build_net
+from policies.base import N_ACTIONS
 from policies.learner import sequence_loss
 from policies.replay import SequenceReplay
 from policies.train import TrainConfig
+from sim.observation import observation_size
 
 
 def filled_replay(cfg: TrainConfig, obs_size: int, hidden: int, rng: np.random.Generator) -> SequenceReplay:
     replay = SequenceReplay(cfg.replay_steps, cfg.lanes, obs_size, hidden)
     for t in range(cfg.replay_steps):
         replay.add(rng.random((cfg.lanes, obs_size), dtype=np.float32), np.zeros((cfg.lanes, hidden), np.float32),
-                   rng.integers(0, 13, cfg.lanes), rng.random(cfg.lanes, dtype=np.float32),
+                   rng.integers(0, N_ACTIONS, cfg.lanes), rng.random(cfg.lanes, dtype=np.float32),
                    (rng.random(cfg.lanes) < 0.02).astype(np.float32),
                    np.arange(cfg.lanes) + cfg.lanes * (t // 40), np.full(cfg.lanes, t % 40))
     return replay
@@ -44,7 +46,7 @@ def main() -> None:
     online, target = build_net("uanoa", net_cfg), build_net("uanoa", net_cfg)
     opt = torch.optim.Adam(online.parameters(), lr=cfg.lr)
     rng = np.random.default_rng(0)
-    replay = filled_replay(cfg, 16, online.initial_hidden(1).shape[-1], rng)
+    replay = filled_replay(cfg, observation_size(13), online.initial_hidden(1).shape[-1], rng)
     print(f"torch threads {args.threads}; median of {args.repeats} updates")
     for batch in args.batch:
         times = []

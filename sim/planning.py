@@ -139,9 +139,9 @@ def goal_distance_field(world: World, clearance_m: float = GOAL_FIELD_CLEARANCE_
                         cell_m: float = GOAL_FIELD_CELL_M) -> GoalDistanceField:
     """Shortest-path distance to the goal circle from every cell, keeping ``clearance_m`` from obstacles.
 
-    A cell within the clearance takes the value of its nearest free cell plus the way to it, so that
-    the field stays finite and keeps rising into obstacles; free cells cut off from the goal take the
-    largest distance found.
+    A cell the search does not reach (within the clearance, or cut off from the goal) takes the value
+    of its nearest reached cell plus the straight way to it, so that the field stays finite and keeps
+    rising into obstacles.
     """
     free, n0, e0 = free_space_grid(world, clearance_m, cell_m)
     goal = _goal_cells(world, free.shape, n0, e0, cell_m) & free
@@ -150,8 +150,8 @@ def goal_distance_field(world: World, clearance_m: float = GOAL_FIELD_CLEARANCE_
         goal[_cell(free, (n0, e0), world.goal_ne_m, cell_m)] = True
     sources = np.flatnonzero(goal)
     dist = dijkstra(_grid_graph(free, cell_m), directed=False, indices=sources, min_only=True).reshape(free.shape)
-    reachable = np.isfinite(dist) & free
-    dist = np.where(reachable, dist, dist[reachable].max() if reachable.any() else 0.0)
-    away, (nr, nc) = ndimage.distance_transform_edt(~reachable, return_indices=True)
-    dist = np.where(reachable, dist, dist[nr, nc] + away * cell_m)
-    return GoalDistanceField(dist.astype(np.float64), (n0, e0), cell_m)
+    reached = np.isfinite(dist) & free
+    if not reached.any():  # the goal cell itself lies within the clearance
+        reached = goal
+    away, (nr, nc) = ndimage.distance_transform_edt(~reached, return_indices=True)
+    return GoalDistanceField(np.where(reached, dist, dist[nr, nc] + away * cell_m), (n0, e0), cell_m)
