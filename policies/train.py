@@ -2,8 +2,10 @@
 
 Resumable: the run folder holds ``config.json``, ``last.pt`` (weights, target, optimiser, counters;
 written every ``--checkpoint-every-s``), ``best.pt``, ``final.pt`` and ``train_log.csv`` (one row per
-finished episode). Re-running the same command continues from ``last.pt`` (a larger ``--env-steps``
-extends a finished run); the replay memory is not saved, it refills after the warm-up.
+finished episode); with ``--tensorboard`` also TensorBoard event files in ``tensorboard/`` (view them with
+``tensorboard --logdir DIR/tensorboard``). Re-running the same command continues from ``last.pt`` (a
+larger ``--env-steps`` extends a finished run); the replay memory is not saved, it refills after the
+warm-up.
 """
 
 from __future__ import annotations
@@ -72,10 +74,25 @@ BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_star
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
+TENSORBOARD_LOG_EVERY_UPDATES = 100
+"""Learner scalars (loss, mean Q, ε, learning rate, recent success) go to TensorBoard this often."""
+
+
+def open_tensorboard(log_dir: Path):
+    """A ``torch.utils.tensorboard.SummaryWriter`` on ``log_dir``; a clear error if the package is missing."""
+    try:
+        from torch.utils.tensorboard import SummaryWriter
+    except ImportError as exc:  # torch imports the tensorboard package lazily, here
+        raise RuntimeError("--tensorboard needs the tensorboard package: pip install tensorboard "
+                           "(or pip install -e '.[tensorboard]')") from exc
+    return SummaryWriter(log_dir=str(log_dir))
+
+
 class Trainer:
-    def __init__(self, cfg: TrainConfig, out_dir: Path) -> None:
+    def __init__(self, cfg: TrainConfig, out_dir: Path, tensorboard: bool = False) -> None:
         self.cfg = cfg
         self.out = out_dir
+        self.tb = open_tensorboard(out_dir / "tensorboard") if tensorboard else None
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
         self.net_cfg = NetConfig(head_units=cfg.head_units, prev_action=cfg.prev_action and cfg.algo == "uanoa")
@@ -170,6 +187,8 @@ class Trainer:
                                          round(float(fin["distance_sailed_m"][i]), 1),
                                          round(float(fin["closest_distance_to_goal_m"][i]), 1),
                                          int(fin["rudder_switches"][i]), round(eps, 3), round(stats["loss"], 5)])
+                        if self.tb is not None:
+                            self._tensorboard_episode(fin, i, float(returns[i]))
                     returns[done] = 0.0
                     episode_step[done] = 0
                     episode_id[done] = np.arange(next_id, next_id + done.sum())
@@ -184,6 +203,8 @@ class Trainer:
                     for _ in range(max(1, int(c.updates_per_step)) if c.updates_per_step >= 1 else
                                    int(self.rng.random() < c.updates_per_step)):
                         stats = self.update(burn, learn)
+                        if self.tb is not None and self.updates % TENSORBOARD_LOG_EVERY_UPDATES == 0:
+                            self._tensorboard_learner(stats, eps, recent)
                 if recent and self.episodes % 50 < done.sum():
                     succ = recent.count("success") / len(recent)
                     bar.set_postfix(eps=f"{eps:.2f}", success=f"{succ:.2f}", loss=f"{stats['loss']:.4f}")
@@ -202,6 +223,8 @@ class Trainer:
             bar.close()
             self.wall_s = time.time() - t_start
             log_file.close()
+            if self.tb is not None:
+                self.tb.close()
             self.save("last.pt")
         path = self.save("final.pt")
         summary = {"wall_s": round(self.wall_s, 1), "env_steps": self.env_steps, "episodes": self.episodes,
@@ -209,6 +232,21 @@ class Trainer:
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
         log.info("done: %s", summary)
         return path
+
+    def _tensorboard_episode(self, final: dict, i: int, episode_return: float) -> None:
+        """One finished episode, on the boat-step axis (as the CSV log row)."""
+        steps = int(final["steps"][i])
+        for tag, value in (("episode/return", episode_return), ("episode/success", final["outcome"][i] == "success"),
+                           ("episode/collision", final["outcome"][i] == "collision"),
+                           ("episode/distance_sailed_m", float(final["distance_sailed_m"][i])),
+                           ("episode/rudder_switch_rate", int(final["rudder_switches"][i]) / max(1, steps))):
+            self.tb.add_scalar(tag, float(value), self.env_steps)
+
+    def _tensorboard_learner(self, stats: dict, eps: float, recent: list[str]) -> None:
+        for tag, value in (("train/loss", stats["loss"]), ("train/q_mean", stats["q_mean"]), ("train/epsilon", eps),
+                           ("train/learning_rate", self.learning_rate()),
+                           ("train/success_last_500", recent.count("success") / max(1, len(recent)))):
+            self.tb.add_scalar(tag, float(value), self.env_steps)
 
     def learning_rate(self) -> float:
         c = self.cfg
@@ -235,13 +273,15 @@ class Trainer:
         return stats
 
 
-def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path]:
+def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path, bool]:
     ap = argparse.ArgumentParser(prog="uanoa-train", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--algo", choices=ALGOS, default="uanoa", help="uanoa: GRU double DQN; dqn: the baseline")
     ap.add_argument("--scenario", default="train", help="scenario name or .toml path (default: train)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--out", required=True, help="run folder (created; re-run to resume)")
+    ap.add_argument("--tensorboard", action="store_true",
+                    help="also write TensorBoard event files to OUT/tensorboard (needs the tensorboard package)")
     defaults = TrainConfig()
     for f in fields(TrainConfig):
         if f.name in ("algo", "scenario", "seed"):
@@ -259,12 +299,13 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path]:
                         default=getattr(defaults, f.name), help=f"(default {getattr(defaults, f.name)})")
     args = vars(ap.parse_args(argv))
     out = Path(args.pop("out"))
-    return TrainConfig(**args), out
+    tensorboard = args.pop("tensorboard")
+    return TrainConfig(**args), out, tensorboard
 
 
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    cfg, out = parse_args(argv)
+    cfg, out, tensorboard = parse_args(argv)
     try:
         load_scenario(cfg.scenario)
     except ScenarioError as exc:
@@ -282,7 +323,11 @@ def main(argv: list[str] | None = None) -> int:
                   "use another --out or the same options", file=sys.stderr)
             return 2
     cfg_path.write_text(json.dumps(asdict(cfg), indent=2))
-    trainer = Trainer(cfg, out)
+    try:
+        trainer = Trainer(cfg, out, tensorboard=tensorboard)
+    except RuntimeError as exc:
+        print(f"uanoa-train: {exc}", file=sys.stderr)
+        return 2
     if (out / "last.pt").exists():
         trainer.resume(out / "last.pt")
     trainer.run()

@@ -273,3 +273,42 @@ def test_previous_action_input_sequence_equals_stepwise():
     # the state carries the greedy action when nobody overrides it
     q, state = net(obs[:, :1], state0)
     assert torch.equal(state[0, :, net.hidden:].argmax(-1), q[:, 0].argmax(-1))
+
+
+def test_train_cli_writes_tensorboard_scalars_matching_the_csv_log(tmp_path, monkeypatch):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    from policies.train import main
+
+    monkeypatch.setattr("policies.train.TENSORBOARD_LOG_EVERY_UPDATES", 5)
+    argv = ["--out", str(tmp_path), "--env-steps", "960", "--lanes", "16", "--replay-steps", "200",
+            "--warmup-steps", "160", "--batch", "8", "--target-sync-updates", "10", "--tensorboard"]
+    assert main(argv) == 0
+    events = EventAccumulator(str(tmp_path / "tensorboard"))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    assert {"episode/return", "episode/success", "train/loss", "train/q_mean", "train/epsilon"} <= tags
+    rows = (tmp_path / "train_log.csv").read_text().splitlines()[1:]
+    returns = [e.value for e in events.Scalars("episode/return")]
+    assert len(returns) == len(rows) > 0
+    np.testing.assert_allclose(returns, [float(r.split(",")[4]) for r in rows], atol=1e-3)
+    eps = [e.value for e in events.Scalars("train/epsilon")]
+    assert all(np.diff(eps) <= 0) and np.isfinite([e.value for e in events.Scalars("train/loss")]).all()
+
+
+def test_train_cli_without_tensorboard_package_names_the_install(tmp_path, monkeypatch, capsys):
+    import builtins
+
+    from policies.train import main
+
+    real_import = builtins.__import__
+
+    def no_tensorboard(name, *args, **kwargs):
+        if name.startswith("torch.utils.tensorboard") or name.startswith("tensorboard"):
+            raise ImportError("No module named 'tensorboard'")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_tensorboard)
+    assert main(["--out", str(tmp_path), "--env-steps", "64", "--lanes", "4", "--tensorboard"]) == 2
+    assert "pip install tensorboard" in capsys.readouterr().err
+    assert not (tmp_path / "train_log.csv").exists()
