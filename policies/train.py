@@ -1,7 +1,8 @@
 """``uanoa-train``: train UANOA (GRU double DQN) or the DQN baseline on batched boats.
 
 Resumable: the run folder holds ``config.json``, ``last.pt`` (weights, target, optimiser, counters;
-written every ``--checkpoint-every-s``), ``best.pt``, ``final.pt`` and ``train_log.csv`` (one row per
+written every ``--checkpoint-every-s``), ``best.pt``, ``final.pt`` (with ``--ema-decay`` also
+``final_ema.pt``, the exponential moving average of the weights) and ``train_log.csv`` (one row per
 finished episode); with ``--tensorboard`` also TensorBoard event files in ``tensorboard/`` (view them with
 ``tensorboard --logdir DIR/tensorboard``). Re-running the same command continues from ``last.pt`` (a
 larger ``--env-steps`` extends a finished run); the replay memory is not saved, it refills after the
@@ -60,6 +61,7 @@ class TrainConfig:
     eps_start: float = 1.0
     eps_end: float = 0.02
     eps_decay_frac: float = 0.3  # fraction of env_steps over which ε decays linearly
+    ema_decay: float = 0.0  # > 0: also keep an exponential moving average of the online weights, per update
     head_units: int = 64
     prev_action: bool = True  # UANOA: previous rudder command into the GRU (see policies/networks.py)
     threads: int = 1
@@ -70,7 +72,7 @@ class TrainConfig:
         return self.algo == "uanoa"
 
 
-BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_start": 0.4}
+BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_start": 0.4, "ema_decay": 0.0}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -100,6 +102,11 @@ class Trainer:
         self.target = build_net(cfg.algo, self.net_cfg)
         self.target.load_state_dict(self.online.state_dict())
         self.opt = torch.optim.Adam(self.online.parameters(), lr=cfg.lr)
+        # Polyak averaging of the weights (torch.optim.swa_utils): an evaluation policy that averages out
+        # the update-to-update noise of the online net; it never acts during training.
+        self.ema = (torch.optim.swa_utils.AveragedModel(self.online, multi_avg_fn=torch.optim.swa_utils
+                                                        .get_ema_multi_avg_fn(cfg.ema_decay))
+                    if cfg.ema_decay > 0 else None)
         seeds = [cfg.seed * 100_003 + i for i in range(cfg.lanes)]
         self.env = USVNavBatch(cfg.scenario, cfg.lanes, seeds=seeds, reward=REWARD_PRESETS[cfg.reward])
         hidden = self.online.initial_hidden(1).shape[-1]
@@ -118,8 +125,16 @@ class Trainer:
         extra = {"target": self.target.state_dict(), "optimizer": self.opt.state_dict(),
                  "counters": {"env_steps": self.env_steps, "updates": self.updates, "episodes": self.episodes,
                               "wall_s": self.wall_s, "best_score": self.best_score}}
+        if self.ema is not None:
+            extra["ema"] = self.ema.state_dict()
         path = QPolicy(self.cfg.algo, self.online, self.net_cfg).save(self.out / name, asdict(self.cfg), extra)
         self.online.train()
+        return path
+
+    def save_ema(self, name: str) -> Path:
+        """The averaged weights as a policy checkpoint (loads like any other)."""
+        path = QPolicy(self.cfg.algo, self.ema.module, self.net_cfg).save(self.out / name, asdict(self.cfg))
+        self.ema.module.train()
         return path
 
     def resume(self, path: Path) -> None:
@@ -127,6 +142,10 @@ class Trainer:
         self.online.load_state_dict(payload["model"])
         self.target.load_state_dict(payload["target"])
         self.opt.load_state_dict(payload["optimizer"])
+        if self.ema is not None:
+            if "ema" not in payload:
+                raise ValueError(f"{path} was saved without --ema-decay; resume with the same options")
+            self.ema.load_state_dict(payload["ema"])
         c = payload["counters"]
         self.env_steps, self.updates, self.episodes = c["env_steps"], c["updates"], c["episodes"]
         self.wall_s, self.best_score = c["wall_s"], c["best_score"]
@@ -227,6 +246,8 @@ class Trainer:
                 self.tb.close()
             self.save("last.pt")
         path = self.save("final.pt")
+        if self.ema is not None:
+            self.save_ema("final_ema.pt")
         summary = {"wall_s": round(self.wall_s, 1), "env_steps": self.env_steps, "episodes": self.episodes,
                    "updates": self.updates, "final_success_last_500": recent.count("success") / max(1, len(recent))}
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -267,6 +288,8 @@ class Trainer:
         loss.backward()
         torch.nn.utils.clip_grad_norm_(self.online.parameters(), c.grad_clip)
         self.opt.step()
+        if self.ema is not None:
+            self.ema.update_parameters(self.online)
         self.updates += 1
         if self.updates % c.target_sync_updates == 0:
             self.target.load_state_dict(self.online.state_dict())

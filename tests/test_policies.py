@@ -312,3 +312,29 @@ def test_train_cli_without_tensorboard_package_names_the_install(tmp_path, monke
     assert main(["--out", str(tmp_path), "--env-steps", "64", "--lanes", "4", "--tensorboard"]) == 2
     assert "pip install tensorboard" in capsys.readouterr().err
     assert not (tmp_path / "train_log.csv").exists()
+
+
+def test_ema_weights_follow_the_online_net_by_their_decay_and_survive_a_resume(tmp_path):
+    cfg = TrainConfig(env_steps=480, lanes=16, replay_steps=200, warmup_steps=160, batch=8,
+                      target_sync_updates=10, checkpoint_every_s=1e9, ema_decay=0.9)
+    trainer = Trainer(cfg, tmp_path)
+    trainer.run()
+    burn, learn = cfg.burn_in, cfg.learn_len
+    expected = {k: v.clone() for k, v in trainer.ema.module.state_dict().items()}
+    for _ in range(3):
+        trainer.update(burn, learn)
+        for k, v in trainer.online.state_dict().items():
+            expected[k] = 0.9 * expected[k] + 0.1 * v
+    for k, v in trainer.ema.module.state_dict().items():
+        torch.testing.assert_close(v, expected[k])
+        assert not torch.equal(v, trainer.online.state_dict()[k])
+    ema_policy = QPolicy.load(tmp_path / "final_ema.pt")
+    assert ema_policy.algo == "uanoa"
+    trainer.save("last.pt")
+    again = Trainer(cfg, tmp_path)
+    again.resume(tmp_path / "last.pt")
+    for k, v in again.ema.module.state_dict().items():
+        torch.testing.assert_close(v, trainer.ema.module.state_dict()[k])
+    without_ema = Trainer(TrainConfig(**{**cfg.__dict__, "ema_decay": 0.0}), tmp_path).save("plain.pt")
+    with pytest.raises(ValueError, match="ema-decay"):
+        again.resume(without_ema)
