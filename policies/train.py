@@ -26,6 +26,7 @@ from tqdm import tqdm
 
 from policies.agents import ALGOS, NetConfig, QPolicy, build_net
 from policies.base import N_ACTIONS
+from policies.exploration import EpsilonZGreedy
 from policies.learner import sequence_loss
 from policies.replay import SequenceReplay
 from sim.scenario import ScenarioError, load_scenario
@@ -61,6 +62,7 @@ class TrainConfig:
     eps_start: float = 1.0
     eps_end: float = 0.02
     eps_decay_frac: float = 0.3  # fraction of env_steps over which ε decays linearly
+    explore_repeat_max: int = 1  # > 1: ε-z-greedy, random commands held up to this many decisions (policies.exploration)
     ema_decay: float = 0.0  # > 0: also keep an exponential moving average of the online weights, per update
     head_units: int = 64
     prev_action: bool = True  # UANOA: previous rudder command into the GRU (see policies/networks.py)
@@ -72,7 +74,8 @@ class TrainConfig:
         return self.algo == "uanoa"
 
 
-BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_start": 0.4, "ema_decay": 0.0}
+BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_start": 0.4, "ema_decay": 0.0,
+                 "explore_repeat_max": 1}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -167,6 +170,7 @@ class Trainer:
         next_id = c.lanes
         episode_step = np.zeros(c.lanes, dtype=np.int64)
         burn, learn = (c.burn_in, c.learn_len) if self.online.recurrent else (0, 1)
+        explorer = EpsilonZGreedy(c.lanes, N_ACTIONS, c.explore_repeat_max)
         log_path = self.out / "train_log.csv"
         new_log = not log_path.exists()
         log_file = open(log_path, "a", newline="")
@@ -186,9 +190,7 @@ class Trainer:
                 eps = self.epsilon()
                 with torch.no_grad():
                     q, h_next = self.online(torch.as_tensor(obs)[:, None, :], hidden)
-                actions = q[:, 0].argmax(dim=1).numpy()
-                explore = self.rng.random(c.lanes) < eps
-                actions = np.where(explore, self.rng.integers(0, N_ACTIONS, c.lanes), actions)
+                actions = explorer.select(self.rng, q[:, 0].argmax(dim=1).numpy(), eps)
                 h_next = self.online.with_action(h_next, torch.as_tensor(actions))
                 next_obs, reward, term, trunc, info = env.step(actions)
                 self.replay.add(obs, hidden[0].numpy(), actions, reward, term.astype(np.float32),
@@ -209,6 +211,7 @@ class Trainer:
                         if self.tb is not None:
                             self._tensorboard_episode(fin, i, float(returns[i]))
                     returns[done] = 0.0
+                    explorer.end_episodes(done)
                     episode_step[done] = 0
                     episode_id[done] = np.arange(next_id, next_id + done.sum())
                     next_id += int(done.sum())

@@ -338,3 +338,31 @@ def test_ema_weights_follow_the_online_net_by_their_decay_and_survive_a_resume(t
     without_ema = Trainer(TrainConfig(**{**cfg.__dict__, "ema_decay": 0.0}), tmp_path).save("plain.pt")
     with pytest.raises(ValueError, match="ema-decay"):
         again.resume(without_ema)
+
+
+def test_epsilon_z_greedy_holds_random_commands_and_plain_mode_is_epsilon_greedy():
+    from policies.exploration import EpsilonZGreedy
+
+    greedy = np.full(2000, 6)
+    plain = EpsilonZGreedy(2000, 13, max_repeat=1)
+    a = plain.select(np.random.default_rng(1), greedy, 0.3)
+    rng = np.random.default_rng(1)  # the draws of the loop this replaced
+    explore = rng.random(2000) < 0.3
+    np.testing.assert_array_equal(a, np.where(explore, rng.integers(0, 13, 2000), greedy))
+    assert np.array_equal(plain.select(np.random.default_rng(2), greedy, 0.0), greedy)
+
+    z = EpsilonZGreedy(2000, 13, max_repeat=8)
+    rng = np.random.default_rng(3)
+    first = z.select(rng, greedy, 1.0)  # every lane starts an option
+    durations = z.remaining + 1
+    assert durations.max() == 8 and durations.min() == 1
+    p = 1.0 / np.arange(1, 8) ** 2 / (np.pi ** 2 / 6)  # zeta(2) probabilities of 1..7; the rest is capped at 8
+    assert abs(durations.mean() - ((np.arange(1, 8) * p).sum() + 8 * (1 - p.sum()))) < 0.15  # mean 2.23
+    running = z.remaining > 0
+    second = z.select(rng, greedy, 0.0)  # no new options: running ones hold, the others act greedily
+    np.testing.assert_array_equal(second[running], first[running])
+    assert np.all(second[~running] == 6)
+    z.end_episodes(np.ones(2000, dtype=bool))
+    assert np.all(z.select(rng, greedy, 0.0) == 6)
+    with pytest.raises(ValueError, match="max_repeat"):
+        EpsilonZGreedy(4, 13, max_repeat=0)
