@@ -86,13 +86,17 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
                          f"{m['rudder_switch_rate']:.3f} | {m['path_efficiency']:.3f} |")
     lines += ["", "## Training of the shipped checkpoints", "",
               "| policy | wall time (min) | episodes | boat-steps | gradient updates | reward | batch | "
-              "learning rate |", "|---|---|---|---|---|---|---|---|"]
+              "learning rate | exploration | shipped weights |", "|---|---|---|---|---|---|---|---|---|---|"]
     for name, t in training.items():
         c = t.get("train_config", {})
         lr = (f"{c['lr']:g} → {c['lr'] * c.get('lr_end_frac', 1.0):g}" if c.get("lr_end_frac", 1.0) != 1.0
               else f"{c.get('lr', float('nan')):g}")
+        repeat = c.get("explore_repeat_max", 1)
+        explore = "ε-greedy" if repeat == 1 else f"ε-z-greedy, held ≤ {repeat} decisions"
+        ema = c.get("ema_decay", 0.0)
+        weights = t.get("checkpoint", "final.pt") + (f" (EMA, decay {ema:g})" if "ema" in t.get("checkpoint", "") else "")
         lines.append(f"| {name} | {t['wall_s'] / 60:.1f} | {t['episodes']} | {t['env_steps']} | {t['updates']} | "
-                     f"{c.get('reward', '?')} | {c.get('batch', '?')} | {lr} |")
+                     f"{c.get('reward', '?')} | {c.get('batch', '?')} | {lr} | {explore} | {weights} |")
     lines += ["", f"![training]({rel}/training.png)", "", "## Figures", "",
               f"![success]({rel}/success_bars.png)", "", f"![distance]({rel}/distance_bars.png)", "",
               f"![switches]({rel}/switch_bars.png)", ""]

@@ -29,8 +29,8 @@ def test_shipped_uanoa_sails_most_primary_episodes(primary_100):
     assert primary_100["success_rate"] >= 0.65, primary_100["success_rate"]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 3 target not reached yet: the shipped checkpoint sails 87 of "
-                                       "these 100 primary episodes (87.2 % of the 1000 in docs/RESULTS.md); "
+@pytest.mark.xfail(strict=True, reason="issue 3 target not reached yet: the shipped checkpoint sails 86 of "
+                                       "these 100 primary episodes (91.1 % of the 1000 in docs/RESULTS.md); "
                                        "strict, so reaching 90 % makes this fail until the marker is removed")
 def test_shipped_uanoa_reaches_90_percent_on_100_primary_episodes(primary_100):
     assert primary_100["success_rate"] >= 0.90, primary_100["success_rate"]
