@@ -329,6 +329,17 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path, bool]:
     return TrainConfig(**args), out, tensorboard
 
 
+def config_problem(cfg: TrainConfig) -> str | None:
+    """What is wrong with a config that argparse's types let through, phrased as the fix; None if fine."""
+    if cfg.explore_repeat_max < 1:
+        return f"--explore-repeat-max must be at least 1 (1 = plain epsilon-greedy), got {cfg.explore_repeat_max}"
+    if not 0.0 <= cfg.ema_decay < 1.0:
+        return f"--ema-decay must be in [0, 1) (0 = no averaging; 0.999 averages about 1000 updates), got {cfg.ema_decay}"
+    if cfg.env_steps < cfg.lanes:
+        return f"--env-steps ({cfg.env_steps}) must be at least --lanes ({cfg.lanes})"
+    return None
+
+
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     cfg, out, tensorboard = parse_args(argv)
@@ -336,6 +347,10 @@ def main(argv: list[str] | None = None) -> int:
         load_scenario(cfg.scenario)
     except ScenarioError as exc:
         print(f"uanoa-train: {exc}", file=sys.stderr)
+        return 2
+    problem = config_problem(cfg)
+    if problem:
+        print(f"uanoa-train: {problem}", file=sys.stderr)
         return 2
     out.mkdir(parents=True, exist_ok=True)
     cfg_path = out / "config.json"

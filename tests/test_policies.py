@@ -366,3 +366,14 @@ def test_epsilon_z_greedy_holds_random_commands_and_plain_mode_is_epsilon_greedy
     assert np.all(z.select(rng, greedy, 0.0) == 6)
     with pytest.raises(ValueError, match="max_repeat"):
         EpsilonZGreedy(4, 13, max_repeat=0)
+
+
+@pytest.mark.parametrize("option, fix", [(["--explore-repeat-max", "0"], "at least 1"),
+                                         (["--ema-decay", "1.0"], "in [0, 1)"),
+                                         (["--env-steps", "10"], "at least --lanes")])
+def test_train_cli_rejects_bad_options_before_creating_the_run(tmp_path, capsys, option, fix):
+    from policies.train import main
+
+    assert main(["--out", str(tmp_path / "run"), *option]) == 2
+    assert fix in capsys.readouterr().err
+    assert not (tmp_path / "run").exists()
