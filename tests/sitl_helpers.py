@@ -42,6 +42,7 @@ class SitlProcess:
             self.cmd += ["--speedup", str(speedup)]
         self.proc: subprocess.Popen | None = None
         self._log = None
+        self._gcs: list = []  # connections handed out by gcs(), closed by stop()
 
     def start(self, timeout_s: float = 30.0) -> "SitlProcess":
         self._log = open(self.log_path, "ab")
@@ -83,9 +84,12 @@ class SitlProcess:
         if self._log is not None:
             self._log.close()
             self._log = None
+        for conn in self._gcs:
+            conn.close()
+        self._gcs.clear()
 
     def gcs(self, source_system: int = 255, source_component: int = 190, heartbeat_timeout_s: float = 10.0):
-        """A pymavlink connection as a ground station, after the first HEARTBEAT."""
+        """A pymavlink connection as a ground station, after the first HEARTBEAT; ``stop`` closes it."""
         conn = mavutil.mavlink_connection(f"tcp:127.0.0.1:{self.port}", source_system=source_system,
                                           source_component=source_component, dialect="ardupilotmega",
                                           autoreconnect=False)
@@ -93,6 +97,7 @@ class SitlProcess:
         if hb is None:
             conn.close()
             raise TimeoutError(f"no HEARTBEAT from the simulator:\n{self.log()}")
+        self._gcs.append(conn)
         return conn
 
 

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import socket
 import time
+from pathlib import Path
 
 import pytest
 from pymavlink import mavutil
@@ -246,7 +247,7 @@ def test_auto_to_goal_writes_the_result_and_holds(sitl, tmp_path):
 
 def test_timeout_and_restart(sitl, tmp_path):
     scenario = tmp_path / "short.toml"
-    scenario.write_text(open(OPEN_WATER).read().replace("step_limit = 400", "step_limit = 10"))
+    scenario.write_text(Path(OPEN_WATER).read_text().replace("step_limit = 400", "step_limit = 10"))
     result = tmp_path / "result.json"
     proc = sitl("--result-json", str(result), "--on-end", "restart", scenario=str(scenario), seed=4, speedup=10)
     conn = proc.gcs()
