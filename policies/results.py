@@ -96,7 +96,7 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
         ema = c.get("ema_decay", 0.0)
         weights = t.get("checkpoint", "final.pt") + (f" (EMA, decay {ema:g})" if "ema" in t.get("checkpoint", "") else "")
         lines.append(f"| {name} | {t['wall_s'] / 60:.1f} | {t['episodes']} | {t['env_steps']} | {t['updates']} | "
-                     f"{c.get('reward', '?')} | {c.get('batch', '?')} | {lr} | {explore} | {weights} |")
+                     f"{c.get('reward', '?')}, collision {c.get('collision_reward', -2.0):g} | {c.get('batch', '?')} | {lr} | {explore} | {weights} |")
     lines += ["", f"![training]({rel}/training.png)", "", "## Figures", "",
               f"![success]({rel}/success_bars.png)", "", f"![distance]({rel}/distance_bars.png)", "",
               f"![switches]({rel}/switch_bars.png)", ""]

@@ -17,7 +17,7 @@ import json
 import logging
 import sys
 import time
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -30,7 +30,7 @@ from policies.exploration import EpsilonZGreedy
 from policies.learner import sequence_loss
 from policies.replay import SequenceReplay
 from sim.scenario import ScenarioError, load_scenario
-from sim.vector_env import REWARD_PRESETS, USVNavBatch
+from sim.vector_env import REWARD_PRESETS, RewardWeights, USVNavBatch
 
 log = logging.getLogger("uanoa.train")
 
@@ -43,6 +43,7 @@ class TrainConfig:
     scenario: str = "train"
     seed: int = 0
     reward: str = "potential_clearance"  # a key of sim.vector_env.REWARD_PRESETS
+    collision_reward: float = -2.0  # replaces the preset's collision term (the paper's −2, §4.1)
     env_steps: int = 2_400_000  # boat-steps (decisions) collected
     lanes: int = 64  # boats stepped together
     replay_steps: int = 4000  # time steps kept per lane
@@ -75,7 +76,7 @@ class TrainConfig:
 
 
 BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_start": 0.4, "ema_decay": 0.0,
-                 "explore_repeat_max": 1}
+                 "explore_repeat_max": 1, "collision_reward": -2.0}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -91,6 +92,11 @@ def open_tensorboard(log_dir: Path):
         raise RuntimeError("--tensorboard needs the tensorboard package: pip install tensorboard "
                            "(or pip install -e '.[tensorboard]')") from exc
     return SummaryWriter(log_dir=str(log_dir))
+
+
+def training_reward(cfg: TrainConfig) -> RewardWeights:
+    """The reward preset named by ``cfg.reward`` with its collision term set to ``cfg.collision_reward``."""
+    return replace(REWARD_PRESETS[cfg.reward], collision=cfg.collision_reward)
 
 
 class Trainer:
@@ -111,7 +117,7 @@ class Trainer:
                                                         .get_ema_multi_avg_fn(cfg.ema_decay))
                     if cfg.ema_decay > 0 else None)
         seeds = [cfg.seed * 100_003 + i for i in range(cfg.lanes)]
-        self.env = USVNavBatch(cfg.scenario, cfg.lanes, seeds=seeds, reward=REWARD_PRESETS[cfg.reward])
+        self.env = USVNavBatch(cfg.scenario, cfg.lanes, seeds=seeds, reward=training_reward(cfg))
         hidden = self.online.initial_hidden(1).shape[-1]
         self.replay = SequenceReplay(cfg.replay_steps, cfg.lanes, self.env.obs_size, hidden, cfg.priority_exponent)
         self.env_steps = 0
@@ -335,6 +341,8 @@ def config_problem(cfg: TrainConfig) -> str | None:
         return f"--explore-repeat-max must be at least 1 (1 = plain epsilon-greedy), got {cfg.explore_repeat_max}"
     if not 0.0 <= cfg.ema_decay < 1.0:
         return f"--ema-decay must be in [0, 1) (0 = no averaging; 0.999 averages about 1000 updates), got {cfg.ema_decay}"
+    if cfg.collision_reward > 0:
+        return f"--collision-reward is a penalty and must be 0 or below (the paper uses -2), got {cfg.collision_reward}"
     if cfg.env_steps < cfg.lanes:
         return f"--env-steps ({cfg.env_steps}) must be at least --lanes ({cfg.lanes})"
     return None

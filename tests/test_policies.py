@@ -370,10 +370,25 @@ def test_epsilon_z_greedy_holds_random_commands_and_plain_mode_is_epsilon_greedy
 
 @pytest.mark.parametrize("option, fix", [(["--explore-repeat-max", "0"], "at least 1"),
                                          (["--ema-decay", "1.0"], "in [0, 1)"),
-                                         (["--env-steps", "10"], "at least --lanes")])
+                                         (["--env-steps", "10"], "at least --lanes"),
+                                         (["--collision-reward", "1.5"], "0 or below")])
 def test_train_cli_rejects_bad_options_before_creating_the_run(tmp_path, capsys, option, fix):
     from policies.train import main
 
     assert main(["--out", str(tmp_path / "run"), *option]) == 2
     assert fix in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_collision_reward_option_replaces_only_the_presets_collision_term(tmp_path):
+    from dataclasses import replace
+
+    from policies.train import parse_args, training_reward
+    from sim.vector_env import REWARD_PRESETS
+
+    cfg, _, _ = parse_args(["--out", str(tmp_path), "--reward", "clearance", "--collision-reward", "-7.5"])
+    assert cfg.collision_reward == -7.5
+    assert training_reward(cfg) == replace(REWARD_PRESETS["clearance"], collision=-7.5)
+    assert training_reward(TrainConfig()) == REWARD_PRESETS["potential_clearance"]  # default: the paper's -2
+    trainer = Trainer(replace(TrainConfig(), lanes=2, collision_reward=-7.5), tmp_path)
+    assert trainer.env.reward_weights.collision == -7.5
