@@ -17,6 +17,7 @@ import json
 import logging
 import sys
 import time
+from collections import deque
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
@@ -84,14 +85,23 @@ TENSORBOARD_LOG_EVERY_UPDATES = 100
 """Learner scalars (loss, mean Q, ε, learning rate, recent success) go to TensorBoard this often."""
 
 
-def open_tensorboard(log_dir: Path):
-    """A ``torch.utils.tensorboard.SummaryWriter`` on ``log_dir``; a clear error if the package is missing."""
+RECENT_EPISODES = 500
+"""Episodes the running success rate (progress bar, best.pt, TensorBoard, summary) is taken over."""
+
+
+def summary_writer_class():
+    """``torch.utils.tensorboard.SummaryWriter``; a clear error if the tensorboard package is missing."""
     try:
         from torch.utils.tensorboard import SummaryWriter
     except ImportError as exc:  # torch imports the tensorboard package lazily, here
         raise RuntimeError("--tensorboard needs the tensorboard package: pip install tensorboard "
                            "(or pip install -e '.[tensorboard]')") from exc
-    return SummaryWriter(log_dir=str(log_dir))
+    return SummaryWriter
+
+
+def success_rate(outcomes: deque[str]) -> float:
+    """Fraction of "success" among the outcomes (0 when there are none)."""
+    return outcomes.count("success") / max(1, len(outcomes))
 
 
 def training_reward(cfg: TrainConfig) -> RewardWeights:
@@ -103,7 +113,8 @@ class Trainer:
     def __init__(self, cfg: TrainConfig, out_dir: Path, tensorboard: bool = False) -> None:
         self.cfg = cfg
         self.out = out_dir
-        self.tb = open_tensorboard(out_dir / "tensorboard") if tensorboard else None
+        self.writer_class = summary_writer_class() if tensorboard else None  # fails early if missing
+        self.tb = None  # the TensorBoard writer, open while run() runs
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
         self.net_cfg = NetConfig(head_units=cfg.head_units, prev_action=cfg.prev_action and cfg.algo == "uanoa")
@@ -185,12 +196,14 @@ class Trainer:
             writer.writerow(["episode", "env_steps", "wall_s", "outcome", "return", "steps", "distance_sailed_m",
                              "closest_distance_to_goal_m", "rudder_switches", "epsilon", "loss"])
         returns = np.zeros(c.lanes)
-        recent: list[str] = []
+        recent: deque[str] = deque(maxlen=RECENT_EPISODES)
         last_ckpt = time.time()
         t_start = time.time() - self.wall_s
         stats = {"loss": float("nan")}
         bar = tqdm(total=c.env_steps, initial=self.env_steps, unit="step", unit_scale=True, mininterval=5,
                    file=sys.stderr, disable=None)
+        if self.writer_class is not None:
+            self.tb = self.writer_class(log_dir=str(self.out / "tensorboard"))
         try:
             while self.env_steps < c.env_steps:
                 eps = self.epsilon()
@@ -222,7 +235,6 @@ class Trainer:
                     episode_id[done] = np.arange(next_id, next_id + done.sum())
                     next_id += int(done.sum())
                     h_next[:, torch.as_tensor(done)] = 0.0
-                    recent = recent[-500:]
                 obs, hidden = next_obs, h_next
                 self.env_steps += c.lanes
                 bar.update(c.lanes)
@@ -234,13 +246,13 @@ class Trainer:
                         if self.tb is not None and self.updates % TENSORBOARD_LOG_EVERY_UPDATES == 0:
                             self._tensorboard_learner(stats, eps, recent)
                 if recent and self.episodes % 50 < done.sum():
-                    succ = recent.count("success") / len(recent)
+                    succ = success_rate(recent)
                     bar.set_postfix(eps=f"{eps:.2f}", success=f"{succ:.2f}", loss=f"{stats['loss']:.4f}")
                 if time.time() - last_ckpt > c.checkpoint_every_s:
                     self.wall_s = time.time() - t_start
                     log_file.flush()
                     self.save("last.pt")
-                    succ = recent.count("success") / max(1, len(recent))
+                    succ = success_rate(recent)
                     if len(recent) >= 200 and succ >= self.best_score:
                         self.best_score = succ
                         self.save("best.pt")
@@ -253,12 +265,13 @@ class Trainer:
             log_file.close()
             if self.tb is not None:
                 self.tb.close()
+                self.tb = None
             self.save("last.pt")
         path = self.save("final.pt")
         if self.ema is not None:
             self.save_ema("final_ema.pt")
         summary = {"wall_s": round(self.wall_s, 1), "env_steps": self.env_steps, "episodes": self.episodes,
-                   "updates": self.updates, "final_success_last_500": recent.count("success") / max(1, len(recent))}
+                   "updates": self.updates, "final_success_last_500": success_rate(recent)}
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
         log.info("done: %s", summary)
         return path
@@ -272,10 +285,10 @@ class Trainer:
                            ("episode/rudder_switch_rate", int(final["rudder_switches"][i]) / max(1, steps))):
             self.tb.add_scalar(tag, float(value), self.env_steps)
 
-    def _tensorboard_learner(self, stats: dict, eps: float, recent: list[str]) -> None:
+    def _tensorboard_learner(self, stats: dict, eps: float, recent: deque[str]) -> None:
         for tag, value in (("train/loss", stats["loss"]), ("train/q_mean", stats["q_mean"]), ("train/epsilon", eps),
                            ("train/learning_rate", self.learning_rate()),
-                           ("train/success_last_500", recent.count("success") / max(1, len(recent)))):
+                           ("train/success_last_500", success_rate(recent))):
             self.tb.add_scalar(tag, float(value), self.env_steps)
 
     def learning_rate(self) -> float:
