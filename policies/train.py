@@ -2,8 +2,9 @@
 
 Resumable: the run folder holds ``config.json``, ``last.pt`` (weights, target, optimiser, counters;
 written every ``--checkpoint-every-s``), ``best.pt``, ``final.pt`` (with ``--ema-decay`` also
-``final_ema.pt``, the exponential moving average of the weights) and ``train_log.csv`` (one row per
-finished episode); with ``--tensorboard`` also TensorBoard event files in ``tensorboard/`` (view them with
+``final_ema.pt``, the exponential moving average of the weights), ``train_log.csv`` (one row per
+finished episode) and, with ``--snapshot-every-steps N``, ``snapshots/steps_XXXXXXXX.pt`` (and
+``…_ema.pt``) every N boat-steps, for choosing weights on held-out maps (``scripts/select_snapshot.py``); with ``--tensorboard`` also TensorBoard event files in ``tensorboard/`` (view them with
 ``tensorboard --logdir DIR/tensorboard``). Re-running the same command continues from ``last.pt`` (a
 larger ``--env-steps`` extends a finished run); the replay memory is not saved, it refills after the
 warm-up.
@@ -70,6 +71,7 @@ class TrainConfig:
     prev_action: bool = True  # UANOA: previous rudder command into the GRU (see policies/networks.py)
     threads: int = 1
     checkpoint_every_s: float = 120.0
+    snapshot_every_steps: int = 0  # > 0: also keep the weights (and EMA) every this many boat-steps in snapshots/
 
     @property
     def double(self) -> bool:
@@ -77,7 +79,8 @@ class TrainConfig:
 
 
 BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_start": 0.4, "ema_decay": 0.0,
-                 "explore_repeat_max": 1, "collision_reward": -2.0}
+                 "explore_repeat_max": 1, "collision_reward": -2.0,
+                 "snapshot_every_steps": 0}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -151,11 +154,19 @@ class Trainer:
         self.online.train()
         return path
 
-    def save_ema(self, name: str) -> Path:
-        """The averaged weights as a policy checkpoint (loads like any other)."""
-        path = QPolicy(self.cfg.algo, self.ema.module, self.net_cfg).save(self.out / name, asdict(self.cfg))
-        self.ema.module.train()
+    def save_weights(self, module: torch.nn.Module, path: Path) -> Path:
+        """``module``'s weights as a policy checkpoint (loads like any other; no optimiser or target)."""
+        path = QPolicy(self.cfg.algo, module, self.net_cfg).save(path, asdict(self.cfg))
+        module.train()
         return path
+
+    def save_snapshot(self) -> None:
+        """The weights now (and their EMA) in ``snapshots/``, named by boat-steps."""
+        folder = self.out / "snapshots"
+        folder.mkdir(exist_ok=True)
+        self.save_weights(self.online, folder / f"steps_{self.env_steps:08d}.pt")
+        if self.ema is not None:
+            self.save_weights(self.ema.module, folder / f"steps_{self.env_steps:08d}_ema.pt")
 
     def resume(self, path: Path) -> None:
         payload = torch.load(path, map_location="cpu", weights_only=False)
@@ -238,6 +249,8 @@ class Trainer:
                 obs, hidden = next_obs, h_next
                 self.env_steps += c.lanes
                 bar.update(c.lanes)
+                if c.snapshot_every_steps and self.env_steps % c.snapshot_every_steps < c.lanes:
+                    self.save_snapshot()
                 if len(self.replay) >= min(c.warmup_steps, c.replay_steps * c.lanes // 2):
                     self.online.train()
                     for _ in range(max(1, int(c.updates_per_step)) if c.updates_per_step >= 1 else
@@ -269,7 +282,7 @@ class Trainer:
             self.save("last.pt")
         path = self.save("final.pt")
         if self.ema is not None:
-            self.save_ema("final_ema.pt")
+            self.save_weights(self.ema.module, self.out / "final_ema.pt")
         summary = {"wall_s": round(self.wall_s, 1), "env_steps": self.env_steps, "episodes": self.episodes,
                    "updates": self.updates, "final_success_last_500": success_rate(recent)}
         (self.out / "summary.json").write_text(json.dumps(summary, indent=2))
@@ -356,6 +369,8 @@ def config_problem(cfg: TrainConfig) -> str | None:
         return f"--ema-decay must be in [0, 1) (0 = no averaging; 0.999 averages about 1000 updates), got {cfg.ema_decay}"
     if cfg.collision_reward > 0:
         return f"--collision-reward is a penalty and must be 0 or below (the paper uses -2), got {cfg.collision_reward}"
+    if cfg.snapshot_every_steps and cfg.snapshot_every_steps < cfg.lanes:
+        return f"--snapshot-every-steps must be 0 (none) or at least --lanes ({cfg.lanes}), got {cfg.snapshot_every_steps}"
     if cfg.env_steps < cfg.lanes:
         return f"--env-steps ({cfg.env_steps}) must be at least --lanes ({cfg.lanes})"
     return None

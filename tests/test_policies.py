@@ -392,3 +392,25 @@ def test_collision_reward_option_replaces_only_the_presets_collision_term(tmp_pa
     assert training_reward(TrainConfig()) == REWARD_PRESETS["potential_clearance"]  # default: the paper's -2
     trainer = Trainer(replace(TrainConfig(), lanes=2, collision_reward=-7.5), tmp_path)
     assert trainer.env.reward_weights.collision == -7.5
+
+
+def test_snapshots_every_n_steps_and_selection_script_ranks_them(tmp_path, capsys):
+    import importlib.util
+
+    cfg = TrainConfig(env_steps=960, lanes=16, replay_steps=200, warmup_steps=160, batch=8, target_sync_updates=10,
+                      checkpoint_every_s=1e9, ema_decay=0.9, snapshot_every_steps=320)
+    Trainer(cfg, tmp_path).run()
+    names = sorted(p.name for p in (tmp_path / "snapshots").glob("*.pt"))
+    assert names == [f"steps_{n:08d}{s}.pt" for n in (320, 640, 960) for s in ("", "_ema")]
+    assert QPolicy.load(tmp_path / "snapshots" / "steps_00000640_ema.pt").algo == "uanoa"
+    spec = importlib.util.spec_from_file_location("select_snapshot", "scripts/select_snapshot.py")
+    script = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(script)
+    out_json = tmp_path / "select.json"
+    assert script.main([str(tmp_path), "--episodes", "2", "--scenarios", "primary", "--json", str(out_json)]) == 0
+    rows = json.loads(out_json.read_text())["rows"]
+    assert len(rows) == 8  # final.pt, final_ema.pt and six snapshots
+    assert [r["mean"] for r in rows] == sorted((r["mean"] for r in rows), reverse=True)
+    table = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
+    assert len(table) == 9 and table[0].startswith("| checkpoint | primary | mean")  # header, one row per checkpoint
+    assert script.main([str(tmp_path / "nothing")]) == 2
