@@ -16,7 +16,13 @@ from policies.agents import PRETRAINED_DIR, QPolicy
 from policies.checkpoint import load_checkpoint
 
 
-def ship(run_dir: Path, checkpoint: str = "final.pt", dest: Path = PRETRAINED_DIR) -> Path:
+def default_checkpoint(run_dir: Path) -> str:
+    """The run's averaged weights (``final_ema.pt``) where it kept them, else ``final.pt``."""
+    return "final_ema.pt" if (run_dir / "final_ema.pt").exists() else "final.pt"
+
+
+def ship(run_dir: Path, checkpoint: str | None = None, dest: Path = PRETRAINED_DIR) -> Path:
+    checkpoint = checkpoint or default_checkpoint(run_dir)
     payload = load_checkpoint(run_dir / checkpoint)
     algo = payload["algo"]
     policy = QPolicy.load(run_dir / checkpoint)
@@ -35,7 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="uanoa-ship", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("run_dir", type=Path, help="a folder written by uanoa-train")
-    ap.add_argument("--checkpoint", default="final.pt", help="which checkpoint of the run (default final.pt)")
+    ap.add_argument("--checkpoint", help="which checkpoint of the run, a name in it or a path below it "
+                    "(default final_ema.pt where the run kept an EMA, else final.pt)")
     args = ap.parse_args(argv)
     print(ship(args.run_dir, args.checkpoint))
     return 0

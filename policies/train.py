@@ -65,8 +65,8 @@ class TrainConfig:
     eps_start: float = 1.0
     eps_end: float = 0.02
     eps_decay_frac: float = 0.3  # fraction of env_steps over which ε decays linearly
-    explore_repeat_max: int = 1  # > 1: ε-z-greedy, random commands held up to this many decisions (policies.exploration)
-    ema_decay: float = 0.0  # > 0: also keep an exponential moving average of the online weights, per update
+    explore_repeat_max: int = 10  # > 1: ε-z-greedy, random commands held up to this many decisions (policies.exploration)
+    ema_decay: float = 0.999  # > 0: also keep an exponential moving average of the online weights, per update
     head_units: int = 64
     prev_action: bool = True  # UANOA: previous rudder command into the GRU (see policies/networks.py)
     threads: int = 1
@@ -199,6 +199,7 @@ class Trainer:
         episode_step = np.zeros(c.lanes, dtype=np.int64)
         burn, learn = (c.burn_in, c.learn_len) if self.online.recurrent else (0, 1)
         explorer = EpsilonZGreedy(c.lanes, N_ACTIONS, c.explore_repeat_max)
+        self.out.mkdir(parents=True, exist_ok=True)
         log_path = self.out / "train_log.csv"
         new_log = not log_path.exists()
         log_file = open(log_path, "a", newline="")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -381,8 +382,6 @@ def test_train_cli_rejects_bad_options_before_creating_the_run(tmp_path, capsys,
 
 
 def test_collision_reward_option_replaces_only_the_presets_collision_term(tmp_path):
-    from dataclasses import replace
-
     from policies.train import parse_args, training_reward
     from sim.vector_env import REWARD_PRESETS
 
@@ -414,3 +413,28 @@ def test_snapshots_every_n_steps_and_selection_script_ranks_them(tmp_path, capsy
     table = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
     assert len(table) == 9 and table[0].startswith("| checkpoint | primary | mean")  # header, one row per checkpoint
     assert script.main([str(tmp_path / "nothing")]) == 2
+
+
+def test_ship_takes_the_ema_weights_by_default_or_a_named_snapshot(tmp_path):
+    from policies.checkpoint import load_checkpoint
+    from policies.ship import ship
+
+    run = tmp_path / "run"
+    cfg = TrainConfig(env_steps=640, lanes=16, replay_steps=200, warmup_steps=160, batch=8, target_sync_updates=10,
+                      checkpoint_every_s=1e9, ema_decay=0.9, snapshot_every_steps=320)
+    Trainer(cfg, run).run()
+    shipped = load_checkpoint(ship(run, dest=tmp_path / "pretrained"))
+    ema = load_checkpoint(run / "final_ema.pt")
+    assert all(torch.equal(shipped["model"][k], ema["model"][k]) for k in ema["model"])
+    assert "optimizer" not in shipped and "target" not in shipped  # weights only
+    summary = json.loads((tmp_path / "pretrained" / "uanoa_summary.json").read_text())
+    assert summary["checkpoint"] == "final_ema.pt" and summary["train_config"]["ema_decay"] == 0.9
+    assert summary["episodes"] == len((tmp_path / "pretrained" / "uanoa_train_log.csv").read_text().splitlines()) - 1
+    ship(run, "snapshots/steps_00000320_ema.pt", dest=tmp_path / "pretrained")
+    snap = load_checkpoint(run / "snapshots" / "steps_00000320_ema.pt")
+    again = load_checkpoint(tmp_path / "pretrained" / "uanoa.pt")
+    assert all(torch.equal(again["model"][k], snap["model"][k]) for k in snap["model"])
+    without_ema = tmp_path / "plain"
+    Trainer(replace(cfg, ema_decay=0.0, snapshot_every_steps=0), without_ema).run()
+    ship(without_ema, dest=tmp_path / "pretrained2")
+    assert json.loads((tmp_path / "pretrained2" / "uanoa_summary.json").read_text())["checkpoint"] == "final.pt"
