@@ -20,8 +20,9 @@ def test_shipped_checkpoints_load_with_their_config():
 
 @pytest.fixture(scope="module")
 def primary_100():
-    # seeds 5000+ are not the RESULTS.md seeds (0-999): a second, independent sample
-    return evaluate_policy(QPolicy.load(pretrained_path("uanoa")), "primary", episodes=100, seed=5000)
+    # seeds 9000+ are neither the RESULTS.md seeds (0-999) nor the held-out seeds the shipped weights were
+    # chosen on (5000-5299, scripts/select_snapshot.py): an independent sample
+    return evaluate_policy(QPolicy.load(pretrained_path("uanoa")), "primary", episodes=100, seed=9000)
 
 
 def test_shipped_uanoa_sails_most_primary_episodes(primary_100):
@@ -29,8 +30,6 @@ def test_shipped_uanoa_sails_most_primary_episodes(primary_100):
     assert primary_100["success_rate"] >= 0.65, primary_100["success_rate"]
 
 
-@pytest.mark.xfail(strict=True, reason="issue 3 target not reached yet: the shipped checkpoint sails 86 of "
-                                       "these 100 primary episodes (91.1 % of the 1000 in docs/RESULTS.md); "
-                                       "strict, so reaching 90 % makes this fail until the marker is removed")
 def test_shipped_uanoa_reaches_90_percent_on_100_primary_episodes(primary_100):
+    """Issue 3's check of the shipped checkpoint."""
     assert primary_100["success_rate"] >= 0.90, primary_100["success_rate"]
