@@ -94,9 +94,11 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
         repeat = c.get("explore_repeat_max", 1)
         explore = "ε-greedy" if repeat == 1 else f"ε-z-greedy, held ≤ {repeat} decisions"
         ema = c.get("ema_decay", 0.0)
-        weights = t.get("checkpoint", "final.pt") + (f" (EMA, decay {ema:g})" if "ema" in t.get("checkpoint", "") else "")
+        shipped = t.get("checkpoint", "final.pt")
+        weights = shipped + (f" (EMA, decay {ema:g})" if "ema" in shipped else "")
+        reward = f"{c.get('reward', '?')}, collision {c.get('collision_reward', -2.0):g}"
         lines.append(f"| {name} | {t['wall_s'] / 60:.1f} | {t['episodes']} | {t['env_steps']} | {t['updates']} | "
-                     f"{c.get('reward', '?')}, collision {c.get('collision_reward', -2.0):g} | {c.get('batch', '?')} | {lr} | {explore} | {weights} |")
+                     f"{reward} | {c.get('batch', '?')} | {lr} | {explore} | {weights} |")
     lines += ["", f"![training]({rel}/training.png)", "", "## Figures", "",
               f"![success]({rel}/success_bars.png)", "", f"![distance]({rel}/distance_bars.png)", "",
               f"![switches]({rel}/switch_bars.png)", ""]

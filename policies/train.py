@@ -4,7 +4,8 @@ Resumable: the run folder holds ``config.json``, ``last.pt`` (weights, target, o
 written every ``--checkpoint-every-s``), ``best.pt``, ``final.pt`` (with ``--ema-decay`` also
 ``final_ema.pt``, the exponential moving average of the weights), ``train_log.csv`` (one row per
 finished episode) and, with ``--snapshot-every-steps N``, ``snapshots/steps_XXXXXXXX.pt`` (and
-``…_ema.pt``) every N boat-steps, for choosing weights on held-out maps (``scripts/select_snapshot.py``); with ``--tensorboard`` also TensorBoard event files in ``tensorboard/`` (view them with
+``…_ema.pt``) every N boat-steps, for choosing weights on held-out maps (``scripts/select_snapshot.py``);
+with ``--tensorboard`` also TensorBoard event files in ``tensorboard/`` (view them with
 ``tensorboard --logdir DIR/tensorboard``). Re-running the same command continues from ``last.pt`` (a
 larger ``--env-steps`` extends a finished run); the replay memory is not saved, it refills after the
 warm-up.
@@ -65,7 +66,8 @@ class TrainConfig:
     eps_start: float = 1.0
     eps_end: float = 0.02
     eps_decay_frac: float = 0.3  # fraction of env_steps over which ε decays linearly
-    explore_repeat_max: int = 10  # > 1: ε-z-greedy, random commands held up to this many decisions (policies.exploration)
+    explore_repeat_max: int = 10  # > 1: ε-z-greedy, random commands held up to this many decisions
+    #                               (policies.exploration); 1 = plain ε-greedy
     ema_decay: float = 0.999  # > 0: also keep an exponential moving average of the online weights, per update
     head_units: int = 64
     prev_action: bool = True  # UANOA: previous rudder command into the GRU (see policies/networks.py)
@@ -367,11 +369,14 @@ def config_problem(cfg: TrainConfig) -> str | None:
     if cfg.explore_repeat_max < 1:
         return f"--explore-repeat-max must be at least 1 (1 = plain epsilon-greedy), got {cfg.explore_repeat_max}"
     if not 0.0 <= cfg.ema_decay < 1.0:
-        return f"--ema-decay must be in [0, 1) (0 = no averaging; 0.999 averages about 1000 updates), got {cfg.ema_decay}"
+        return (f"--ema-decay must be in [0, 1) (0 = no averaging; 0.999 averages about 1000 updates), "
+                f"got {cfg.ema_decay}")
     if cfg.collision_reward > 0:
-        return f"--collision-reward is a penalty and must be 0 or below (the paper uses -2), got {cfg.collision_reward}"
+        return (f"--collision-reward is a penalty and must be 0 or below (the paper uses -2), "
+                f"got {cfg.collision_reward}")
     if cfg.snapshot_every_steps and cfg.snapshot_every_steps < cfg.lanes:
-        return f"--snapshot-every-steps must be 0 (none) or at least --lanes ({cfg.lanes}), got {cfg.snapshot_every_steps}"
+        return (f"--snapshot-every-steps must be 0 (none) or at least --lanes ({cfg.lanes}), "
+                f"got {cfg.snapshot_every_steps}")
     if cfg.env_steps < cfg.lanes:
         return f"--env-steps ({cfg.env_steps}) must be at least --lanes ({cfg.lanes})"
     return None

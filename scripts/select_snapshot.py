@@ -30,7 +30,8 @@ def checkpoints_of(path: Path) -> list[Path]:
     found = [p for p in (path / "final.pt", path / "final_ema.pt") if p.exists()]
     found += sorted((path / "snapshots").glob("*.pt"))
     if not found:
-        raise FileNotFoundError(f"{path}: no final.pt, final_ema.pt or snapshots/*.pt (is it a uanoa-train run folder?)")
+        raise FileNotFoundError(f"{path}: no final.pt, final_ema.pt or snapshots/*.pt "
+                                "(is it a uanoa-train run folder?)")
     return found
 
 
