@@ -28,12 +28,14 @@ import torch
 from tqdm import tqdm
 
 from policies.agents import ALGOS, NetConfig, QPolicy, build_net
-from policies.base import N_ACTIONS
-from policies.exploration import EpsilonZGreedy
+from policies.actor import WEIGHT_SYNC_UPDATES, ActorProcess
 from policies.learner import sequence_loss
 from policies.replay import SequenceReplay
+from policies.rollout import Episode, Rollout
+from sim.observation import observation_size
 from sim.scenario import ScenarioError, load_scenario
-from sim.vector_env import REWARD_PRESETS, RewardWeights, USVNavBatch
+from sim.sensors import SensorConfig
+from sim.vector_env import REWARD_PRESETS, RewardWeights
 
 log = logging.getLogger("uanoa.train")
 
@@ -74,6 +76,7 @@ class TrainConfig:
     threads: int = 1
     checkpoint_every_s: float = 120.0
     snapshot_every_steps: int = 0  # > 0: also keep the weights (and EMA) every this many boat-steps in snapshots/
+    actor_process: bool = False  # step the boats in a second process while this one learns (policies.actor)
 
     @property
     def double(self) -> bool:
@@ -82,7 +85,7 @@ class TrainConfig:
 
 BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_start": 0.4, "ema_decay": 0.0,
                  "explore_repeat_max": 1, "collision_reward": -2.0,
-                 "snapshot_every_steps": 0}
+                 "snapshot_every_steps": 0, "actor_process": False}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -109,9 +112,25 @@ def success_rate(outcomes: deque[str]) -> float:
     return outcomes.count("success") / max(1, len(outcomes))
 
 
+def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
+    """ε after ``env_steps`` boat-steps: linear from ``eps_start`` to ``eps_end`` over ``eps_decay_frac``."""
+    frac = min(1.0, env_steps / max(1.0, cfg.eps_decay_frac * cfg.env_steps))
+    return cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
+
+
 def training_reward(cfg: TrainConfig) -> RewardWeights:
     """The reward preset named by ``cfg.reward`` with its collision term set to ``cfg.collision_reward``."""
     return replace(REWARD_PRESETS[cfg.reward], collision=cfg.collision_reward)
+
+
+def training_rollout(cfg: TrainConfig, net: torch.nn.Module, rng: np.random.Generator) -> Rollout:
+    """The boats of a run, acting with ``net`` and exploring with ``rng``."""
+    return Rollout(cfg.scenario, cfg.lanes, cfg.seed, training_reward(cfg), net, cfg.explore_repeat_max, rng)
+
+
+def scenario_observation_size(scenario: str) -> int:
+    """Length of the encoded observation of ``scenario``'s sensors."""
+    return observation_size(SensorConfig.from_table(load_scenario(scenario)["sensors"]).laser_rays)
 
 
 class Trainer:
@@ -132,15 +151,15 @@ class Trainer:
         self.ema = (torch.optim.swa_utils.AveragedModel(self.online, multi_avg_fn=torch.optim.swa_utils
                                                         .get_ema_multi_avg_fn(cfg.ema_decay))
                     if cfg.ema_decay > 0 else None)
-        seeds = [cfg.seed * 100_003 + i for i in range(cfg.lanes)]
-        self.env = USVNavBatch(cfg.scenario, cfg.lanes, seeds=seeds, reward=training_reward(cfg))
         hidden = self.online.initial_hidden(1).shape[-1]
-        self.replay = SequenceReplay(cfg.replay_steps, cfg.lanes, self.env.obs_size, hidden, cfg.priority_exponent)
+        self.replay = SequenceReplay(cfg.replay_steps, cfg.lanes, scenario_observation_size(cfg.scenario), hidden,
+                                     cfg.priority_exponent)
         self.env_steps = 0
         self.updates = 0
         self.episodes = 0
         self.wall_s = 0.0
         self.best_score = -np.inf
+        self.updates_at_start = 0  # updates when run() began (after a resume, those of the earlier runs)
 
     # ------------------------------------------------------------------------------ checkpoints
     def policy(self) -> QPolicy:
@@ -182,25 +201,17 @@ class Trainer:
         c = payload["counters"]
         self.env_steps, self.updates, self.episodes = c["env_steps"], c["updates"], c["episodes"]
         self.wall_s, self.best_score = c["wall_s"], c["best_score"]
+        self.updates_at_start = self.updates
         log.info("resumed from %s at %d env steps, %d updates", path, self.env_steps, self.updates)
 
     # ---------------------------------------------------------------------------------- loop
     def epsilon(self) -> float:
-        c = self.cfg
-        frac = min(1.0, self.env_steps / max(1.0, c.eps_decay_frac * c.env_steps))
-        return c.eps_start + frac * (c.eps_end - c.eps_start)
+        return epsilon_at(self.cfg, self.env_steps)
 
     def run(self) -> Path:
         c = self.cfg
         torch.set_num_threads(c.threads)
-        env = self.env
-        obs, _ = env.reset()
-        hidden = self.online.initial_hidden(c.lanes)
-        episode_id = np.arange(c.lanes, dtype=np.int64)
-        next_id = c.lanes
-        episode_step = np.zeros(c.lanes, dtype=np.int64)
         burn, learn = (c.burn_in, c.learn_len) if self.online.recurrent else (0, 1)
-        explorer = EpsilonZGreedy(c.lanes, N_ACTIONS, c.explore_repeat_max)
         self.out.mkdir(parents=True, exist_ok=True)
         log_path = self.out / "train_log.csv"
         new_log = not log_path.exists()
@@ -209,7 +220,6 @@ class Trainer:
         if new_log:
             writer.writerow(["episode", "env_steps", "wall_s", "outcome", "return", "steps", "distance_sailed_m",
                              "closest_distance_to_goal_m", "rudder_switches", "epsilon", "loss"])
-        returns = np.zeros(c.lanes)
         recent: deque[str] = deque(maxlen=RECENT_EPISODES)
         last_ckpt = time.time()
         t_start = time.time() - self.wall_s
@@ -218,52 +228,47 @@ class Trainer:
                    file=sys.stderr, disable=None)
         if self.writer_class is not None:
             self.tb = self.writer_class(log_dir=str(self.out / "tensorboard"))
+        actor = ActorProcess(c, self.online, self.env_steps) if c.actor_process else None
+        rollout = None if actor else training_rollout(c, self.online, self.rng)
+        warm_batches = 0  # batched steps received since the replay was warm: they pay for the updates
         try:
-            while self.env_steps < c.env_steps:
-                eps = self.epsilon()
-                with torch.no_grad():
-                    q, h_next = self.online(torch.as_tensor(obs)[:, None, :], hidden)
-                actions = explorer.select(self.rng, q[:, 0].argmax(dim=1).numpy(), eps)
-                h_next = self.online.with_action(h_next, torch.as_tensor(actions))
-                next_obs, reward, term, trunc, info = env.step(actions)
-                self.replay.add(obs, hidden[0].numpy(), actions, reward, term.astype(np.float32),
-                                episode_id, episode_step)
-                returns += reward
-                done = term | trunc
-                episode_step += 1
-                if done.any():
-                    fin = info["final"]
-                    for i in np.flatnonzero(done):
+            while self.env_steps < c.env_steps or (actor and self.updates < self.updates_allowed(warm_batches)):
+                if actor is None:
+                    eps = self.epsilon()
+                    steps = [rollout.step(eps) + (eps,)]
+                elif warm_batches == 0 or self.updates >= self.updates_allowed(warm_batches):
+                    # the updates have used up the steps received: take what the actor has queued (the
+                    # bounded queue holds the actor back while the learner is busy)
+                    steps = actor.receive(block=self.env_steps < c.env_steps)
+                else:
+                    steps = []
+                for taken, finished, eps in steps:
+                    self.replay.add(taken.obs, taken.hidden, taken.actions, taken.rewards, taken.terminated,
+                                    taken.episode_id, taken.episode_step)
+                    for episode in finished:
                         self.episodes += 1
-                        recent.append(fin["outcome"][i])
-                        writer.writerow([self.episodes, self.env_steps, round(time.time() - t_start, 1),
-                                         fin["outcome"][i], round(float(returns[i]), 3), int(fin["steps"][i]),
-                                         round(float(fin["distance_sailed_m"][i]), 1),
-                                         round(float(fin["closest_distance_to_goal_m"][i]), 1),
-                                         int(fin["rudder_switches"][i]), round(eps, 3), round(stats["loss"], 5)])
+                        recent.append(episode.outcome)
+                        writer.writerow(self._log_row(episode, time.time() - t_start, eps, stats["loss"]))
                         if self.tb is not None:
-                            self._tensorboard_episode(fin, i, float(returns[i]))
-                    returns[done] = 0.0
-                    explorer.end_episodes(done)
-                    episode_step[done] = 0
-                    episode_id[done] = np.arange(next_id, next_id + done.sum())
-                    next_id += int(done.sum())
-                    h_next[:, torch.as_tensor(done)] = 0.0
-                obs, hidden = next_obs, h_next
-                self.env_steps += c.lanes
-                bar.update(c.lanes)
-                if c.snapshot_every_steps and self.env_steps % c.snapshot_every_steps < c.lanes:
-                    self.save_snapshot()
-                if len(self.replay) >= min(c.warmup_steps, c.replay_steps * c.lanes // 2):
+                            self._tensorboard_episode(episode)
+                    self.env_steps += c.lanes
+                    bar.update(c.lanes)
+                    if c.snapshot_every_steps and self.env_steps % c.snapshot_every_steps < c.lanes:
+                        self.save_snapshot()
+                    if len(self.replay) >= min(c.warmup_steps, c.replay_steps * c.lanes // 2):
+                        warm_batches += 1
+                    if recent and self.episodes % 50 < len(finished):
+                        bar.set_postfix(eps=f"{eps:.2f}", success=f"{success_rate(recent):.2f}",
+                                        loss=f"{stats['loss']:.4f}")
+                if warm_batches:
                     self.online.train()
-                    for _ in range(max(1, int(c.updates_per_step)) if c.updates_per_step >= 1 else
-                                   int(self.rng.random() < c.updates_per_step)):
+                    for _ in range(self.updates_due() if actor is None else
+                                   int(self.updates < self.updates_allowed(warm_batches))):
                         stats = self.update(burn, learn)
+                        if actor is not None and self.updates % WEIGHT_SYNC_UPDATES == 0:
+                            actor.publish(self.online)
                         if self.tb is not None and self.updates % TENSORBOARD_LOG_EVERY_UPDATES == 0:
                             self._tensorboard_learner(stats, eps, recent)
-                if recent and self.episodes % 50 < done.sum():
-                    succ = success_rate(recent)
-                    bar.set_postfix(eps=f"{eps:.2f}", success=f"{succ:.2f}", loss=f"{stats['loss']:.4f}")
                 if time.time() - last_ckpt > c.checkpoint_every_s:
                     self.wall_s = time.time() - t_start
                     log_file.flush()
@@ -276,6 +281,8 @@ class Trainer:
                     log.info("%d steps, %d episodes, %d updates, success(last %d) %.3f, eps %.2f, %.0f s",
                              self.env_steps, self.episodes, self.updates, len(recent), succ, eps, self.wall_s)
         finally:
+            if actor is not None:
+                actor.close()
             bar.close()
             self.wall_s = time.time() - t_start
             log_file.close()
@@ -292,13 +299,28 @@ class Trainer:
         log.info("done: %s", summary)
         return path
 
-    def _tensorboard_episode(self, final: dict, i: int, episode_return: float) -> None:
+    def updates_due(self) -> int:
+        """Synchronous run: the updates after one batched step (a fractional rate is drawn at random)."""
+        rate = self.cfg.updates_per_step
+        return max(1, int(rate)) if rate >= 1 else int(self.rng.random() < rate)
+
+    def updates_allowed(self, warm_batches: int) -> float:
+        """Actor run: the updates the learner owes after ``warm_batches`` batched steps of a warm replay."""
+        return self.updates_at_start + self.cfg.updates_per_step * warm_batches if warm_batches else 0
+
+    def _log_row(self, episode: Episode, wall_s: float, eps: float, loss: float) -> list:
+        """The ``train_log.csv`` row of a finished episode."""
+        return [self.episodes, self.env_steps, round(wall_s, 1), episode.outcome, round(episode.episode_return, 3),
+                episode.steps, round(episode.distance_sailed_m, 1), round(episode.closest_distance_to_goal_m, 1),
+                episode.rudder_switches, round(eps, 3), round(loss, 5)]
+
+    def _tensorboard_episode(self, episode: Episode) -> None:
         """One finished episode, on the boat-step axis (as the CSV log row)."""
-        steps = int(final["steps"][i])
-        for tag, value in (("episode/return", episode_return), ("episode/success", final["outcome"][i] == "success"),
-                           ("episode/collision", final["outcome"][i] == "collision"),
-                           ("episode/distance_sailed_m", float(final["distance_sailed_m"][i])),
-                           ("episode/rudder_switch_rate", int(final["rudder_switches"][i]) / max(1, steps))):
+        for tag, value in (("episode/return", episode.episode_return),
+                           ("episode/success", episode.outcome == "success"),
+                           ("episode/collision", episode.outcome == "collision"),
+                           ("episode/distance_sailed_m", episode.distance_sailed_m),
+                           ("episode/rudder_switch_rate", episode.rudder_switches / max(1, episode.steps))):
             self.tb.add_scalar(tag, float(value), self.env_steps)
 
     def _tensorboard_learner(self, stats: dict, eps: float, recent: deque[str]) -> None:

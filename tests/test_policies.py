@@ -382,15 +382,16 @@ def test_train_cli_rejects_bad_options_before_creating_the_run(tmp_path, capsys,
 
 
 def test_collision_reward_option_replaces_only_the_presets_collision_term(tmp_path):
-    from policies.train import parse_args, training_reward
+    from policies.train import parse_args, training_reward, training_rollout
     from sim.vector_env import REWARD_PRESETS
 
     cfg, _, _ = parse_args(["--out", str(tmp_path), "--reward", "clearance", "--collision-reward", "-7.5"])
     assert cfg.collision_reward == -7.5
     assert training_reward(cfg) == replace(REWARD_PRESETS["clearance"], collision=-7.5)
     assert training_reward(TrainConfig()) == REWARD_PRESETS["potential_clearance"]  # default: the paper's -2
-    trainer = Trainer(replace(TrainConfig(), lanes=2, collision_reward=-7.5), tmp_path)
-    assert trainer.env.reward_weights.collision == -7.5
+    cfg = replace(TrainConfig(), lanes=2, collision_reward=-7.5)
+    rollout = training_rollout(cfg, build_net("uanoa", NetConfig(prev_action=True)), np.random.default_rng(0))
+    assert rollout.env.reward_weights.collision == -7.5
 
 
 def test_snapshots_every_n_steps_and_selection_script_ranks_them(tmp_path, capsys):
@@ -438,3 +439,60 @@ def test_ship_takes_the_ema_weights_by_default_or_a_named_snapshot(tmp_path):
     Trainer(replace(cfg, ema_decay=0.0, snapshot_every_steps=0), without_ema).run()
     ship(without_ema, dest=tmp_path / "pretrained2")
     assert json.loads((tmp_path / "pretrained2" / "uanoa_summary.json").read_text())["checkpoint"] == "final.pt"
+
+
+def _favouring(action: int) -> torch.nn.Module:
+    """A UANOA net whose greedy command is ``action`` whatever it sees."""
+    net = build_net("uanoa", NetConfig(prev_action=True))
+    with torch.no_grad():
+        last = net.head[-1]
+        last.weight.zero_()
+        last.bias.zero_()
+        last.bias[action] = 1.0
+    return net
+
+
+def test_actor_process_acts_with_the_weights_the_learner_publishes_and_reports_its_death():
+    from policies.actor import ActorProcess
+
+    cfg = TrainConfig(env_steps=10**6, lanes=4, eps_start=0.0, eps_end=0.0)
+    actor = ActorProcess(cfg, _favouring(3), env_steps=0)
+    try:
+        first = actor.receive(block=True)
+        taken, _, eps = first[0]
+        assert eps == 0.0 and taken.actions.shape == (4,) and np.all(taken.actions == 3)
+        actor.publish(_favouring(7))
+        seen = []
+        for _ in range(200):  # the actor picks the new weights up within a few steps
+            seen += [t.actions for t, _, _ in actor.receive(block=True)]
+            if np.all(seen[-1] == 7):
+                break
+        assert np.all(seen[-1] == 7)
+        assert all(np.all(a == 3) or np.all(a == 7) for a in seen)
+        actor.process.terminate()
+        actor.process.join()
+        with pytest.raises(RuntimeError, match="actor process ended"):
+            for _ in range(100):  # what it queued before it died comes first
+                actor.receive(block=True)
+    finally:
+        actor.close()
+
+
+def test_training_with_an_actor_process_keeps_the_replay_ratio_and_stops_the_actor(tmp_path):
+    import multiprocessing
+
+    cfg = TrainConfig(env_steps=1280, lanes=16, replay_steps=200, warmup_steps=320, batch=8, target_sync_updates=10,
+                      checkpoint_every_s=1e9, updates_per_step=0.5, actor_process=True)
+    trainer = Trainer(cfg, tmp_path)
+    trainer.run()
+    warm_batches = (cfg.env_steps - cfg.warmup_steps) // cfg.lanes + 1  # from the step that filled the warm-up
+    assert trainer.env_steps == cfg.env_steps
+    assert trainer.updates == int(np.ceil(cfg.updates_per_step * warm_batches))
+    assert not multiprocessing.active_children()  # the actor was stopped and reaped
+    r = trainer.replay
+    n = min(r.written, r.capacity)
+    starts = r.episode_step[:n] == 0
+    assert starts.any() and np.all(r.hidden[:n][starts] == 0.0)
+    rows = (tmp_path / "train_log.csv").read_text().splitlines()
+    assert len(rows) - 1 == trainer.episodes > 0
+    assert QPolicy.load(tmp_path / "final_ema.pt").algo == "uanoa"

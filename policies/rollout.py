@@ -1,0 +1,99 @@
+"""Batched rollout for training: the boats, the acting net, exploration and episode bookkeeping.
+
+One ``Rollout.step`` is one decision of every boat: the net picks greedy commands, exploration may
+override them, the batch of boats sails one decision period, and the step comes back as the
+``Transitions`` that the replay stores plus an ``Episode`` record for every boat that finished
+(boats restart on a new map by themselves). The same class steps the boats inside the learner's
+process (``uanoa-train``) and in the actor process of ``--actor-process`` (``policies.actor``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from policies.base import N_ACTIONS
+from policies.exploration import EpsilonZGreedy
+from sim.vector_env import RewardWeights, USVNavBatch
+
+
+@dataclass(frozen=True)
+class Transitions:
+    """One time step of every lane, as ``SequenceReplay.add`` takes it (arrays owned by this record)."""
+
+    obs: np.ndarray  # (L, O) observation before acting
+    hidden: np.ndarray  # (L, H) recurrent state before acting
+    actions: np.ndarray  # (L,) command taken
+    rewards: np.ndarray  # (L,)
+    terminated: np.ndarray  # (L,) float32: goal or collision
+    episode_id: np.ndarray  # (L,)
+    episode_step: np.ndarray  # (L,) step index inside the episode
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One finished episode, for the training log."""
+
+    outcome: str  # "success", "collision" or "timeout"
+    episode_return: float
+    steps: int
+    distance_sailed_m: float
+    closest_distance_to_goal_m: float
+    rudder_switches: int
+
+
+def lane_seeds(seed: int, lanes: int) -> list[int]:
+    """The map seeds of a run's first episodes, one per lane."""
+    return [seed * 100_003 + i for i in range(lanes)]
+
+
+class Rollout:
+    """``lanes`` boats of ``scenario`` driven by ``net`` with ε-(z-)greedy exploration."""
+
+    def __init__(self, scenario: str, lanes: int, seed: int, reward: RewardWeights, net: torch.nn.Module,
+                 explore_repeat_max: int, rng: np.random.Generator) -> None:
+        self.net = net
+        self.rng = rng
+        self.env = USVNavBatch(scenario, lanes, seeds=lane_seeds(seed, lanes), reward=reward)
+        self.explorer = EpsilonZGreedy(lanes, N_ACTIONS, explore_repeat_max)
+        self.obs, _ = self.env.reset()
+        self.hidden = net.initial_hidden(lanes)
+        self.episode_id = np.arange(lanes, dtype=np.int64)
+        self.next_id = lanes
+        self.episode_step = np.zeros(lanes, dtype=np.int64)
+        self.returns = np.zeros(lanes)
+
+    @property
+    def lanes(self) -> int:
+        return len(self.episode_id)
+
+    def step(self, epsilon: float) -> tuple[Transitions, list[Episode]]:
+        """Every boat makes one decision; the transitions taken and the episodes that ended."""
+        with torch.no_grad():
+            q, h_next = self.net(torch.as_tensor(self.obs)[:, None, :], self.hidden)
+        actions = self.explorer.select(self.rng, q[:, 0].argmax(dim=1).numpy(), epsilon)
+        h_next = self.net.with_action(h_next, torch.as_tensor(actions))
+        next_obs, reward, term, trunc, info = self.env.step(actions)
+        taken = Transitions(self.obs.copy(), self.hidden[0].numpy().copy(), actions.copy(), reward.copy(),
+                            term.astype(np.float32), self.episode_id.copy(), self.episode_step.copy())
+        self.returns += reward
+        done = term | trunc
+        self.episode_step += 1
+        finished = []
+        if done.any():
+            fin = info["final"]
+            for i in np.flatnonzero(done):
+                finished.append(Episode(str(fin["outcome"][i]), float(self.returns[i]), int(fin["steps"][i]),
+                                        float(fin["distance_sailed_m"][i]),
+                                        float(fin["closest_distance_to_goal_m"][i]),
+                                        int(fin["rudder_switches"][i])))
+            self.returns[done] = 0.0
+            self.explorer.end_episodes(done)
+            self.episode_step[done] = 0
+            self.episode_id[done] = np.arange(self.next_id, self.next_id + done.sum())
+            self.next_id += int(done.sum())
+            h_next[:, torch.as_tensor(done)] = 0.0
+        self.obs, self.hidden = next_obs, h_next
+        return taken, finished
