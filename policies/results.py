@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import sys
 import time
 from pathlib import Path
 
@@ -86,7 +87,8 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
                          f"{m['rudder_switch_rate']:.3f} | {m['path_efficiency']:.3f} |")
     lines += ["", "## Training of the shipped checkpoints", "",
               "| policy | wall time (min) | episodes | boat-steps | gradient updates | reward | batch | "
-              "learning rate | exploration | shipped weights |", "|---|---|---|---|---|---|---|---|---|---|"]
+              "learning rate | exploration | boats stepped | shipped weights |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, t in training.items():
         c = t.get("train_config", {})
         lr = (f"{c['lr']:g} → {c['lr'] * c.get('lr_end_frac', 1.0):g}" if c.get("lr_end_frac", 1.0) != 1.0
@@ -97,8 +99,9 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
         shipped = t.get("checkpoint", "final.pt")
         weights = shipped + (f" (EMA, decay {ema:g})" if "ema" in shipped else "")
         reward = f"{c.get('reward', '?')}, collision {c.get('collision_reward', -2.0):g}"
+        stepped = "in an actor process" if c.get("actor_process") else "in the learner's process"
         lines.append(f"| {name} | {t['wall_s'] / 60:.1f} | {t['episodes']} | {t['env_steps']} | {t['updates']} | "
-                     f"{reward} | {c.get('batch', '?')} | {lr} | {explore} | {weights} |")
+                     f"{reward} | {c.get('batch', '?')} | {lr} | {explore} | {stepped} | {weights} |")
     lines += ["", f"![training]({rel}/training.png)", "", "## Figures", "",
               f"![success]({rel}/success_bars.png)", "", f"![distance]({rel}/distance_bars.png)", "",
               f"![switches]({rel}/switch_bars.png)", ""]
@@ -115,14 +118,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="docs/RESULTS.md")
     ap.add_argument("--policies", default=",".join(POLICIES))
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--markdown-only", action="store_true",
+                    help="rewrite OUT from the results.json beside it and the shipped summaries, evaluating nothing "
+                         "(--episodes and --seed must then be those the JSON was made with)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_num_threads(args.threads)
     out = Path(args.out)
     fig_dir = out.parent / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
-    policies = tuple(p for p in args.policies.split(",") if p)
-    table = evaluate_all(args.episodes, args.seed, policies, SCENARIOS, fig_dir)
     training, logs = {}, {}
     for algo in ("uanoa", "dqn"):
         summary = pretrained_path(algo).with_name(f"{algo}_summary.json")
@@ -131,12 +135,23 @@ def main(argv: list[str] | None = None) -> int:
             training[algo] = json.loads(summary.read_text())
         if log_csv.exists():
             logs[algo] = read_train_log(log_csv)
+    results_json = out.parent / "results.json"
+    if args.markdown_only:  # the tables again from the saved results, e.g. after a change of layout
+        if not results_json.exists():
+            print(f"uanoa-results: --markdown-only needs {results_json}; run uanoa-results without it first",
+                  file=sys.stderr)
+            return 2
+        write_markdown(json.loads(results_json.read_text()), args.episodes, args.seed, training, out, fig_dir)
+        log.info("wrote %s from %s", out, results_json)
+        return 0
+    policies = tuple(p for p in args.policies.split(",") if p)
+    table = evaluate_all(args.episodes, args.seed, policies, SCENARIOS, fig_dir)
     if logs:
         plot_training(logs, fig_dir / "training.png")
     plot_bars(table, "success_rate", "success rate", fig_dir / "success_bars.png", PAPER_SUCCESS)
     plot_bars(table, "mean_distance_sailed_m", "distance sailed (m)", fig_dir / "distance_bars.png")
     plot_bars(table, "rudder_switch_rate", "rudder switches per step", fig_dir / "switch_bars.png")
-    (out.parent / "results.json").write_text(json.dumps(table, indent=2))
+    results_json.write_text(json.dumps(table, indent=2))
     write_markdown(table, args.episodes, args.seed, training, out, fig_dir)
     log.info("wrote %s", out)
     return 0

@@ -496,3 +496,23 @@ def test_training_with_an_actor_process_keeps_the_replay_ratio_and_stops_the_act
     rows = (tmp_path / "train_log.csv").read_text().splitlines()
     assert len(rows) - 1 == trainer.episodes > 0
     assert QPolicy.load(tmp_path / "final_ema.pt").algo == "uanoa"
+
+
+def test_results_markdown_only_rewrites_the_tables_from_the_saved_json(tmp_path, capsys):
+    import shutil
+    from pathlib import Path
+
+    from policies.results import main as results_main
+
+    out = tmp_path / "RESULTS.md"
+    assert results_main(["--markdown-only", "--out", str(out)]) == 2
+    assert "run uanoa-results without it first" in capsys.readouterr().err
+    saved = Path(__file__).parent.parent / "docs" / "results.json"
+    shutil.copyfile(saved, tmp_path / "results.json")
+    table = json.loads(saved.read_text())
+    assert results_main(["--markdown-only", "--out", str(out)]) == 0
+    text = out.read_text()
+    primary = table["primary"]["uanoa"]
+    assert f"| primary | uanoa | {primary['success_rate']:.3f} | {primary['collision_rate']:.3f} |" in text
+    assert "| uanoa |" in text.split("## Training of the shipped checkpoints")[1]  # from the shipped summary
+    assert not (tmp_path / "figures" / "success_bars.png").exists()  # nothing was evaluated or drawn
