@@ -17,12 +17,16 @@ import queue
 import time
 import traceback
 from dataclasses import asdict
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 import torch.multiprocessing as mp
 
 from policies.rollout import Episode, Transitions
+
+if TYPE_CHECKING:
+    from policies.train import TrainConfig
 
 WEIGHT_SYNC_UPDATES = 10
 """The learner publishes its weights to the actor every this many updates (about half a second)."""
@@ -67,7 +71,7 @@ def _actor_main(cfg: dict, net: torch.nn.Module, shared: torch.nn.Module, versio
 class ActorProcess:
     """Starts the actor on ``net``'s architecture and weights; ``receive`` its steps, ``publish`` weights."""
 
-    def __init__(self, cfg, net: torch.nn.Module, env_steps: int) -> None:
+    def __init__(self, cfg: TrainConfig, net: torch.nn.Module, env_steps: int) -> None:
         ctx = mp.get_context("spawn")
         self.shared = _copy(net).share_memory()
         self.version = ctx.Value("l", 0)
@@ -99,7 +103,7 @@ class ActorProcess:
                     raise RuntimeError(f"the actor process ended (exit code {self.process.exitcode}) "
                                        "before the run's budget was collected")
                 continue
-            if item[0] == "error":
+            if isinstance(item[0], str):  # ("error", traceback) from the actor
                 raise RuntimeError(f"the actor process failed:\n{item[1]}")
             items.append(item)
 
