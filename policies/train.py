@@ -9,6 +9,10 @@ with ``--tensorboard`` also TensorBoard event files in ``tensorboard/`` (view th
 ``tensorboard --logdir DIR/tensorboard``). Re-running the same command continues from ``last.pt`` (a
 larger ``--env-steps`` extends a finished run); the replay memory is not saved, it refills after the
 warm-up.
+
+With ``--actor-process`` the boats sail in a second process while this one learns (``policies.actor``),
+so two cores work at once; ``--updates-per-step`` stays the replay ratio, but the run is no longer
+bit-for-bit repeatable (without the option, the same command gives the same weights).
 """
 
 from __future__ import annotations
@@ -356,6 +360,18 @@ class Trainer:
         return stats
 
 
+OPTION_HELP = {
+    "env_steps": "boat-steps (decisions) to collect; a larger value extends a finished run ",
+    "updates_per_step": "gradient updates per step of all --lanes boats (the replay ratio) ",
+    "actor_process": "sail the boats in a second process while this one learns: two cores at once, "
+                     "not bit-for-bit repeatable ",
+    "snapshot_every_steps": "keep the weights every N boat-steps in OUT/snapshots (0 = none) ",
+    "explore_repeat_max": "hold a random command for up to this many decisions (1 = plain epsilon-greedy) ",
+    "ema_decay": "also keep an exponential moving average of the weights (0 = none) ",
+}
+"""Help texts of the options whose name alone does not say enough (the rest show their default)."""
+
+
 def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path, bool]:
     ap = argparse.ArgumentParser(prog="uanoa-train", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -376,10 +392,12 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path, bool]:
         kind = type(getattr(defaults, f.name))
         if kind is bool:
             ap.add_argument("--" + f.name.replace("_", "-"), action=argparse.BooleanOptionalAction,
-                            default=getattr(defaults, f.name), help=f"(default {getattr(defaults, f.name)})")
+                            default=getattr(defaults, f.name),
+                            help=f"{OPTION_HELP.get(f.name, '')}(default {getattr(defaults, f.name)})")
             continue
         ap.add_argument("--" + f.name.replace("_", "-"), type=kind,
-                        default=getattr(defaults, f.name), help=f"(default {getattr(defaults, f.name)})")
+                        default=getattr(defaults, f.name),
+                        help=f"{OPTION_HELP.get(f.name, '')}(default {getattr(defaults, f.name)})")
     args = vars(ap.parse_args(argv))
     out = Path(args.pop("out"))
     tensorboard = args.pop("tensorboard")
@@ -399,6 +417,9 @@ def config_problem(cfg: TrainConfig) -> str | None:
     if cfg.snapshot_every_steps and cfg.snapshot_every_steps < cfg.lanes:
         return (f"--snapshot-every-steps must be 0 (none) or at least --lanes ({cfg.lanes}), "
                 f"got {cfg.snapshot_every_steps}")
+    if cfg.updates_per_step <= 0:
+        return (f"--updates-per-step must be above 0 (1 = one update per step of the {cfg.lanes} boats), "
+                f"got {cfg.updates_per_step}")
     if cfg.env_steps < cfg.lanes:
         return f"--env-steps ({cfg.env_steps}) must be at least --lanes ({cfg.lanes})"
     return None

@@ -372,7 +372,8 @@ def test_epsilon_z_greedy_holds_random_commands_and_plain_mode_is_epsilon_greedy
 @pytest.mark.parametrize("option, fix", [(["--explore-repeat-max", "0"], "at least 1"),
                                          (["--ema-decay", "1.0"], "in [0, 1)"),
                                          (["--env-steps", "10"], "at least --lanes"),
-                                         (["--collision-reward", "1.5"], "0 or below")])
+                                         (["--collision-reward", "1.5"], "0 or below"),
+                                         (["--updates-per-step", "0"], "above 0")])
 def test_train_cli_rejects_bad_options_before_creating_the_run(tmp_path, capsys, option, fix):
     from policies.train import main
 
