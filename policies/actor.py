@@ -44,7 +44,7 @@ CLOSE_S = 10.0
 def _actor_main(cfg: dict, net: torch.nn.Module, shared: torch.nn.Module, version, lock, out: mp.Queue,
                 stop, env_steps: int) -> None:
     """Body of the actor process: step the boats until the budget is spent or ``stop`` is set."""
-    from policies.train import TrainConfig, epsilon_at, training_rollout  # policies.train imports this module
+    from policies.train import TrainConfig, epsilon_at, teacher_drive_at, training_rollout  # (circular import)
     try:
         torch.set_num_threads(1)
         c = TrainConfig(**cfg)
@@ -56,7 +56,7 @@ def _actor_main(cfg: dict, net: torch.nn.Module, shared: torch.nn.Module, versio
                     net.load_state_dict(shared.state_dict())
                     seen = version.value
             eps = epsilon_at(c, env_steps)
-            item = rollout.step(eps) + (eps,)
+            item = rollout.step(eps, teacher_drive_at(c, env_steps)) + (eps,)
             env_steps += c.lanes
             while not stop.is_set():
                 try:

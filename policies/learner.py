@@ -1,5 +1,6 @@
 """Q-learning updates on replayed sequences: double-DQN targets (van Hasselt et al. 2016) for UANOA,
-vanilla DQN targets (Mnih et al. 2015) for the comparison."""
+vanilla DQN targets (Mnih et al. 2015) for the comparison, and DQfD's large-margin imitation term
+(Hester et al. 2018) on steps that a teacher labelled."""
 
 from __future__ import annotations
 
@@ -44,8 +45,20 @@ def n_step_returns(rewards: torch.Tensor, terminated: torch.Tensor, mask: torch.
     return g, boot, torch.maximum(ended, boot)
 
 
+def margin_loss(q: torch.Tensor, teacher_actions: torch.Tensor, margin: float) -> torch.Tensor:
+    """DQfD's supervised term per step: max_a [Q(s, a) + margin·(a ≠ a_E)] − Q(s, a_E) (≥ 0; 0 once the
+    teacher's command a_E leads every other by ``margin``). ``q`` (..., A), ``teacher_actions`` (...)
+    with −1 where there is no label (those steps give 0)."""
+    labelled = teacher_actions >= 0
+    a_e = teacher_actions.clamp(min=0)[..., None]
+    bonus = torch.full_like(q, margin).scatter(-1, a_e, 0.0)
+    per_step = (q + bonus).max(dim=-1).values - q.gather(-1, a_e).squeeze(-1)
+    return per_step * labelled
+
+
 def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: SequenceBatch, gamma: float,
-                  double: bool, n_step: int = 1) -> tuple[torch.Tensor, dict]:
+                  double: bool, n_step: int = 1, imitation_weight: float = 0.0,
+                  imitation_margin: float = 0.8) -> tuple[torch.Tensor, dict]:
     """Huber TD loss over the trained steps of a batch of sequences, with ``n_step`` returns.
 
     Both nets start from the stored actor state and run over the whole sequence (burn-in included, as
@@ -53,6 +66,8 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
     the window, or step k+n is stored in the same episode (targets cut by a time limit are skipped).
     Each sequence's loss is scaled by its importance-sampling weight; ``stats["priority"]`` (B,) is
     R2D2's new priority per sequence, 0.9·max + 0.1·mean of |TD error| over its trained steps.
+    With ``imitation_weight`` λ > 0, λ times the mean ``margin_loss`` over the trained steps that carry a
+    teacher's label is added (DQfD, Hester et al. 2018, who use λ = 1 and a margin of 0.8).
     """
     n = n_step
     obs = torch.as_tensor(batch.obs)
@@ -75,5 +90,16 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
     loss = (per_step * weight * torch.as_tensor(batch.weight)[:, None]).sum() / n
     td = (q_taken.detach() - y).abs() * weight
     priority = 0.9 * td.max(dim=1).values + 0.1 * td.sum(dim=1) / weight.sum(dim=1).clamp(min=1.0)
-    return loss, {"loss": float(loss.detach()), "q_mean": float((q_taken.detach() * weight).sum() / n),
-                  "trained_steps": float(n), "priority": priority.numpy()}
+    stats = {"q_mean": float((q_taken.detach() * weight).sum() / n), "trained_steps": float(n),
+             "priority": priority.numpy()}
+    if imitation_weight > 0:
+        teacher = torch.as_tensor(batch.teacher_actions)[:, :T]
+        labelled = learn * (teacher >= 0)
+        imitation = (margin_loss(q_online[:, :T], teacher, imitation_margin) * labelled).sum() \
+            / labelled.sum().clamp(min=1.0)
+        loss = loss + imitation_weight * imitation
+        stats["imitation_loss"] = float(imitation.detach())
+        agree = (q_online[:, :T].detach().argmax(dim=-1) == teacher).float()
+        stats["teacher_agreement"] = float((agree * labelled).sum() / labelled.sum().clamp(min=1.0))
+    stats["loss"] = float(loss.detach())
+    return loss, stats

@@ -35,11 +35,15 @@ def _smooth(x: np.ndarray, window: int) -> np.ndarray:
 
 def plot_training(logs: dict[str, dict[str, np.ndarray]], path: str | Path, window: int = 200) -> Path:
     """Four panels over training episodes: return, average reward per step, distance sailed,
-    rudder-switch frequency (switches per step); moving averages over ``window`` episodes."""
+    rudder-switch frequency (switches per step); moving averages over ``window`` episodes. Episodes that
+    the training's teacher steered (column ``teacher_driven``) are left out: the curves are the net's."""
     fig, axes = plt.subplots(2, 2, figsize=(11, 7), dpi=100)
     panels = [("return", "episode return"), ("avg_reward", "average reward per step"),
               ("distance_sailed_m", "distance sailed (m)"), ("switch_rate", "rudder switches per step")]
     for name, log in logs.items():
+        if "teacher_driven" in log:
+            own = log["teacher_driven"] == 0
+            log = {k: v[own] for k, v in log.items()}
         steps = np.maximum(log["steps"], 1)
         series = {"return": log["return"], "avg_reward": log["return"] / steps,
                   "distance_sailed_m": log["distance_sailed_m"], "switch_rate": log["rudder_switches"] / steps}

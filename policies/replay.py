@@ -31,6 +31,7 @@ class SequenceBatch:
     hidden0: np.ndarray  # (B, H) float32: actor's recurrent state before the first step
     weight: np.ndarray  # (B,) float32: importance-sampling weight (1 when sampling uniformly)
     start: np.ndarray  # (B, 2) int64: (absolute time, lane) of the first trained step, for priorities
+    teacher_actions: np.ndarray  # (B, T) int64: the teacher's command per step, −1 where there is none
 
 
 class SequenceReplay:
@@ -51,18 +52,22 @@ class SequenceReplay:
         self.terminated = np.zeros((capacity_steps, lanes), dtype=np.float32)
         self.episode_id = np.full((capacity_steps, lanes), -1, dtype=np.int64)
         self.episode_step = np.zeros((capacity_steps, lanes), dtype=np.int64)
+        self.teacher_actions = np.full((capacity_steps, lanes), -1, dtype=np.int64)
         self.written = 0  # total time steps written
 
     def __len__(self) -> int:
         return min(self.written, self.capacity) * self.lanes
 
     def add(self, obs: np.ndarray, hidden: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
-            terminated: np.ndarray, episode_id: np.ndarray, episode_step: np.ndarray) -> None:
-        """One time step for every lane: obs and the recurrent state *before* acting."""
+            terminated: np.ndarray, episode_id: np.ndarray, episode_step: np.ndarray,
+            teacher_actions: np.ndarray | None = None) -> None:
+        """One time step for every lane: obs and the recurrent state *before* acting; the teacher's
+        commands (−1 = none) if the steps were labelled."""
         t = self.written % self.capacity
         self.obs[t], self.hidden[t], self.actions[t] = obs, hidden, actions
         self.rewards[t], self.terminated[t] = rewards, terminated
         self.episode_id[t], self.episode_step[t] = episode_id, episode_step
+        self.teacher_actions[t] = -1 if teacher_actions is None else teacher_actions
         self.scaled_priority[t] = self.max_priority ** self.alpha
         self.row_priority[t] = self.scaled_priority[t].sum()
         self.written += 1
@@ -125,4 +130,5 @@ class SequenceReplay:
             hidden0=self.hidden[b0 % self.capacity, lane],
             weight=weight,
             start=np.stack([s, lane], axis=1),
+            teacher_actions=np.where(mask, self.teacher_actions[idx, lane[:, None]], -1),
         )

@@ -87,8 +87,8 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
                          f"{m['rudder_switch_rate']:.3f} | {m['path_efficiency']:.3f} |")
     lines += ["", "## Training of the shipped checkpoints", "",
               "| policy | wall time (min) | episodes | boat-steps | gradient updates | reward | batch | "
-              "learning rate | exploration | boats stepped | shipped weights |",
-              "|---|---|---|---|---|---|---|---|---|---|---|"]
+              "learning rate | exploration | teacher | boats stepped | shipped weights |",
+              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, t in training.items():
         c = t.get("train_config", {})
         lr = (f"{c['lr']:g} → {c['lr'] * c.get('lr_end_frac', 1.0):g}" if c.get("lr_end_frac", 1.0) != 1.0
@@ -100,8 +100,11 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
         weights = shipped + (f" (EMA, decay {ema:g})" if "ema" in shipped else "")
         reward = f"{c.get('reward', '?')}, collision {c.get('collision_reward', -2.0):g}"
         stepped = "in an actor process" if c.get("actor_process") else "in the learner's process"
+        teacher = (f"MPC labels, DQfD margin {c.get('imitation_margin', 0.8):g} × {c['imitation_weight']:g}; "
+                   f"steers {100 * c.get('teacher_drive_start', 0.0):.0f} % → 0 % of episodes"
+                   if c.get("imitation_weight", 0.0) > 0 else "none")
         lines.append(f"| {name} | {t['wall_s'] / 60:.1f} | {t['episodes']} | {t['env_steps']} | {t['updates']} | "
-                     f"{reward} | {c.get('batch', '?')} | {lr} | {explore} | {stepped} | {weights} |")
+                     f"{reward} | {c.get('batch', '?')} | {lr} | {explore} | {teacher} | {stepped} | {weights} |")
     lines += ["", f"![training]({rel}/training.png)", "", "## Figures", "",
               f"![success]({rel}/success_bars.png)", "", f"![distance]({rel}/distance_bars.png)", "",
               f"![switches]({rel}/switch_bars.png)", ""]

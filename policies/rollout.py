@@ -5,6 +5,11 @@ override them, the batch of boats sails one decision period, and the step comes 
 ``Transitions`` that the replay stores plus an ``Episode`` record for every boat that finished
 (boats restart on a new map by themselves). The same class steps the boats inside the learner's
 process (``uanoa-train``) and in the actor process of ``--actor-process`` (``policies.actor``).
+
+With a ``teacher`` (``policies.teacher.MPCTeacher``), every step is also labelled with the command the
+teacher would give there, and an episode is steered by the teacher instead of the net with
+probability ``teacher_drive`` (drawn when it starts): DAgger's mixture of expert and learner
+(Ross et al. 2011), the labels feeding the imitation term of DQfD (Hester et al. 2018).
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ import torch
 
 from policies.base import N_ACTIONS
 from policies.exploration import EpsilonZGreedy
+from policies.teacher import MPCTeacher
 from sim.vector_env import RewardWeights, USVNavBatch
 
 
@@ -30,6 +36,7 @@ class Transitions:
     terminated: np.ndarray  # (L,) float32: goal or collision
     episode_id: np.ndarray  # (L,)
     episode_step: np.ndarray  # (L,) step index inside the episode
+    teacher_actions: np.ndarray  # (L,) the teacher's command in this state, −1 without a teacher
 
 
 @dataclass(frozen=True)
@@ -42,6 +49,7 @@ class Episode:
     distance_sailed_m: float
     closest_distance_to_goal_m: float
     rudder_switches: int
+    teacher_driven: bool = False  # the teacher steered this episode
 
 
 def lane_seeds(seed: int, lanes: int) -> list[int]:
@@ -53,9 +61,11 @@ class Rollout:
     """``lanes`` boats of ``scenario`` driven by ``net`` with ε-(z-)greedy exploration."""
 
     def __init__(self, scenario: str, lanes: int, seed: int, reward: RewardWeights, net: torch.nn.Module,
-                 explore_repeat_max: int, rng: np.random.Generator) -> None:
+                 explore_repeat_max: int, rng: np.random.Generator, teacher: MPCTeacher | None = None) -> None:
         self.net = net
         self.rng = rng
+        self.teacher = teacher
+        self.driven = np.zeros(lanes, dtype=bool)  # lanes whose present episode the teacher steers
         self.env = USVNavBatch(scenario, lanes, seeds=lane_seeds(seed, lanes), reward=reward)
         self.explorer = EpsilonZGreedy(lanes, N_ACTIONS, explore_repeat_max)
         self.obs, _ = self.env.reset()
@@ -69,15 +79,22 @@ class Rollout:
     def lanes(self) -> int:
         return len(self.episode_id)
 
-    def step(self, epsilon: float) -> tuple[Transitions, list[Episode]]:
-        """Every boat makes one decision; the transitions taken and the episodes that ended."""
+    def step(self, epsilon: float, teacher_drive: float = 0.0) -> tuple[Transitions, list[Episode]]:
+        """Every boat makes one decision; the transitions taken and the episodes that ended.
+
+        ``teacher_drive``: the chance that an episode starting after this step is steered by the teacher.
+        """
         with torch.no_grad():
             q, h_next = self.net(torch.as_tensor(self.obs)[:, None, :], self.hidden)
         actions = self.explorer.select(self.rng, q[:, 0].argmax(dim=1).numpy(), epsilon)
+        labels = np.full(self.lanes, -1, dtype=np.int64)
+        if self.teacher is not None:
+            labels = self.teacher.actions(self.env).astype(np.int64)
+            actions = np.where(self.driven, labels, actions)
         h_next = self.net.with_action(h_next, torch.as_tensor(actions))
         next_obs, reward, term, trunc, info = self.env.step(actions)
         taken = Transitions(self.obs.copy(), self.hidden[0].numpy().copy(), actions.copy(), reward.copy(),
-                            term.astype(np.float32), self.episode_id.copy(), self.episode_step.copy())
+                            term.astype(np.float32), self.episode_id.copy(), self.episode_step.copy(), labels)
         self.returns += reward
         done = term | trunc
         self.episode_step += 1
@@ -88,12 +105,14 @@ class Rollout:
                 finished.append(Episode(str(fin["outcome"][i]), float(self.returns[i]), int(fin["steps"][i]),
                                         float(fin["distance_sailed_m"][i]),
                                         float(fin["closest_distance_to_goal_m"][i]),
-                                        int(fin["rudder_switches"][i])))
+                                        int(fin["rudder_switches"][i]), bool(self.driven[i])))
             self.returns[done] = 0.0
             self.explorer.end_episodes(done)
             self.episode_step[done] = 0
             self.episode_id[done] = np.arange(self.next_id, self.next_id + done.sum())
             self.next_id += int(done.sum())
             h_next[:, torch.as_tensor(done)] = 0.0
+            if self.teacher is not None:
+                self.driven[done] = self.rng.random(int(done.sum())) < teacher_drive
         self.obs, self.hidden = next_obs, h_next
         return taken, finished

@@ -36,6 +36,7 @@ from policies.actor import WEIGHT_SYNC_UPDATES, ActorProcess
 from policies.learner import sequence_loss
 from policies.replay import SequenceReplay
 from policies.rollout import Episode, Rollout
+from policies.teacher import MPCTeacher
 from sim.observation import observation_size
 from sim.scenario import ScenarioError, load_scenario
 from sim.sensors import SensorConfig
@@ -81,6 +82,10 @@ class TrainConfig:
     checkpoint_every_s: float = 120.0
     snapshot_every_steps: int = 0  # > 0: also keep the weights (and EMA) every this many boat-steps in snapshots/
     actor_process: bool = False  # step the boats in a second process while this one learns (policies.actor)
+    imitation_weight: float = 0.0  # > 0: label every step with the MPC teacher's command and add λ times
+    #                                DQfD's margin loss (policies.teacher, policies.learner)
+    imitation_margin: float = 0.8  # DQfD's margin (Hester et al. 2018)
+    teacher_drive_start: float = 0.0  # chance that the teacher steers an episode, falling linearly to 0 as ε decays
 
     @property
     def double(self) -> bool:
@@ -89,7 +94,8 @@ class TrainConfig:
 
 BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_start": 0.4, "ema_decay": 0.0,
                  "explore_repeat_max": 1, "collision_reward": -2.0,
-                 "snapshot_every_steps": 0, "actor_process": False}
+                 "snapshot_every_steps": 0, "actor_process": False, "imitation_weight": 0.0,
+                 "imitation_margin": 0.8, "teacher_drive_start": 0.0}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -122,6 +128,12 @@ def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
     return cfg.eps_start + frac * (cfg.eps_end - cfg.eps_start)
 
 
+def teacher_drive_at(cfg: TrainConfig, env_steps: int) -> float:
+    """Chance that an episode starting after ``env_steps`` boat-steps is steered by the teacher."""
+    frac = min(1.0, env_steps / max(1.0, cfg.eps_decay_frac * cfg.env_steps))
+    return cfg.teacher_drive_start * (1.0 - frac)
+
+
 def training_reward(cfg: TrainConfig) -> RewardWeights:
     """The reward preset named by ``cfg.reward`` with its collision term set to ``cfg.collision_reward``."""
     return replace(REWARD_PRESETS[cfg.reward], collision=cfg.collision_reward)
@@ -129,7 +141,9 @@ def training_reward(cfg: TrainConfig) -> RewardWeights:
 
 def training_rollout(cfg: TrainConfig, net: torch.nn.Module, rng: np.random.Generator) -> Rollout:
     """The boats of a run, acting with ``net`` and exploring with ``rng``."""
-    return Rollout(cfg.scenario, cfg.lanes, cfg.seed, training_reward(cfg), net, cfg.explore_repeat_max, rng)
+    teacher = MPCTeacher() if cfg.imitation_weight > 0 else None
+    return Rollout(cfg.scenario, cfg.lanes, cfg.seed, training_reward(cfg), net, cfg.explore_repeat_max, rng,
+                   teacher)
 
 
 def scenario_observation_size(scenario: str) -> int:
@@ -223,7 +237,7 @@ class Trainer:
         writer = csv.writer(log_file)
         if new_log:
             writer.writerow(["episode", "env_steps", "wall_s", "outcome", "return", "steps", "distance_sailed_m",
-                             "closest_distance_to_goal_m", "rudder_switches", "epsilon", "loss"])
+                             "closest_distance_to_goal_m", "rudder_switches", "epsilon", "loss", "teacher_driven"])
         recent: deque[str] = deque(maxlen=RECENT_EPISODES)
         last_ckpt = time.time()
         t_start = time.time() - self.wall_s
@@ -239,7 +253,7 @@ class Trainer:
             while self.env_steps < c.env_steps or (actor and self.updates < self.updates_allowed(warm_batches)):
                 if actor is None:
                     eps = self.epsilon()
-                    steps = [rollout.step(eps) + (eps,)]
+                    steps = [rollout.step(eps, teacher_drive_at(c, self.env_steps)) + (eps,)]
                 elif warm_batches == 0 or self.updates >= self.updates_allowed(warm_batches):
                     # the updates have used up the steps received: take what the actor has queued (the
                     # bounded queue holds the actor back while the learner is busy)
@@ -248,10 +262,11 @@ class Trainer:
                     steps = []
                 for taken, finished, eps in steps:
                     self.replay.add(taken.obs, taken.hidden, taken.actions, taken.rewards, taken.terminated,
-                                    taken.episode_id, taken.episode_step)
+                                    taken.episode_id, taken.episode_step, taken.teacher_actions)
                     for episode in finished:
                         self.episodes += 1
-                        recent.append(episode.outcome)
+                        if not episode.teacher_driven:  # the running success rate is the net's own
+                            recent.append(episode.outcome)
                         writer.writerow(self._log_row(episode, time.time() - t_start, eps, stats["loss"]))
                         if self.tb is not None:
                             self._tensorboard_episode(episode)
@@ -316,7 +331,7 @@ class Trainer:
         """The ``train_log.csv`` row of a finished episode."""
         return [self.episodes, self.env_steps, round(wall_s, 1), episode.outcome, round(episode.episode_return, 3),
                 episode.steps, round(episode.distance_sailed_m, 1), round(episode.closest_distance_to_goal_m, 1),
-                episode.rudder_switches, round(eps, 3), round(loss, 5)]
+                episode.rudder_switches, round(eps, 3), round(loss, 5), int(episode.teacher_driven)]
 
     def _tensorboard_episode(self, episode: Episode) -> None:
         """One finished episode, on the boat-step axis (as the CSV log row)."""
@@ -345,7 +360,8 @@ class Trainer:
         frac = min(1.0, self.env_steps / max(1, c.env_steps))
         beta = c.priority_is_start + frac * (1.0 - c.priority_is_start)
         batch = self.replay.sample(self.rng, c.batch, burn, learn, c.n_step, beta)
-        loss, stats = sequence_loss(self.online, self.target, batch, c.gamma, c.double, c.n_step)
+        loss, stats = sequence_loss(self.online, self.target, batch, c.gamma, c.double, c.n_step,
+                                    c.imitation_weight, c.imitation_margin)
         if c.priority_exponent > 0:
             self.replay.update_priorities(batch.start, stats["priority"])
         self.opt.zero_grad()
@@ -368,6 +384,11 @@ OPTION_HELP = {
     "snapshot_every_steps": "keep the weights every N boat-steps in OUT/snapshots (0 = none) ",
     "explore_repeat_max": "hold a random command for up to this many decisions (1 = plain epsilon-greedy) ",
     "ema_decay": "also keep an exponential moving average of the weights (0 = none) ",
+    "imitation_weight": "label every step with a privileged MPC teacher's command and add this weight times "
+                        "DQfD's margin loss (0 = pure reinforcement learning; the teacher costs about 2 ms "
+                        "per boat-step) ",
+    "teacher_drive_start": "chance that the teacher, not the net, steers an episode at the start of the run, "
+                           "falling to 0 as epsilon decays (DAgger's mixture) ",
 }
 """Help texts of the options whose name alone does not say enough (the rest show their default)."""
 
@@ -420,6 +441,13 @@ def config_problem(cfg: TrainConfig) -> str | None:
     if cfg.updates_per_step <= 0:
         return (f"--updates-per-step must be above 0 (1 = one update per step of the {cfg.lanes} boats), "
                 f"got {cfg.updates_per_step}")
+    if cfg.imitation_weight < 0 or cfg.imitation_margin < 0:
+        return (f"--imitation-weight and --imitation-margin must be 0 or above (DQfD uses 1 and 0.8), "
+                f"got {cfg.imitation_weight} and {cfg.imitation_margin}")
+    if not 0.0 <= cfg.teacher_drive_start <= 1.0:
+        return f"--teacher-drive-start is a probability in [0, 1], got {cfg.teacher_drive_start}"
+    if cfg.teacher_drive_start > 0 and cfg.imitation_weight == 0:
+        return "--teacher-drive-start needs the teacher: give --imitation-weight above 0 as well"
     if cfg.env_steps < cfg.lanes:
         return f"--env-steps ({cfg.env_steps}) must be at least --lanes ({cfg.lanes})"
     return None

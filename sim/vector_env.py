@@ -249,6 +249,40 @@ class USVNavBatch:
               collided, reached, dist)
         return collided, reached, dist
 
+    def preview(self, boats: np.ndarray, plans_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Sail copies of boats ``boats`` (M,) through rudder-command plans ``plans_rad`` (P, H) (one
+        command per decision period, rad) under their present current and wave forces, leaving the
+        batch as it is: the look-ahead of a model-predictive planner.
+
+        Returns the end positions (M, P, 2) m, whether each copy touched an obstacle (M, P), and the
+        decision period in which it entered its goal circle (M, P; H where it did not).
+        """
+        boats = np.asarray(boats, dtype=int)
+        m, (n_plans, horizon) = len(boats), plans_rad.shape
+        copies = m * n_plans
+
+        def rep(a: np.ndarray) -> np.ndarray:
+            return np.ascontiguousarray(np.repeat(a[boats], n_plans, axis=0))
+
+        eta, nu, rudder = rep(self.state.eta), rep(self.state.nu), rep(self.state.rudder_rad)
+        current, tau_env = rep(self.current_mean + self.current_var), rep(self.tau_env)
+        w, p = self.worlds, self.params
+        circles, segments, goal = rep(w.circles), rep(w.segments), rep(w.goal_ne_m)
+        radius = np.ascontiguousarray(np.repeat(w.goal_radius_m[boats], n_plans), dtype=np.float64)
+        force = np.full(copies, p.surge_force_n(np.array(self.cruise_throttle)))
+        touched, arrived = np.zeros(copies, dtype=bool), np.zeros(copies, dtype=bool)
+        arrival = np.full(copies, horizon)
+        for h in range(horizon):
+            collided, reached = np.zeros(copies, dtype=np.bool_), np.zeros(copies, dtype=np.bool_)
+            command = np.ascontiguousarray(np.tile(plans_rad[:, h], m))
+            _sail(eta, nu, rudder, command, force, current, tau_env, coefficients(p), PHYSICS_DT_S, SUBSTEPS,
+                  0.5 * p.length_m, 0.5 * p.beam_m, circles, segments, goal, radius, np.zeros(copies),
+                  np.full(copies, np.inf), collided, reached, np.zeros(copies))
+            touched |= collided & ~arrived
+            arrival[reached & ~arrived & ~touched] = h
+            arrived |= reached & ~touched
+        return eta[:, :2].reshape(m, n_plans, 2), touched.reshape(m, n_plans), arrival.reshape(m, n_plans)
+
     def _potential_m(self, idx: np.ndarray) -> np.ndarray:
         """Distance still to sail round the obstacles (m) for boats ``idx``, from their goal fields."""
         eta = self.state.eta

@@ -373,7 +373,11 @@ def test_epsilon_z_greedy_holds_random_commands_and_plain_mode_is_epsilon_greedy
                                          (["--ema-decay", "1.0"], "in [0, 1)"),
                                          (["--env-steps", "10"], "at least --lanes"),
                                          (["--collision-reward", "1.5"], "0 or below"),
-                                         (["--updates-per-step", "0"], "above 0")])
+                                         (["--updates-per-step", "0"], "above 0"),
+                                         (["--imitation-weight", "-1"], "0 or above"),
+                                         (["--imitation-weight", "1", "--teacher-drive-start", "1.5"],
+                                          "probability in [0, 1]"),
+                                         (["--teacher-drive-start", "0.5"], "give --imitation-weight")])
 def test_train_cli_rejects_bad_options_before_creating_the_run(tmp_path, capsys, option, fix):
     from policies.train import main
 
@@ -517,3 +521,20 @@ def test_results_markdown_only_rewrites_the_tables_from_the_saved_json(tmp_path,
     assert f"| primary | uanoa | {primary['success_rate']:.3f} | {primary['collision_rate']:.3f} |" in text
     assert "| uanoa |" in text.split("## Training of the shipped checkpoints")[1]  # from the shipped summary
     assert not (tmp_path / "figures" / "success_bars.png").exists()  # nothing was evaluated or drawn
+
+
+def test_training_with_the_teacher_labels_the_replay_and_logs_which_episodes_it_steered(tmp_path):
+    cfg = TrainConfig(env_steps=1280, lanes=8, replay_steps=200, warmup_steps=320, batch=8, target_sync_updates=10,
+                      checkpoint_every_s=1e9, imitation_weight=1.0, teacher_drive_start=0.8, eps_decay_frac=1.0)
+    trainer = Trainer(cfg, tmp_path)
+    trainer.run()
+    r = trainer.replay
+    n = min(r.written, r.capacity)
+    assert ((r.teacher_actions[:n] >= 0) & (r.teacher_actions[:n] < 13)).all()
+    from policies.plots import read_train_log
+
+    log = read_train_log(tmp_path / "train_log.csv")
+    assert set(log["teacher_driven"]) == {0.0, 1.0}
+    assert (log["outcome"][log["teacher_driven"] == 1] == "success").mean() > 0.5  # the teacher sails well
+    stats = trainer.update(cfg.burn_in, cfg.learn_len)
+    assert 0.0 <= stats["teacher_agreement"] <= 1.0 and stats["imitation_loss"] >= 0.0

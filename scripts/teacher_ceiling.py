@@ -1,0 +1,61 @@
+"""How well the training's privileged MPC teacher sails: the ceiling the imitation term aims at.
+
+The teacher (``policies.teacher.MPCTeacher``) sees the whole chart and the true state, so its success
+rate says what the boat's dynamics allow on a scenario's maps, apart from what the sensors show. It
+sails ``--episodes`` seeded episodes per scenario from ``--seed`` (the maps ``uanoa-eval`` uses with
+the same seed) and prints success / collision / timeout and the milliseconds per decision::
+
+    python scripts/teacher_ceiling.py --episodes 300 --seed 5000
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+
+from policies.teacher import MPCTeacher
+from sim.vector_env import USVNavBatch
+
+SCENARIOS = ("primary", "medium", "advanced", "train")
+
+
+def sail(scenario: str, seeds: list[int], teacher: MPCTeacher) -> tuple[dict[str, float], float]:
+    """Outcome rates of the teacher on one episode per seed, and its milliseconds per decision."""
+    env = USVNavBatch(scenario, len(seeds), seeds=seeds, autoreset=False)
+    env.reset(seeds=seeds)
+    done = np.zeros(len(seeds), dtype=bool)
+    outcomes: list[str] = []
+    decisions, t0 = 0, time.perf_counter()
+    while not done.all():
+        boats = np.flatnonzero(~done)
+        actions = np.zeros(len(seeds), dtype=int)
+        actions[boats] = teacher.actions(env, boats)
+        decisions += len(boats)
+        _, _, term, trunc, info = env.step(actions)
+        outcomes += [str(o) for o in info["outcome"][(term | trunc) & ~done]]
+        done |= term | trunc
+    ms = 1e3 * (time.perf_counter() - t0) / decisions
+    return {o: outcomes.count(o) / len(seeds) for o in ("success", "collision", "timeout")}, ms
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--episodes", type=int, default=300, help="episodes per scenario (default 300)")
+    ap.add_argument("--seed", type=int, default=5000, help="seed of the first episode (default 5000)")
+    ap.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated (default: all four)")
+    args = ap.parse_args(argv)
+    if args.episodes < 1:
+        ap.error("--episodes must be at least 1")
+    teacher = MPCTeacher()
+    print("| scenario | success | collision | timeout | ms per decision |\n|---|---|---|---|---|")
+    for scenario in args.scenarios.split(","):
+        rates, ms = sail(scenario, list(range(args.seed, args.seed + args.episodes)), teacher)
+        print(f"| {scenario} | {rates['success']:.1%} | {rates['collision']:.1%} | {rates['timeout']:.1%} | "
+              f"{ms:.2f} |", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

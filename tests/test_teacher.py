@@ -1,0 +1,131 @@
+"""The privileged MPC teacher, the simulator's look-ahead it plans with, and DQfD's imitation term."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from policies.agents import NetConfig, build_net
+from policies.learner import margin_loss, sequence_loss
+from policies.replay import SequenceReplay
+from policies.rollout import Rollout
+from policies.teacher import MPCTeacher
+from sim.vector_env import RUDDER_ACTIONS_DEG, RewardWeights, USVNavBatch
+from sim.world import World
+from sitl_helpers import OPEN_WATER
+
+torch.set_num_threads(1)
+HARD_STARBOARD = int(np.argmax(RUDDER_ACTIONS_DEG))
+AMIDSHIPS = int(np.flatnonzero(RUDDER_ACTIONS_DEG == 0.0)[0])
+
+
+def _boat_state(batch: USVNavBatch) -> list[np.ndarray]:
+    return [batch.state.eta.copy(), batch.state.nu.copy(), batch.state.rudder_rad.copy()]
+
+
+def test_preview_predicts_where_sailing_ends_and_leaves_the_boat_where_it_was():
+    batch = USVNavBatch(OPEN_WATER, 1, seeds=[0], autoreset=False)  # no current, waves or noise
+    batch.reset(seeds=[0])
+    before = _boat_state(batch)
+    plans = np.deg2rad([[30.0] * 8, [0.0] * 8])
+    end_ne_m, touched, arrival = batch.preview(np.array([0]), plans)
+    for now, then in zip(_boat_state(batch), before):
+        np.testing.assert_array_equal(now, then)
+    assert not touched.any() and (arrival == 8).all()
+    np.testing.assert_allclose(end_ne_m[0, 1], [170.0, 40.0], atol=1e-6)  # amidships: 4 s north at 5 m/s
+    assert end_ne_m[0, 0, 1] > 42.0  # hard starboard swings east
+    for _ in range(8):
+        batch.step(np.array([HARD_STARBOARD]))
+    np.testing.assert_allclose(batch.state.eta[0, :2], end_ne_m[0, 0], atol=1e-9)
+
+
+def _world(circles: list[list[float]], goal_ne_m: tuple[float, float]) -> World:
+    """150 m square chart, boat at (20, 75) m heading north."""
+    return World((0.0, 150.0), (0.0, 150.0), np.asarray(circles, float).reshape(-1, 3), [],
+                 np.array([20.0, 75.0]), 0.0, np.asarray(goal_ne_m, float), 10.0)
+
+
+def test_preview_flags_a_plan_that_touches_and_the_period_a_plan_arrives():
+    batch = USVNavBatch(OPEN_WATER, 2, seeds=[0, 1], autoreset=False)
+    batch.reset(seeds=[0, 1])
+    batch.set_world(0, _world([[40.0, 75.0, 4.0]], (130.0, 75.0)))  # a buoy 20 m dead ahead: the bow
+    #                                                                    touches it after 12 m of the 20
+    batch.set_world(1, _world([], (45.0, 75.0)))  # the goal circle's edge 15 m ahead: 6 periods of 2.5 m
+    straight = np.zeros((1, 8))
+    _, touched, arrival = batch.preview(np.array([0, 1]), straight)
+    assert touched[0, 0] and arrival[0, 0] == 8
+    assert not touched[1, 0] and arrival[1, 0] == 5
+
+
+def _sail(batch: USVNavBatch, choose) -> str:
+    for _ in range(300):
+        _, _, term, trunc, info = batch.step(np.array([choose()]))
+        if term[0] or trunc[0]:
+            return str(info["outcome"][0])
+    raise AssertionError("episode did not end")
+
+
+def test_teacher_steers_round_an_obstacle_that_sailing_straight_hits():
+    world = _world([[50.0, 75.0, 6.0], [80.0, 60.0, 5.0]], (130.0, 75.0))
+    outcomes = {}
+    teacher = MPCTeacher()
+    for name, choose in (("straight", lambda: AMIDSHIPS),
+                         ("teacher", lambda: int(teacher.actions(batch)[0]))):
+        batch = USVNavBatch(OPEN_WATER, 1, seeds=[0], autoreset=False)
+        batch.reset(seeds=[0])
+        batch.set_world(0, world)
+        outcomes[name] = _sail(batch, choose)
+    assert outcomes == {"straight": "collision", "teacher": "success"}
+
+
+def test_margin_loss_on_a_hand_made_q():
+    q = torch.tensor([[1.0, 2.0, 0.5], [1.0, 2.0, 0.5], [1.0, 2.0, 0.5], [0.0, 0.0, 0.0]])
+    teacher = torch.tensor([1, 0, -1, 2])
+    loss = margin_loss(q, teacher, margin=0.8)
+    # a_E = 1 leads by 1.0 > 0.8: 0; a_E = 0: max(1, 2.8, 1.3) − 1; no label: 0; a tie: the margin
+    torch.testing.assert_close(loss, torch.tensor([0.0, 1.8, 0.0, 0.8]))
+
+
+def test_imitation_term_teaches_the_net_the_teachers_commands():
+    """Rewards carry nothing here: only the margin term can make the greedy command follow the label
+    (the label is the input that is set among the first 13)."""
+    rng = np.random.default_rng(0)
+    lanes, obs_size = 8, 16
+    net = build_net("uanoa", NetConfig(prev_action=True))
+    target = build_net("uanoa", NetConfig(prev_action=True))
+    hidden = net.initial_hidden(1).shape[-1]
+    replay = SequenceReplay(capacity_steps=200, lanes=lanes, obs_size=obs_size, hidden_size=hidden)
+    for t in range(200):
+        label = rng.integers(0, 13, lanes)
+        obs = rng.random((lanes, obs_size), dtype=np.float32) * 0.1
+        obs[np.arange(lanes), label] = 1.0
+        replay.add(obs, np.zeros((lanes, hidden), np.float32), rng.integers(0, 13, lanes), np.zeros(lanes, np.float32),
+                   np.zeros(lanes, np.float32), np.arange(lanes) + lanes * (t // 20), np.full(lanes, t % 20),
+                   label)
+    opt = torch.optim.Adam(net.parameters(), lr=1e-3)
+    agreement = []
+    for _ in range(300):
+        batch = replay.sample(rng, 32, 2, 6, 1)
+        loss, stats = sequence_loss(net, target, batch, 0.99, True, 1, imitation_weight=1.0)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        agreement.append(stats["teacher_agreement"])
+    assert np.mean(agreement[:10]) < 0.25 and np.mean(agreement[-20:]) > 0.8
+
+
+def test_rollout_labels_every_step_and_the_teacher_steers_the_episodes_it_drives():
+    lanes = 4
+    rollout = Rollout("primary", lanes, 0, RewardWeights(), build_net("uanoa", NetConfig(prev_action=True)),
+                      1, np.random.default_rng(0), teacher=MPCTeacher())
+    driven_steps, finished = 0, []
+    for _ in range(120):
+        driven = rollout.driven.copy()
+        taken, ended = rollout.step(epsilon=1.0, teacher_drive=1.0)  # the net's own steps are all random
+        assert ((taken.teacher_actions >= 0) & (taken.teacher_actions < 13)).all()
+        np.testing.assert_array_equal(taken.actions[driven], taken.teacher_actions[driven])
+        driven_steps += int(driven.sum())
+        finished += ended
+    assert driven_steps > 100
+    assert {e.teacher_driven for e in finished} == {False, True}  # first episodes random, then the teacher's
+    assert any(e.outcome == "success" for e in finished if e.teacher_driven)
