@@ -6,10 +6,12 @@ override them, the batch of boats sails one decision period, and the step comes 
 (boats restart on a new map by themselves). The same class steps the boats inside the learner's
 process (``uanoa-train``) and in the actor process of ``--actor-process`` (``policies.actor``).
 
-With a ``teacher`` (``policies.teacher.MPCTeacher``), every step is also labelled with the command the
-teacher would give there, and an episode is steered by the teacher instead of the net with
-probability ``teacher_drive`` (drawn when it starts): DAgger's mixture of expert and learner
-(Ross et al. 2011), the labels feeding the imitation term of DQfD (Hester et al. 2018).
+With a ``teacher`` (``policies.teacher.MPCTeacher``), an episode is steered by the teacher instead of
+the net with probability ``teacher_drive`` (drawn when it starts), so that the replay holds
+demonstrations beside the net's own episodes (R2D3, Paine et al. 2019; DAgger's mixture, Ross et al.
+2011). With ``label_all`` every step is also labelled with the command the teacher would give there,
+for the imitation term of DQfD (Hester et al. 2018); otherwise only the steps the teacher steers
+carry its label.
 """
 
 from __future__ import annotations
@@ -61,10 +63,12 @@ class Rollout:
     """``lanes`` boats of ``scenario`` driven by ``net`` with ε-(z-)greedy exploration."""
 
     def __init__(self, scenario: str, lanes: int, seed: int, reward: RewardWeights, net: torch.nn.Module,
-                 explore_repeat_max: int, rng: np.random.Generator, teacher: MPCTeacher | None = None) -> None:
+                 explore_repeat_max: int, rng: np.random.Generator, teacher: MPCTeacher | None = None,
+                 label_all: bool = False) -> None:
         self.net = net
         self.rng = rng
         self.teacher = teacher
+        self.label_all = label_all
         self.driven = np.zeros(lanes, dtype=bool)  # lanes whose present episode the teacher steers
         self.env = USVNavBatch(scenario, lanes, seeds=lane_seeds(seed, lanes), reward=reward)
         self.explorer = EpsilonZGreedy(lanes, N_ACTIONS, explore_repeat_max)
@@ -89,7 +93,9 @@ class Rollout:
         actions = self.explorer.select(self.rng, q[:, 0].argmax(dim=1).numpy(), epsilon)
         labels = np.full(self.lanes, -1, dtype=np.int64)
         if self.teacher is not None:
-            labels = self.teacher.actions(self.env).astype(np.int64)
+            asked = np.arange(self.lanes) if self.label_all else np.flatnonzero(self.driven)
+            if len(asked):
+                labels[asked] = self.teacher.actions(self.env, asked)
             actions = np.where(self.driven, labels, actions)
         h_next = self.net.with_action(h_next, torch.as_tensor(actions))
         next_obs, reward, term, trunc, info = self.env.step(actions)

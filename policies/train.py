@@ -85,7 +85,8 @@ class TrainConfig:
     imitation_weight: float = 0.0  # > 0: label every step with the MPC teacher's command and add λ times
     #                                DQfD's margin loss (policies.teacher, policies.learner)
     imitation_margin: float = 0.8  # DQfD's margin (Hester et al. 2018)
-    teacher_drive_start: float = 0.0  # chance that the teacher steers an episode, falling linearly to 0 as ε decays
+    teacher_drive_start: float = 0.0  # chance that the teacher steers an episode, moving linearly to
+    teacher_drive_end: float = 0.0  # this one as ε decays (policies.rollout)
 
     @property
     def double(self) -> bool:
@@ -95,7 +96,7 @@ class TrainConfig:
 BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_start": 0.4, "ema_decay": 0.0,
                  "explore_repeat_max": 1, "collision_reward": -2.0,
                  "snapshot_every_steps": 0, "actor_process": False, "imitation_weight": 0.0,
-                 "imitation_margin": 0.8, "teacher_drive_start": 0.0}
+                 "imitation_margin": 0.8, "teacher_drive_start": 0.0, "teacher_drive_end": 0.0}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -131,7 +132,7 @@ def epsilon_at(cfg: TrainConfig, env_steps: int) -> float:
 def teacher_drive_at(cfg: TrainConfig, env_steps: int) -> float:
     """Chance that an episode starting after ``env_steps`` boat-steps is steered by the teacher."""
     frac = min(1.0, env_steps / max(1.0, cfg.eps_decay_frac * cfg.env_steps))
-    return cfg.teacher_drive_start * (1.0 - frac)
+    return cfg.teacher_drive_start + frac * (cfg.teacher_drive_end - cfg.teacher_drive_start)
 
 
 def training_reward(cfg: TrainConfig) -> RewardWeights:
@@ -141,9 +142,9 @@ def training_reward(cfg: TrainConfig) -> RewardWeights:
 
 def training_rollout(cfg: TrainConfig, net: torch.nn.Module, rng: np.random.Generator) -> Rollout:
     """The boats of a run, acting with ``net`` and exploring with ``rng``."""
-    teacher = MPCTeacher() if cfg.imitation_weight > 0 else None
+    wanted = cfg.imitation_weight > 0 or cfg.teacher_drive_start > 0 or cfg.teacher_drive_end > 0
     return Rollout(cfg.scenario, cfg.lanes, cfg.seed, training_reward(cfg), net, cfg.explore_repeat_max, rng,
-                   teacher)
+                   MPCTeacher() if wanted else None, label_all=cfg.imitation_weight > 0)
 
 
 def scenario_observation_size(scenario: str) -> int:
@@ -385,10 +386,10 @@ OPTION_HELP = {
     "explore_repeat_max": "hold a random command for up to this many decisions (1 = plain epsilon-greedy) ",
     "ema_decay": "also keep an exponential moving average of the weights (0 = none) ",
     "imitation_weight": "label every step with a privileged MPC teacher's command and add this weight times "
-                        "DQfD's margin loss (0 = pure reinforcement learning; the teacher costs about 2 ms "
-                        "per boat-step) ",
-    "teacher_drive_start": "chance that the teacher, not the net, steers an episode at the start of the run, "
-                           "falling to 0 as epsilon decays (DAgger's mixture) ",
+                        "DQfD's margin loss (0 = none; the teacher costs about 2 ms per boat-step it labels) ",
+    "teacher_drive_start": "chance that the privileged MPC teacher, not the net, steers an episode at the start "
+                           "of the run: demonstrations in the replay, learned from by TD (R2D3) ",
+    "teacher_drive_end": "the same chance once epsilon has decayed (linear in between) ",
 }
 """Help texts of the options whose name alone does not say enough (the rest show their default)."""
 
@@ -444,10 +445,9 @@ def config_problem(cfg: TrainConfig) -> str | None:
     if cfg.imitation_weight < 0 or cfg.imitation_margin < 0:
         return (f"--imitation-weight and --imitation-margin must be 0 or above (DQfD uses 1 and 0.8), "
                 f"got {cfg.imitation_weight} and {cfg.imitation_margin}")
-    if not 0.0 <= cfg.teacher_drive_start <= 1.0:
-        return f"--teacher-drive-start is a probability in [0, 1], got {cfg.teacher_drive_start}"
-    if cfg.teacher_drive_start > 0 and cfg.imitation_weight == 0:
-        return "--teacher-drive-start needs the teacher: give --imitation-weight above 0 as well"
+    for name in ("teacher_drive_start", "teacher_drive_end"):
+        if not 0.0 <= getattr(cfg, name) <= 1.0:
+            return f"--{name.replace('_', '-')} is a probability in [0, 1], got {getattr(cfg, name)}"
     if cfg.env_steps < cfg.lanes:
         return f"--env-steps ({cfg.env_steps}) must be at least --lanes ({cfg.lanes})"
     return None

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from policies.agents import NetConfig, build_net
@@ -114,15 +115,18 @@ def test_imitation_term_teaches_the_net_the_teachers_commands():
     assert np.mean(agreement[:10]) < 0.25 and np.mean(agreement[-20:]) > 0.8
 
 
-def test_rollout_labels_every_step_and_the_teacher_steers_the_episodes_it_drives():
+@pytest.mark.parametrize("label_all", [True, False])
+def test_rollout_labels_its_steps_and_the_teacher_steers_the_episodes_it_drives(label_all):
     lanes = 4
     rollout = Rollout("primary", lanes, 0, RewardWeights(), build_net("uanoa", NetConfig(prev_action=True)),
-                      1, np.random.default_rng(0), teacher=MPCTeacher())
+                      1, np.random.default_rng(0), teacher=MPCTeacher(), label_all=label_all)
     driven_steps, finished = 0, []
     for _ in range(120):
         driven = rollout.driven.copy()
         taken, ended = rollout.step(epsilon=1.0, teacher_drive=1.0)  # the net's own steps are all random
-        assert ((taken.teacher_actions >= 0) & (taken.teacher_actions < 13)).all()
+        labelled = taken.teacher_actions >= 0
+        np.testing.assert_array_equal(labelled, np.ones(lanes, bool) if label_all else driven)
+        assert (taken.teacher_actions[labelled] < 13).all()
         np.testing.assert_array_equal(taken.actions[driven], taken.teacher_actions[driven])
         driven_steps += int(driven.sum())
         finished += ended
