@@ -249,12 +249,10 @@ class USVNavBatch:
               collided, reached, dist)
         return collided, reached, dist
 
-    def preview(self, boats: np.ndarray, plans_rad: np.ndarray,
-                worlds: WorldBatch | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def preview(self, boats: np.ndarray, plans_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Sail copies of boats ``boats`` (M,) through rudder-command plans ``plans_rad`` (P, H) (one
         command per decision period, rad) under their present current and wave forces, leaving the
-        batch as it is: the look-ahead of a model-predictive planner. ``worlds``: the obstacles to
-        check against (default the boats' own; a planner may pass the part of the chart it knows).
+        batch as it is: the look-ahead of a model-predictive planner.
 
         Returns the end positions (M, P, 2) m, whether each copy touched an obstacle (M, P), and the
         decision period in which it entered its goal circle (M, P; H where it did not).
@@ -268,7 +266,7 @@ class USVNavBatch:
 
         eta, nu, rudder = rep(self.state.eta), rep(self.state.nu), rep(self.state.rudder_rad)
         current, tau_env = rep(self.current_mean + self.current_var), rep(self.tau_env)
-        w, p = worlds or self.worlds, self.params
+        w, p = self.worlds, self.params
         circles, segments, goal = rep(w.circles), rep(w.segments), rep(w.goal_ne_m)
         radius = np.ascontiguousarray(np.repeat(w.goal_radius_m[boats], n_plans), dtype=np.float64)
         force = np.full(copies, p.surge_force_n(np.array(self.cruise_throttle)))
