@@ -27,6 +27,15 @@ def read_train_log(path: str | Path) -> dict[str, np.ndarray]:
     return out
 
 
+def own_episodes(log: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The rows of a training log that the net steered itself (all of them in a log without the
+    ``teacher_driven`` column)."""
+    if "teacher_driven" not in log:
+        return log
+    own = log["teacher_driven"] == 0
+    return {k: v[own] for k, v in log.items()}
+
+
 def _smooth(x: np.ndarray, window: int) -> np.ndarray:
     if len(x) < window:
         return x
@@ -41,9 +50,7 @@ def plot_training(logs: dict[str, dict[str, np.ndarray]], path: str | Path, wind
     panels = [("return", "episode return"), ("avg_reward", "average reward per step"),
               ("distance_sailed_m", "distance sailed (m)"), ("switch_rate", "rudder switches per step")]
     for name, log in logs.items():
-        if "teacher_driven" in log:
-            own = log["teacher_driven"] == 0
-            log = {k: v[own] for k, v in log.items()}
+        log = own_episodes(log)
         steps = np.maximum(log["steps"], 1)
         series = {"return": log["return"], "avg_reward": log["return"] / steps,
                   "distance_sailed_m": log["distance_sailed_m"], "switch_rate": log["rudder_switches"] / steps}

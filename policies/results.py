@@ -63,6 +63,18 @@ def evaluate_all(episodes: int, seed: int, policies: tuple[str, ...], scenarios:
     return table
 
 
+def teacher_text(train_config: dict) -> str:
+    """What a run took from the MPC teacher (``policies.teacher``), for the training table."""
+    c = train_config
+    drive = (c.get("teacher_drive_start", 0.0), c.get("teacher_drive_end", 0.0))
+    parts = []
+    if c.get("imitation_weight", 0.0) > 0:
+        parts.append(f"MPC labels, DQfD margin {c.get('imitation_margin', 0.8):g} × {c['imitation_weight']:g}")
+    if any(drive):
+        parts.append(f"steers {100 * drive[0]:.0f} % → {100 * drive[1]:.0f} % of episodes")
+    return "; ".join(parts) or "none"
+
+
 def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: Path, fig_dir: Path) -> None:
     rel = fig_dir.relative_to(path.parent)
     lines = ["# Results", "",
@@ -100,9 +112,7 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
         weights = shipped + (f" (EMA, decay {ema:g})" if "ema" in shipped else "")
         reward = f"{c.get('reward', '?')}, collision {c.get('collision_reward', -2.0):g}"
         stepped = "in an actor process" if c.get("actor_process") else "in the learner's process"
-        teacher = (f"MPC labels, DQfD margin {c.get('imitation_margin', 0.8):g} × {c['imitation_weight']:g}; "
-                   f"steers {100 * c.get('teacher_drive_start', 0.0):.0f} % → 0 % of episodes"
-                   if c.get("imitation_weight", 0.0) > 0 else "none")
+        teacher = teacher_text(c)
         lines.append(f"| {name} | {t['wall_s'] / 60:.1f} | {t['episodes']} | {t['env_steps']} | {t['updates']} | "
                      f"{reward} | {c.get('batch', '?')} | {lr} | {explore} | {teacher} | {stepped} | {weights} |")
     lines += ["", f"![training]({rel}/training.png)", "", "## Figures", "",

@@ -538,3 +538,23 @@ def test_training_with_the_teacher_labels_the_replay_and_logs_which_episodes_it_
     assert (log["outcome"][log["teacher_driven"] == 1] == "success").mean() > 0.5  # the teacher sails well
     stats = trainer.update(cfg.burn_in, cfg.learn_len)
     assert 0.0 <= stats["teacher_agreement"] <= 1.0 and stats["imitation_loss"] >= 0.0
+
+
+def test_training_figure_and_table_tell_the_teachers_part(tmp_path):
+    from pathlib import Path
+
+    from policies.plots import own_episodes
+    from policies.results import teacher_text, write_markdown
+
+    log = {"return": np.array([1.0, 2.0, 3.0]), "teacher_driven": np.array([0.0, 1.0, 0.0])}
+    np.testing.assert_array_equal(own_episodes(log)["return"], [1.0, 3.0])
+    assert own_episodes({"return": np.array([1.0])})["return"].tolist() == [1.0]  # logs from before the teacher
+    table = json.loads((Path(__file__).parent.parent / "docs" / "results.json").read_text())
+    run = {"wall_s": 60.0, "episodes": 10, "env_steps": 640, "updates": 5}
+    training = {"uanoa": {**run, "train_config": {"imitation_weight": 1.0, "teacher_drive_start": 0.5}},
+                "dqn": {**run, "train_config": {"teacher_drive_start": 0.3, "teacher_drive_end": 0.1}}}
+    write_markdown(table, 1000, 0, training, tmp_path / "RESULTS.md", tmp_path / "figures")
+    rows = [line for line in (tmp_path / "RESULTS.md").read_text().splitlines() if line.startswith(("| uanoa | 1.0", "| dqn | 1.0"))]
+    assert "MPC labels, DQfD margin 0.8 × 1; steers 50 % → 0 % of episodes" in rows[0]
+    assert "| steers 30 % → 10 % of episodes |" in rows[1]
+    assert teacher_text({}) == "none"
