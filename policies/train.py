@@ -13,6 +13,11 @@ warm-up.
 With ``--actor-process`` the boats sail in a second process while this one learns (``policies.actor``),
 so two cores work at once; ``--updates-per-step`` stays the replay ratio, but the run is no longer
 bit-for-bit repeatable (without the option, the same command gives the same weights).
+
+``--teacher-drive-start``/``--teacher-drive-end`` and ``--imitation-weight`` bring in the privileged MPC
+teacher of ``policies.teacher``: it steers a share of the episodes (demonstrations in the replay), and
+with an imitation weight every step also carries its command for DQfD's margin loss. Neither is in the
+shipped recipe (README: what they scored).
 """
 
 from __future__ import annotations
@@ -386,7 +391,9 @@ OPTION_HELP = {
     "explore_repeat_max": "hold a random command for up to this many decisions (1 = plain epsilon-greedy) ",
     "ema_decay": "also keep an exponential moving average of the weights (0 = none) ",
     "imitation_weight": "label every step with a privileged MPC teacher's command and add this weight times "
-                        "DQfD's margin loss (0 = none; the teacher costs about 2 ms per boat-step it labels) ",
+                        "DQfD's margin loss (0 = none; the teacher costs about 1 ms per boat-step it labels, "
+                        "scripts/teacher_ceiling.py) ",
+    "imitation_margin": "how far the teacher's command must lead the others in Q (DQfD, Hester et al. 2018) ",
     "teacher_drive_start": "chance that the privileged MPC teacher, not the net, steers an episode at the start "
                            "of the run: demonstrations in the replay, learned from by TD (R2D3) ",
     "teacher_drive_end": "the same chance once epsilon has decayed (linear in between) ",
