@@ -1,7 +1,8 @@
 """A privileged teacher for training: model-predictive control on the true chart and boat state.
 
 The teacher sees what the boat never does (every obstacle, the true pose, the current), so it serves
-only to label the states that training visits; the shipped policy acts on its own sensors. At each
+only in training, to steer demonstration episodes or label the states visited (``uanoa-train
+--teacher-drive-start``, ``--imitation-weight``); the shipped policy acts on its own sensors. At each
 decision it sails copies of the boat through candidate rudder plans with the simulator's own dynamics
 (``USVNavBatch.preview``): a first command held for ``first_hold_steps`` decisions, then a second held
 for ``then_hold_steps``. It keeps the plans that touch nothing, scores them by the distance still to

@@ -237,16 +237,26 @@ class USVNavBatch:
         """Integrate one decision period, checking hull contact and the goal after every physics step
         (as the MAVLink simulator does), so a contact in mid-period is not missed; a boat stops at the
         physics step where it touched or arrived. Returns collided, reached and the goal distance (m)."""
-        n, p = self.n, self.params
+        w = self.worlds
+        return self._sail_arrays(self.state.eta, self.state.nu, self.state.rudder_rad, self.rudder_cmd_rad,
+                                 self.current_mean + self.current_var, self.tau_env, w.circles, w.segments,
+                                 w.goal_ne_m, w.goal_radius_m, self.sailed_m, self.closest_m)
+
+    def _sail_arrays(self, eta: np.ndarray, nu: np.ndarray, rudder_rad: np.ndarray, command_rad: np.ndarray,
+                     current: np.ndarray, tau_env: np.ndarray, circles: np.ndarray, segments: np.ndarray,
+                     goal_ne_m: np.ndarray, goal_radius_m: np.ndarray, sailed_m: np.ndarray,
+                     closest_m: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """One decision period at cruise throttle for the boats of these arrays (the batch's own or
+        copies); ``eta``, ``nu``, ``rudder_rad``, ``sailed_m`` and ``closest_m`` change in place.
+        Returns collided, reached and the goal distance (m)."""
+        n, p = len(eta), self.params
         collided, reached = np.zeros(n, dtype=np.bool_), np.zeros(n, dtype=np.bool_)
         dist = np.empty(n)
         force = np.full(n, p.surge_force_n(np.array(self.cruise_throttle)))
-        w = self.worlds
-        _sail(self.state.eta, self.state.nu, self.state.rudder_rad, np.ascontiguousarray(self.rudder_cmd_rad),
-              force, np.ascontiguousarray(self.current_mean + self.current_var), np.ascontiguousarray(self.tau_env),
-              coefficients(p), PHYSICS_DT_S, SUBSTEPS, 0.5 * p.length_m, 0.5 * p.beam_m, w.circles, w.segments,
-              w.goal_ne_m, np.ascontiguousarray(w.goal_radius_m, dtype=np.float64), self.sailed_m, self.closest_m,
-              collided, reached, dist)
+        _sail(eta, nu, rudder_rad, np.ascontiguousarray(command_rad), force, np.ascontiguousarray(current),
+              np.ascontiguousarray(tau_env), coefficients(p), PHYSICS_DT_S, SUBSTEPS, 0.5 * p.length_m,
+              0.5 * p.beam_m, circles, segments, goal_ne_m, np.ascontiguousarray(goal_radius_m, dtype=np.float64),
+              sailed_m, closest_m, collided, reached, dist)
         return collided, reached, dist
 
     def preview(self, boats: np.ndarray, plans_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -266,18 +276,14 @@ class USVNavBatch:
 
         eta, nu, rudder = rep(self.state.eta), rep(self.state.nu), rep(self.state.rudder_rad)
         current, tau_env = rep(self.current_mean + self.current_var), rep(self.tau_env)
-        w, p = self.worlds, self.params
-        circles, segments, goal = rep(w.circles), rep(w.segments), rep(w.goal_ne_m)
-        radius = np.ascontiguousarray(np.repeat(w.goal_radius_m[boats], n_plans), dtype=np.float64)
-        force = np.full(copies, p.surge_force_n(np.array(self.cruise_throttle)))
+        w = self.worlds
+        circles, segments, goal, radius = rep(w.circles), rep(w.segments), rep(w.goal_ne_m), rep(w.goal_radius_m)
+        sailed, closest = np.zeros(copies), np.full(copies, np.inf)
         touched, arrived = np.zeros(copies, dtype=bool), np.zeros(copies, dtype=bool)
         arrival = np.full(copies, horizon)
         for h in range(horizon):
-            collided, reached = np.zeros(copies, dtype=np.bool_), np.zeros(copies, dtype=np.bool_)
-            command = np.ascontiguousarray(np.tile(plans_rad[:, h], m))
-            _sail(eta, nu, rudder, command, force, current, tau_env, coefficients(p), PHYSICS_DT_S, SUBSTEPS,
-                  0.5 * p.length_m, 0.5 * p.beam_m, circles, segments, goal, radius, np.zeros(copies),
-                  np.full(copies, np.inf), collided, reached, np.zeros(copies))
+            collided, reached, _ = self._sail_arrays(eta, nu, rudder, np.tile(plans_rad[:, h], m), current, tau_env,
+                                                     circles, segments, goal, radius, sailed, closest)
             touched |= collided & ~arrived
             arrival[reached & ~arrived & ~touched] = h
             arrived |= reached & ~touched
