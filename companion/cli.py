@@ -132,7 +132,7 @@ def main(argv: list[str] | None = None) -> int:
     clock = Clock(args.time_scale or 1.0)
     link = MavlinkLink(args.connect, args.sysid or 255, args.compid, baud=args.baud, signing_key=key,
                        require_signing=args.require_signing)
-    companion = Companion(cfg, link, clock, PolicyRuntime(policy))
+    companion = Companion(cfg, link, clock, PolicyRuntime(policy, cfg.fan))
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, _on_signal)
     log.info("companion up: policy %s, link %s%s%s", args.policy, args.connect,

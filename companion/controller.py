@@ -30,7 +30,6 @@ from companion.perception import BODY_FRAMES, FanConfig, Perception
 from companion.policy_runtime import PolicyRuntime
 from sim.geodesy import GeoOrigin
 from sim.mavlink.rc import ChannelCal, rudder_deg_to_pwm, throttle_pct_to_pwm
-from sim.observation import encode_observation
 from sim.vector_env import DECISION_PERIOD_S
 
 log = logging.getLogger(__name__)
@@ -555,7 +554,7 @@ class Companion:
         pos = self.ekf.position_ne()
         heading = self.ekf.heading_rad()
         goal = self.goals.current_ne()
-        obs = encode_observation(ranges[None], self.cfg.fan.max_range_m, pos[None], np.array([heading]), goal[None])
+        obs = self.runtime.observe(ranges, pos, heading, goal)
         if not np.all(np.isfinite(obs)):  # cannot happen with the checks on every input; never let it through
             self.failsafes += 1
             self.ekf.t_s = None  # start the estimate again from the next good fix

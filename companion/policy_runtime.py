@@ -2,7 +2,8 @@
 
 Every policy offers ``act(observation, state) -> (action, state)`` (``policies.base``); the
 recurrent state (UANOA's GRU hidden state, the gap follower's side memory) is carried from one decision
-to the next and cleared when a new goal starts, as an episode starts in training.
+to the next and cleared when a new goal starts, as an episode starts in training. So is the memory of
+laser returns (``sim.memory``) of a policy trained with one: the runtime encodes the observation.
 """
 
 from __future__ import annotations
@@ -12,6 +13,10 @@ from typing import Any
 
 import numpy as np
 
+from companion.perception import FanConfig
+from policies.base import observation_memory
+from sim.memory import ObstacleMemory
+from sim.observation import encode_observation
 from sim.vector_env import RUDDER_ACTIONS_DEG
 
 POLICY_NAMES = ("uanoa", "dqn", "apf", "gap", "random")
@@ -46,15 +51,29 @@ def load_policy(name: str, checkpoint: str | Path | None = None, seed: int = 0) 
 class PolicyRuntime:
     """One boat's policy with its memory between decisions."""
 
-    def __init__(self, policy: Any) -> None:
+    def __init__(self, policy: Any, fan: FanConfig = FanConfig()) -> None:
         self.policy = policy
+        self.fan = fan
         self.name = getattr(policy, "name", type(policy).__name__)
         self.state = policy.initial_state(1)
+        memory = observation_memory(policy)
+        self.returns = ObstacleMemory(1, memory, np.deg2rad(fan.bearings_deg), fan.max_range_m) \
+            if memory.sectors else None
         self.decisions = 0
 
     def reset(self) -> None:
         """Fresh memory: a new goal (or a new engagement) starts."""
         self.state = self.policy.initial_state(1)
+        if self.returns is not None:
+            self.returns.reset(np.array([0]))
+
+    def observe(self, ranges_m: np.ndarray, position_ne_m: np.ndarray, heading_rad: float,
+                goal_ne_m: np.ndarray) -> np.ndarray:
+        """This decision's fan (R,) m (inf = no return), estimated position (2,) m, heading (rad) and
+        goal (2,) m → the observation (1, obs_size) the policy was trained on (``sim.observation``)."""
+        pos, heading = np.asarray(position_ne_m, dtype=float)[None], np.array([heading_rad], dtype=float)
+        memory = None if self.returns is None else self.returns.update(np.array([0]), ranges_m[None], pos, heading)
+        return encode_observation(ranges_m[None], self.fan.max_range_m, pos, heading, goal_ne_m[None], memory)
 
     def decide(self, observation: np.ndarray) -> int:
         """Observation (obs_size,) or (1, obs_size) → rudder index into ``RUDDER_ACTIONS_DEG``."""

@@ -11,6 +11,8 @@ import torch
 from policies.base import N_ACTIONS
 from policies.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from policies.networks import FeedForwardQNet, RecurrentQNet
+from sim.memory import MemoryConfig
+from sim.observation import observation_size
 
 ALGOS = ("uanoa", "dqn")
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
@@ -22,13 +24,24 @@ class NetConfig:
     hidden: int = 128
     head_units: int = 64
     prev_action: bool = False  # UANOA only: previous rudder command into the GRU (R2D2)
+    memory_sectors: int = 0  # sectors of remembered returns in the observation (sim.memory); 0 = paper's
+    memory_steps: int = 40  # decisions the memory holds
+
+    @property
+    def memory(self) -> MemoryConfig:
+        """The observation memory the net was trained with; environments must build the same."""
+        return MemoryConfig(self.memory_sectors, self.memory_steps)
+
+    @property
+    def obs_size(self) -> int:
+        return observation_size(self.n_rays, self.memory_sectors)
 
 
 def build_net(algo: str, cfg: NetConfig) -> torch.nn.Module:
     if algo == "uanoa":
-        return RecurrentQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units, cfg.prev_action)
+        return RecurrentQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units, cfg.prev_action, cfg.memory_sectors)
     if algo == "dqn":
-        return FeedForwardQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units)
+        return FeedForwardQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units, cfg.memory_sectors)
     raise ValueError(f"unknown algo {algo!r}; choose one of {ALGOS}")
 
 
@@ -43,6 +56,7 @@ class QPolicy:
         self.net_config = net_config
         self.epsilon = epsilon
         self.rng = np.random.default_rng(seed)
+        self.memory = net_config.memory
 
     def initial_state(self, n: int) -> np.ndarray:
         return self.net.initial_hidden(n)[0].numpy()

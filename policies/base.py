@@ -5,6 +5,8 @@ observations (``sim.observation``, version ``OBS_ENCODING_VERSION``), ``action``
 rudder indices into ``sim.vector_env.RUDDER_ACTIONS_DEG``. ``state`` is the policy's memory (a GRU
 hidden state, or None for stateless policies); ``initial_state(n)`` gives a fresh one and
 ``reset_state(state, mask)`` clears the rows of boats that start a new episode or a new goal.
+A policy that reads the remembered-return sectors of observation v2 (``sim.memory``) says how they
+are built in a ``memory`` attribute (``observation_memory``); the others see the paper's inputs.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from sim.memory import MemoryConfig
 from sim.vector_env import RUDDER_ACTIONS_DEG
 
 N_ACTIONS = len(RUDDER_ACTIONS_DEG)
@@ -26,6 +29,11 @@ class Policy(Protocol):
     def reset_state(self, state: Any, mask: np.ndarray) -> Any: ...
 
     def act(self, observation: np.ndarray, state: Any) -> tuple[np.ndarray, Any]: ...
+
+
+def observation_memory(policy: Policy) -> MemoryConfig:
+    """The observation memory ``policy`` expects (none unless it has a ``memory`` attribute)."""
+    return getattr(policy, "memory", MemoryConfig())
 
 
 class StatelessPolicy:

@@ -11,7 +11,7 @@ from typing import Any
 
 import torch
 
-from sim.observation import OBS_ENCODING_VERSION
+from sim.observation import OBS_ENCODING_VERSION, READABLE_OBS_ENCODING_VERSIONS
 
 FORMAT = "uanoa-checkpoint"
 FORMAT_VERSION = 1
@@ -50,7 +50,7 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     if payload.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{path} has checkpoint format {payload.get('format_version')}, this version "
                               f"reads {FORMAT_VERSION}; retrain with this version")
-    if payload.get("obs_encoding_version") != OBS_ENCODING_VERSION:
+    if payload.get("obs_encoding_version") not in READABLE_OBS_ENCODING_VERSIONS:
         raise CheckpointError(f"{path} was trained on observation encoding v{payload.get('obs_encoding_version')}"
                               f" but sim.observation is v{OBS_ENCODING_VERSION}; retrain the policy")
     for key in ("algo", "config", "model"):

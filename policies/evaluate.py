@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from policies.base import Policy
+from policies.base import Policy, observation_memory
 from policies.checkpoint import CheckpointError
 from policies.registry import POLICY_NAMES, make_policy
 from sim.scenario import ScenarioError, load_scenario
@@ -34,7 +34,7 @@ def run_episodes(policy: Policy, scenario: str, seeds: list[int], world_cache: d
     """One episode per seed, all boats stepped together. Returns per-episode records, the first
     ``keep_tracks`` trajectories (T, 3) and their worlds."""
     env = USVNavBatch(scenario, len(seeds), seeds=seeds, autoreset=False, with_shortest_path=True,
-                      world_cache=world_cache)
+                      world_cache=world_cache, memory=observation_memory(policy))
     obs, _ = env.reset(seeds=seeds)
     state = policy.initial_state(len(seeds))
     done = np.zeros(len(seeds), dtype=bool)

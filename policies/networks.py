@@ -14,6 +14,10 @@ state followed by that one-hot vector (zeros at the start of an episode), and ``
 state with the greedy action filled in; a caller that explores overwrites it with the action it took.
 
 DQN (the paper's comparison): the same layers with the GRU removed.
+
+With ``memory_sectors`` S > 0 (observation v2, ``sim.memory``), the S remembered-return sectors that
+follow the position input join the laser proximities at the input of the first layer, which then has
+R + S inputs; the rest is unchanged.
 """
 
 from __future__ import annotations
@@ -22,9 +26,17 @@ import torch
 from torch import nn
 
 
-def _embedding(n_rays: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(n_rays, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(),
+def _embedding(n_inputs: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(n_inputs, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(),
                          nn.Linear(256, 128), nn.ReLU())
+
+
+def _split(obs: torch.Tensor, n_rays: int, memory_sectors: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Observation (…, R+3+S) → the first layer's input (…, R+S) and the position input (…, 3)."""
+    position = obs[..., n_rays:n_rays + 3]
+    if not memory_sectors:
+        return obs[..., :n_rays], position
+    return torch.cat([obs[..., :n_rays], obs[..., n_rays + 3:]], dim=-1), position
 
 
 def _head(n_in: int, head_units: int, n_actions: int) -> nn.Sequential:
@@ -42,13 +54,14 @@ class RecurrentQNet(nn.Module):
     recurrent = True
 
     def __init__(self, n_rays: int = 13, n_actions: int = 13, hidden: int = 128, head_units: int = 64,
-                 prev_action: bool = False) -> None:
+                 prev_action: bool = False, memory_sectors: int = 0) -> None:
         super().__init__()
         self.n_rays = n_rays
+        self.memory_sectors = memory_sectors
         self.n_actions = n_actions
         self.hidden = hidden
         self.prev_action = prev_action
-        self.embed = _embedding(n_rays)
+        self.embed = _embedding(n_rays + memory_sectors)
         self.gru = nn.GRU(128 + 3 + (n_actions if prev_action else 0), hidden, batch_first=True)
         self.head = _head(hidden, head_units, n_actions)
 
@@ -61,7 +74,8 @@ class RecurrentQNet(nn.Module):
 
     def forward(self, obs: torch.Tensor, state: torch.Tensor,
                 actions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        x = torch.cat([self.embed(obs[..., : self.n_rays]), obs[..., self.n_rays:]], dim=-1)
+        laser, position = _split(obs, self.n_rays, self.memory_sectors)
+        x = torch.cat([self.embed(laser), position], dim=-1)
         h = state[..., : self.hidden].contiguous()
         if not self.prev_action:
             out, h = self.gru(x, h)
@@ -93,11 +107,13 @@ class FeedForwardQNet(nn.Module):
 
     recurrent = False
 
-    def __init__(self, n_rays: int = 13, n_actions: int = 13, hidden: int = 128, head_units: int = 64) -> None:
+    def __init__(self, n_rays: int = 13, n_actions: int = 13, hidden: int = 128, head_units: int = 64,
+                 memory_sectors: int = 0) -> None:
         super().__init__()
         self.n_rays = n_rays
+        self.memory_sectors = memory_sectors
         self.hidden = hidden
-        self.embed = _embedding(n_rays)
+        self.embed = _embedding(n_rays + memory_sectors)
         self.head = _head(128 + 3, head_units, n_actions)
 
     def initial_hidden(self, batch: int) -> torch.Tensor:
@@ -105,8 +121,8 @@ class FeedForwardQNet(nn.Module):
 
     def forward(self, obs: torch.Tensor, h: torch.Tensor,
                 actions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        x = torch.cat([self.embed(obs[..., : self.n_rays]), obs[..., self.n_rays:]], dim=-1)
-        return self.head(x), h
+        laser, position = _split(obs, self.n_rays, self.memory_sectors)
+        return self.head(torch.cat([self.embed(laser), position], dim=-1)), h
 
     def with_action(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         return state

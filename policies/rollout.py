@@ -24,6 +24,7 @@ import torch
 from policies.base import N_ACTIONS
 from policies.exploration import EpsilonZGreedy
 from policies.teacher import MPCTeacher
+from sim.memory import MemoryConfig
 from sim.vector_env import RewardWeights, USVNavBatch
 
 
@@ -64,13 +65,13 @@ class Rollout:
 
     def __init__(self, scenario: str, lanes: int, seed: int, reward: RewardWeights, net: torch.nn.Module,
                  explore_repeat_max: int, rng: np.random.Generator, teacher: MPCTeacher | None = None,
-                 label_all: bool = False) -> None:
+                 label_all: bool = False, memory: MemoryConfig = MemoryConfig()) -> None:
         self.net = net
         self.rng = rng
         self.teacher = teacher
         self.label_all = label_all
         self.driven = np.zeros(lanes, dtype=bool)  # lanes whose present episode the teacher steers
-        self.env = USVNavBatch(scenario, lanes, seeds=lane_seeds(seed, lanes), reward=reward)
+        self.env = USVNavBatch(scenario, lanes, seeds=lane_seeds(seed, lanes), reward=reward, memory=memory)
         self.explorer = EpsilonZGreedy(lanes, N_ACTIONS, explore_repeat_max)
         self.obs, _ = self.env.reset()
         self.hidden = net.initial_hidden(lanes)

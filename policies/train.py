@@ -42,6 +42,7 @@ from policies.learner import sequence_loss
 from policies.replay import SequenceReplay
 from policies.rollout import Episode, Rollout
 from policies.teacher import MPCTeacher
+from sim.memory import MemoryConfig
 from sim.observation import observation_size
 from sim.scenario import ScenarioError, load_scenario
 from sim.sensors import SensorConfig
@@ -92,6 +93,9 @@ class TrainConfig:
     imitation_margin: float = 0.8  # DQfD's margin (Hester et al. 2018)
     teacher_drive_start: float = 0.0  # chance that the teacher steers an episode, moving linearly to
     teacher_drive_end: float = 0.0  # this one as ε decays (policies.rollout)
+    memory_sectors: int = 0  # > 0: remembered laser returns in this many sectors round the boat join the
+    #                          observation (sim.memory; observation v2)
+    memory_steps: int = 40  # decisions the memory holds
 
     @property
     def double(self) -> bool:
@@ -101,7 +105,8 @@ class TrainConfig:
 BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_start": 0.4, "ema_decay": 0.0,
                  "explore_repeat_max": 1, "collision_reward": -2.0,
                  "snapshot_every_steps": 0, "actor_process": False, "imitation_weight": 0.0,
-                 "imitation_margin": 0.8, "teacher_drive_start": 0.0, "teacher_drive_end": 0.0}
+                 "imitation_margin": 0.8, "teacher_drive_start": 0.0, "teacher_drive_end": 0.0,
+                 "memory_sectors": 0, "memory_steps": 40}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -149,12 +154,13 @@ def training_rollout(cfg: TrainConfig, net: torch.nn.Module, rng: np.random.Gene
     """The boats of a run, acting with ``net`` and exploring with ``rng``."""
     wanted = cfg.imitation_weight > 0 or cfg.teacher_drive_start > 0 or cfg.teacher_drive_end > 0
     return Rollout(cfg.scenario, cfg.lanes, cfg.seed, training_reward(cfg), net, cfg.explore_repeat_max, rng,
-                   MPCTeacher() if wanted else None, label_all=cfg.imitation_weight > 0)
+                   MPCTeacher() if wanted else None, label_all=cfg.imitation_weight > 0,
+                   memory=MemoryConfig(cfg.memory_sectors, cfg.memory_steps))
 
 
-def scenario_observation_size(scenario: str) -> int:
-    """Length of the encoded observation of ``scenario``'s sensors."""
-    return observation_size(SensorConfig.from_table(load_scenario(scenario)["sensors"]).laser_rays)
+def scenario_observation_size(scenario: str, memory_sectors: int = 0) -> int:
+    """Length of the encoded observation of ``scenario``'s sensors (with that many memory sectors)."""
+    return observation_size(SensorConfig.from_table(load_scenario(scenario)["sensors"]).laser_rays, memory_sectors)
 
 
 class Trainer:
@@ -165,7 +171,8 @@ class Trainer:
         self.tb = None  # the TensorBoard writer, open while run() runs
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
-        self.net_cfg = NetConfig(head_units=cfg.head_units, prev_action=cfg.prev_action and cfg.algo == "uanoa")
+        self.net_cfg = NetConfig(head_units=cfg.head_units, prev_action=cfg.prev_action and cfg.algo == "uanoa",
+                                 memory_sectors=cfg.memory_sectors, memory_steps=cfg.memory_steps)
         self.online = build_net(cfg.algo, self.net_cfg)
         self.target = build_net(cfg.algo, self.net_cfg)
         self.target.load_state_dict(self.online.state_dict())
@@ -176,7 +183,8 @@ class Trainer:
                                                         .get_ema_multi_avg_fn(cfg.ema_decay))
                     if cfg.ema_decay > 0 else None)
         hidden = self.online.initial_hidden(1).shape[-1]
-        self.replay = SequenceReplay(cfg.replay_steps, cfg.lanes, scenario_observation_size(cfg.scenario), hidden,
+        obs_size = scenario_observation_size(cfg.scenario, cfg.memory_sectors)
+        self.replay = SequenceReplay(cfg.replay_steps, cfg.lanes, obs_size, hidden,
                                      cfg.priority_exponent)
         self.env_steps = 0
         self.updates = 0
@@ -397,6 +405,9 @@ OPTION_HELP = {
     "teacher_drive_start": "chance that the privileged MPC teacher, not the net, steers an episode at the start "
                            "of the run: demonstrations in the replay, learned from by TD (R2D3) ",
     "teacher_drive_end": "the same chance once epsilon has decayed (linear in between) ",
+    "memory_sectors": "add a memory of the laser's recent returns, as the nearest one in each of this many "
+                      "sectors round the boat, to the observation (sim.memory; 0 = the paper's inputs) ",
+    "memory_steps": "decisions (of 0.5 s) the memory of returns holds ",
 }
 """Help texts of the options whose name alone does not say enough (the rest show their default)."""
 
@@ -455,6 +466,9 @@ def config_problem(cfg: TrainConfig) -> str | None:
     for name in ("teacher_drive_start", "teacher_drive_end"):
         if not 0.0 <= getattr(cfg, name) <= 1.0:
             return f"--{name.replace('_', '-')} is a probability in [0, 1], got {getattr(cfg, name)}"
+    if cfg.memory_sectors < 0 or cfg.memory_steps < 1:
+        return (f"--memory-sectors must be 0 (no memory) or above and --memory-steps at least 1, "
+                f"got {cfg.memory_sectors} and {cfg.memory_steps}")
     if cfg.env_steps < cfg.lanes:
         return f"--env-steps ({cfg.env_steps}) must be at least --lanes ({cfg.lanes})"
     return None

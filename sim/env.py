@@ -7,6 +7,7 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
+from sim.memory import MemoryConfig
 from sim.scenario import Scenario
 from sim.vector_env import DECISION_PERIOD_S, RUDDER_ACTIONS_DEG, RewardWeights, USVNavBatch
 
@@ -20,10 +21,12 @@ class USVNavEnv(gym.Env):
     | space       | type                         | content                                           |
     |-------------|------------------------------|---------------------------------------------------|
     | action      | ``Discrete(13)``             | rudder command −30°, −25°, …, +30° (+ = starboard) |
-    | observation | ``Box(16,)`` float32         | ``sim.observation`` v1: 13 ray proximities in     |
+    | observation | ``Box(16,)`` float32         | ``sim.observation`` v2: 13 ray proximities in     |
     |             |                              | [0, 1] (1 − range/30 m, 0 = nothing seen), then   |
     |             |                              | distance to goal / 200 m (≤ 1), sin and cos of    |
     |             |                              | the goal bearing relative to the heading          |
+    |             | ``Box(16 + S,)`` with        | then S sectors of remembered returns round the    |
+    |             | ``memory`` (``sim.memory``)  | boat, each in [0, 1]                              |
 
     Reward (paper §4.1, weights in ``RewardWeights``): −2 on collision, +2 at the goal, else −0.01 per
     step plus +0.1 when the distance to the goal shrank and −0.1 when it grew. ``terminated`` at the goal
@@ -36,10 +39,13 @@ class USVNavEnv(gym.Env):
     metadata = {"render_modes": ["rgb_array"], "render_fps": int(1 / DECISION_PERIOD_S)}
 
     def __init__(self, scenario: str | Scenario = "primary", reward: RewardWeights = RewardWeights(),
-                 with_shortest_path: bool = False, render_mode: str | None = None) -> None:
-        self.core = USVNavBatch(scenario, 1, reward=reward, autoreset=False, with_shortest_path=with_shortest_path)
+                 with_shortest_path: bool = False, render_mode: str | None = None,
+                 memory: MemoryConfig = MemoryConfig()) -> None:
+        self.core = USVNavBatch(scenario, 1, reward=reward, autoreset=False, with_shortest_path=with_shortest_path,
+                                memory=memory)
         n = self.core.obs_size
-        low = np.concatenate([np.zeros(n - 3), [0.0, -1.0, -1.0]]).astype(np.float32)
+        low = np.concatenate([np.zeros(self.core.n_rays), [0.0, -1.0, -1.0],
+                              np.zeros(memory.sectors)]).astype(np.float32)
         self.observation_space = gym.spaces.Box(low=low, high=np.ones(n, dtype=np.float32), dtype=np.float32)
         self.action_space = gym.spaces.Discrete(len(RUDDER_ACTIONS_DEG))
         self.render_mode = render_mode

@@ -19,6 +19,7 @@ from sim.boat import CRUISE_SPEED_MPS, PHYSICS_DT_S, BoatParams, BoatState, coef
     speed_over_ground_mps
 from sim.geometry import hull_touches
 from sim.noise import NoiseStreams, gauss_markov_step
+from sim.memory import MemoryConfig, ObstacleMemory
 from sim.observation import encode_observation, observation_size
 from sim.planning import goal_distance_field
 from sim.sensors import SensorConfig, gnss_compass, laser_ranges
@@ -108,7 +109,7 @@ class USVNavBatch:
     def __init__(self, scenario: str | Scenario, num_boats: int = 1, seeds: list[int] | None = None,
                  reward: RewardWeights = RewardWeights(), autoreset: bool = True,
                  with_shortest_path: bool = False, params: BoatParams = BoatParams(),
-                 world_cache: dict | None = None) -> None:
+                 world_cache: dict | None = None, memory: MemoryConfig = MemoryConfig()) -> None:
         self.scenario = load_scenario(scenario)
         self.n = num_boats
         self.reward_weights = reward
@@ -120,7 +121,9 @@ class USVNavBatch:
         self.n_rays = self.sensors.laser_rays
         self.ray_offsets_rad = self.sensors.ray_offsets_rad
         self.max_range_m = float(self.sensors.laser_range_m)
-        self.obs_size = observation_size(self.n_rays)
+        self.memory = ObstacleMemory(num_boats, memory, self.ray_offsets_rad, self.max_range_m) \
+            if memory.sectors else None
+        self.obs_size = observation_size(self.n_rays, memory.sectors)
         self.cruise_throttle = params.throttle_for_speed(CRUISE_SPEED_MPS)
         seeds = list(seeds) if seeds is not None else [None] * num_boats
         self.generators = [seed_generator(s) for s in seeds]
@@ -172,6 +175,8 @@ class USVNavBatch:
         dist = self.scenario["disturbance"]
         self.tau_env_std[i] = [_draw(g, dist[k]) for k in ("surge_std_n", "sway_std_n", "yaw_std_nm")]
         idx = np.array([i])
+        if self.memory is not None:
+            self.memory.reset(idx)
         self.obs[i] = self._observe(idx, *self.noise.take(idx))[0]
 
     def set_world(self, i: int, world: World) -> None:
@@ -316,7 +321,8 @@ class USVNavBatch:
         ranges = laser_ranges(self.sensors, eta, self.worlds.circles[idx], self.worlds.segments[idx], normal, uniform)
         self.ranges_m[idx] = ranges
         pos, heading = gnss_compass(self.sensors, eta, normal[:, self.n_rays:self.n_rays + 3])
-        return encode_observation(ranges, self.max_range_m, pos, heading, self.worlds.goal_ne_m[idx])
+        memory = None if self.memory is None else self.memory.update(idx, ranges, pos, heading)
+        return encode_observation(ranges, self.max_range_m, pos, heading, self.worlds.goal_ne_m[idx], memory)
 
     def _info(self) -> dict:
         dist = np.hypot(self.worlds.goal_ne_m[:, 0] - self.state.eta[:, 0],

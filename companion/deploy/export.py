@@ -26,7 +26,8 @@ import torch
 from torch import nn
 
 from policies.checkpoint import CheckpointError
-from sim.observation import OBS_ENCODING_VERSION
+from sim.memory import MemoryConfig
+from sim.observation import OBS_ENCODING_VERSION, READABLE_OBS_ENCODING_VERSIONS
 
 META_NAME = "uanoa_meta.json"
 META_FORMAT = "uanoa-torchscript"
@@ -89,7 +90,7 @@ def _meta(policy, checkpoint: Path) -> dict:
     net = policy.net
     hidden = int(net.initial_hidden(1).shape[-1])
     return {"format": META_FORMAT, "format_version": META_VERSION, "algo": policy.algo,
-            "net": asdict(policy.net_config), "obs_size": policy.net_config.n_rays + 3,
+            "net": asdict(policy.net_config), "obs_size": policy.net_config.obs_size,
             "n_actions": len(RUDDER_ACTIONS_DEG), "hidden": hidden, "obs_encoding_version": OBS_ENCODING_VERSION,
             "rudder_actions_deg": [float(a) for a in RUDDER_ACTIONS_DEG],
             "source_checkpoint": checkpoint.name, "source_sha256": _sha256(checkpoint)}
@@ -189,6 +190,8 @@ class TorchScriptPolicy:
         self.name = meta["algo"]
         self.hidden = int(meta["hidden"])
         self.obs_size = int(meta["obs_size"])
+        net = meta.get("net", {})
+        self.memory = MemoryConfig(int(net.get("memory_sectors", 0)), int(net.get("memory_steps", 40)))
 
     @classmethod
     def load(cls, path: str | Path) -> "TorchScriptPolicy":
@@ -214,7 +217,7 @@ class TorchScriptPolicy:
         if meta.get("format_version") != META_VERSION:
             raise CheckpointError(f"{path} has export format {meta.get('format_version')}, this version reads "
                                   f"{META_VERSION}; export it again")
-        if meta.get("obs_encoding_version") != OBS_ENCODING_VERSION:
+        if meta.get("obs_encoding_version") not in READABLE_OBS_ENCODING_VERSIONS:
             raise CheckpointError(f"{path} expects observation encoding v{meta.get('obs_encoding_version')} but "
                                   f"sim.observation is v{OBS_ENCODING_VERSION}; retrain and export again")
         return cls(module, meta)

@@ -449,7 +449,7 @@ def check_policy(opts: PreflightOptions) -> CheckResult:
     import numpy as np
 
     from companion.deploy.export import is_torchscript
-    from companion.policy_runtime import PolicyLoadError
+    from companion.policy_runtime import PolicyLoadError, PolicyRuntime
 
     try:
         policy = load_like_companion(opts.policy, opts.checkpoint)
@@ -460,8 +460,9 @@ def check_policy(opts: PreflightOptions) -> CheckResult:
                    "was exported from")
         return CheckResult(name, False, f"{opts.policy}: {exc}", fix)
     what = opts.checkpoint or ("shipped checkpoint" if opts.policy in ("uanoa", "dqn") else "no checkpoint needed")
-    obs = np.zeros((1, 16), dtype=np.float32)
-    obs[0, 15] = 1.0  # goal dead ahead, nothing in sight
+    runtime = PolicyRuntime(policy)
+    nothing_m = np.full(runtime.fan.n_rays, np.inf)
+    obs = runtime.observe(nothing_m, np.zeros(2), 0.0, np.array([100.0, 0.0]))  # goal dead ahead, nothing in sight
     state = policy.initial_state(1)
     times = []
     try:
