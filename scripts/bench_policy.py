@@ -1,5 +1,8 @@
 """Benchmark: one policy decision at batch 1 (the companion's case), median and p99 over many calls.
 
+A decision is the encoding of the observation (with the memory of returns, ``sim.memory``, for a
+policy trained with one) and the net's forward pass, both as the companion's ``PolicyRuntime`` runs them.
+
 Usage: .venv/bin/python scripts/bench_policy.py [--checkpoint PATH] [--calls N]
 """
 
@@ -11,6 +14,7 @@ import time
 import numpy as np
 import torch
 
+from companion.policy_runtime import PolicyRuntime
 from policies.agents import NetConfig, QPolicy, build_net, pretrained_path
 
 
@@ -21,7 +25,10 @@ def main() -> None:
     args = ap.parse_args()
     torch.set_num_threads(1)
     rng = np.random.default_rng(0)
-    obs = rng.random((args.calls, 16)).astype(np.float32)
+    ranges_m = np.where(rng.random((args.calls, 13)) < 0.3, rng.uniform(1.0, 30.0, (args.calls, 13)), np.inf)
+    position_ne_m = np.cumsum(rng.normal(0.0, 2.5, (args.calls, 2)), axis=0)
+    heading_rad = rng.uniform(-np.pi, np.pi, args.calls)
+    goal_ne_m = np.array([500.0, 500.0])
     rows = []
     for algo in ("uanoa", "dqn"):
         path = args.checkpoint or pretrained_path(algo)
@@ -31,18 +38,24 @@ def main() -> None:
             policy = QPolicy(algo, build_net(algo, NetConfig()), NetConfig())
         if args.checkpoint and policy.algo != algo:
             continue
-        state = policy.initial_state(1)
-        for i in range(200):  # warm-up
-            _, state = policy.act(obs[i:i + 1], state)
-        times = np.empty(args.calls)
+        runtime = PolicyRuntime(policy)
+        for i in range(200):  # warm-up (and the memory's compiled encoder)
+            runtime.decide(runtime.observe(ranges_m[i], position_ne_m[i], heading_rad[i], goal_ne_m))
+        runtime.reset()
+        encode, act = np.empty(args.calls), np.empty(args.calls)
         for i in range(args.calls):
             t0 = time.perf_counter()
-            _, state = policy.act(obs[i:i + 1], state)
-            times[i] = time.perf_counter() - t0
-        rows.append((policy.algo, np.median(times) * 1e3, np.percentile(times, 99) * 1e3))
-    print(f"{'policy':8s} {'median ms':>10s} {'p99 ms':>8s}   (batch 1, 1 torch thread, {args.calls} calls)")
-    for name, med, p99 in rows:
-        print(f"{name:8s} {med:10.3f} {p99:8.3f}")
+            obs = runtime.observe(ranges_m[i], position_ne_m[i], heading_rad[i], goal_ne_m)
+            t1 = time.perf_counter()
+            runtime.decide(obs)
+            encode[i], act[i] = t1 - t0, time.perf_counter() - t1
+        total = encode + act
+        rows.append((policy.algo, policy.memory.sectors, np.median(encode) * 1e3, np.median(act) * 1e3,
+                     np.median(total) * 1e3, np.percentile(total, 99) * 1e3))
+    print(f"{'policy':8s} {'memory':>6s} {'encode ms':>10s} {'net ms':>8s} {'median ms':>10s} {'p99 ms':>8s}"
+          f"   (batch 1, 1 torch thread, {args.calls} calls)")
+    for name, sectors, enc, net, med, p99 in rows:
+        print(f"{name:8s} {sectors:6d} {enc:10.3f} {net:8.3f} {med:10.3f} {p99:8.3f}")
 
 
 if __name__ == "__main__":
