@@ -148,3 +148,18 @@ def test_companion_feeds_a_memory_policy_its_wider_observation():
 def test_training_rejects_a_negative_memory():
     assert "--memory-sectors" in config_problem(TrainConfig(memory_sectors=-1))
     assert "--memory-steps" in config_problem(TrainConfig(memory_steps=0))
+
+
+def test_an_exported_memory_policy_keeps_its_memory_and_its_decisions(tmp_path: Path):
+    from companion.deploy.export import TorchScriptPolicy, export_torchscript
+
+    cfg = NetConfig(memory_sectors=12, memory_steps=30)
+    torch.manual_seed(1)
+    QPolicy("uanoa", build_net("uanoa", cfg), cfg).save(tmp_path / "m.pt")
+    original = QPolicy.load(tmp_path / "m.pt")
+    exported = TorchScriptPolicy.load(export_torchscript(tmp_path / "m.pt"))
+    assert exported.memory == MemoryConfig(12, 30) and exported.obs_size == 16 + 12
+    obs = np.random.default_rng(0).random((5, 28)).astype(np.float32)
+    a, _ = original.act(obs, original.initial_state(5))
+    b, _ = exported.act(obs, exported.initial_state(5))
+    np.testing.assert_array_equal(a, b)
