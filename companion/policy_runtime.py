@@ -59,6 +59,9 @@ class PolicyRuntime:
         memory = observation_memory(policy)
         self.returns = ObstacleMemory(1, memory, np.deg2rad(fan.bearings_deg), fan.max_range_m) \
             if memory.sectors else None
+        if self.returns is not None:  # compile (or load) the memory's encoder now, not in the first decision,
+            self.observe(np.full(fan.n_rays, np.inf), np.zeros(2), 0.0, np.zeros(2))  # which has 0.5 s
+            self.reset()
         self.decisions = 0
 
     def reset(self) -> None:

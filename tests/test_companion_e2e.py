@@ -98,6 +98,26 @@ def test_sitl_boat_reaches_the_goal_of_an_easy_scenario(tmp_path: Path):
     assert list((tmp_path / "png").glob("*.png"))
 
 
+def test_a_policy_with_a_memory_of_returns_decides_on_time_over_sitl(tmp_path: Path):
+    """Its first decision runs the memory's compiled encoder: that must not cost the boat a failsafe."""
+    import re
+
+    from policies.agents import NetConfig, QPolicy, build_net
+
+    cfg_net = NetConfig(prev_action=True, memory_sectors=24)
+    QPolicy("uanoa", build_net("uanoa", cfg_net), cfg_net).save(tmp_path / "memory.pt")
+    scenario = tmp_path / "easy.toml"
+    scenario.write_text(EASY)
+    cfg = sitl.SitlConfig(str(scenario), episodes=1, seed=0, speedup=SPEEDUP, policy="uanoa",
+                          checkpoint=str(tmp_path / "memory.pt"), log_dir=str(tmp_path / "logs"),
+                          episode_timeout_s=90.0)
+    result = sitl.run(cfg)
+    log = (tmp_path / "logs" / "companion-0.log").read_text()
+    assert result["n_errors"] == 0 and "failsafe" not in log, log[-3000:]
+    decisions = int(re.search(r"(\d+) decisions;", log).group(1))
+    assert decisions >= min(10, result["episodes"][0]["steps"]), log[-3000:]
+
+
 def _recv(conn, types, timeout_s, cond=None):
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline:
