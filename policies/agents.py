@@ -25,7 +25,7 @@ class NetConfig:
     head_units: int = 64
     prev_action: bool = False  # UANOA only: previous rudder command into the GRU (R2D2)
     memory_sectors: int = 0  # sectors of remembered returns in the observation (sim.memory); 0 = paper's
-    memory_steps: int = 40  # decisions the memory holds
+    memory_steps: int = MemoryConfig.steps  # decisions the memory holds
 
     @property
     def memory(self) -> MemoryConfig:

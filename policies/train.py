@@ -95,7 +95,7 @@ class TrainConfig:
     teacher_drive_end: float = 0.0  # this one as ε decays (policies.rollout)
     memory_sectors: int = 0  # > 0: remembered laser returns in this many sectors round the boat join the
     #                          observation (sim.memory; observation v2)
-    memory_steps: int = 40  # decisions the memory holds
+    memory_steps: int = MemoryConfig.steps  # decisions the memory holds
 
     @property
     def double(self) -> bool:
@@ -106,7 +106,7 @@ BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_star
                  "explore_repeat_max": 1, "collision_reward": -2.0,
                  "snapshot_every_steps": 0, "actor_process": False, "imitation_weight": 0.0,
                  "imitation_margin": 0.8, "teacher_drive_start": 0.0, "teacher_drive_end": 0.0,
-                 "memory_sectors": 0, "memory_steps": 40}
+                 "memory_sectors": 0, "memory_steps": MemoryConfig.steps}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 

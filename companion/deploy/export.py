@@ -191,7 +191,7 @@ class TorchScriptPolicy:
         self.hidden = int(meta["hidden"])
         self.obs_size = int(meta["obs_size"])
         net = meta.get("net", {})
-        self.memory = MemoryConfig(int(net.get("memory_sectors", 0)), int(net.get("memory_steps", 40)))
+        self.memory = MemoryConfig(int(net.get("memory_sectors", 0)), int(net.get("memory_steps", MemoryConfig.steps)))
 
     @classmethod
     def load(cls, path: str | Path) -> "TorchScriptPolicy":
