@@ -10,7 +10,8 @@ reads 1 − d/range for the nearest remembered point in it at distance d (0 wher
 fan's range). As the boat moves, the rays sweep across what they pass, so the sectors also fill the
 gaps between rays. Occupancy from past range readings is the oldest idea in mobile-robot mapping
 (Moravec & Elfes 1985); this is its smallest egocentric form, as the polar histogram of VFH
-(Borenstein & Koren 1991).
+(Borenstein & Koren 1991). With beams (``laser_beam_width_deg`` > 0, ``sim.sensors``) a return may lie
+anywhere in its sector; the memory places it on the sector's centre line, as a boat's companion must.
 """
 
 from __future__ import annotations

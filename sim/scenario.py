@@ -63,7 +63,7 @@ SCHEMA: dict[str, Any] = {
     "current": {"speed_mps": 0.0, "direction_deg": [0.0, 360.0], "variation_std_mps": 0.0,
                 "time_constant_s": 60.0},
     "disturbance": {"surge_std_n": 0.0, "sway_std_n": 0.0, "yaw_std_nm": 0.0, "time_constant_s": 5.0},
-    "sensors": {"laser_rays": 13, "laser_span_deg": 180.0, "laser_range_m": 30.0,
+    "sensors": {"laser_rays": 13, "laser_span_deg": 180.0, "laser_range_m": 30.0, "laser_beam_width_deg": 0.0,
                 "laser_noise_std_m": 0.0, "laser_dropout_prob": 0.0,
                 "gnss_noise_std_m": 0.0, "compass_noise_std_deg": 0.0},
 }
@@ -173,7 +173,7 @@ _NON_NEGATIVE_KEYS = frozenset({
     "start.heading_jitter_deg", "goal.min_distance_m", "goal.max_distance_m", "procedural.clearance_start_m",
     "procedural.clearance_goal_m", "current.speed_mps", "current.variation_std_mps", "disturbance.surge_std_n",
     "disturbance.sway_std_n", "disturbance.yaw_std_nm", "sensors.laser_span_deg", "sensors.laser_noise_std_m",
-    "sensors.gnss_noise_std_m", "sensors.compass_noise_std_deg",
+    "sensors.laser_beam_width_deg", "sensors.gnss_noise_std_m", "sensors.compass_noise_std_deg",
 } | _DRAWN_INT_KEYS)
 _FRACTION_KEYS = frozenset({"sensors.laser_dropout_prob", "procedural.walls.along_frac", "procedural.traps.along_frac"})
 
