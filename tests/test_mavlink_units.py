@@ -5,6 +5,7 @@ the training env, vehicle mode flags and the OBSTACLE_DISTANCE encoding."""
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -23,6 +24,7 @@ from sim.mavlink.plant import Plant
 from sim.mavlink.rc import (RcInput, control_to_pwm, pwm_to_control, pwm_to_rudder_deg, rudder_deg_to_pwm,
                             throttle_pct_to_pwm)
 from sim.scenario import load_scenario
+from sim.sensors import laser_ranges
 from sim.vector_env import RUDDER_ACTIONS_DEG
 from sitl_helpers import OPEN_WATER
 
@@ -266,6 +268,22 @@ def test_plant_map_equals_the_training_envs_map(seed):
     env.reset(seed=seed + 1)
     plant.new_episode(1)
     np.testing.assert_array_equal(plant.world.goal_ne_m, env.world.goal_ne_m)
+
+
+def test_plant_senses_with_the_scenarios_beams():
+    """The MAVLink sim sweeps the scenario's 15° beams, as the training env does, not ideal rays."""
+    plant = Plant(load_scenario("advanced"), 3)
+    assert plant.sensors.laser_beam_width_deg == 15.0
+    north, east, radius = plant.world.circles[0]
+    bearing = math.radians(7.5)  # the circle's centre midway between the bow ray and the next one
+    dist = 2.0 * radius / math.sin(math.radians(7.5))  # far enough that it fits between the two rays
+    plant.state.eta[0] = [north - dist * math.cos(bearing), east - dist * math.sin(bearing), 0.0]
+    plant.measure_laser(noise=False)
+    beams = laser_ranges(plant.sensors, plant.state.eta, plant.circles, plant.segments)[0]
+    rays = laser_ranges(replace(plant.sensors, laser_beam_width_deg=0.0), plant.state.eta, plant.circles,
+                        plant.segments)[0]
+    np.testing.assert_array_equal(plant.ranges_m, beams)
+    assert beams[6] < rays[6] and beams[7] < rays[7]  # both beams see the circle that slips between the rays
 
 
 def test_episode_recorder_counts_like_the_env():
