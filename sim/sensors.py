@@ -55,13 +55,18 @@ class SensorConfig:
         half = np.deg2rad(self.laser_beam_width_deg) / 2
         return np.linspace(-half, half, n) if n > 1 else np.zeros(1)
 
+    @cached_property
+    def sub_ray_offsets_rad(self) -> np.ndarray:
+        """Every sub-ray's bearing relative to the bow (rad), beam by beam: (laser_rays · sub-rays,)."""
+        return (self.ray_offsets_rad[:, None] + self.beam_offsets_rad[None, :]).ravel()
+
 
 def laser_ranges(cfg: SensorConfig, eta: np.ndarray, circles: np.ndarray, segments: np.ndarray,
                  normal: np.ndarray | None = None, uniform: np.ndarray | None = None) -> np.ndarray:
     """Ranges (N, R) in metres, ``inf`` for no return; ``normal``/``uniform`` (N, ≥R) drive the noise."""
     r = cfg.laser_rays
     sub = cfg.beam_offsets_rad
-    rays = eta[:, 2:3] + (cfg.ray_offsets_rad[:, None] + sub[None, :]).reshape(1, -1)
+    rays = eta[:, 2:3] + cfg.sub_ray_offsets_rad[None, :]
     ranges = cast_rays(eta[:, :2], rays, circles, segments, cfg.laser_range_m)
     if len(sub) > 1:
         ranges = ranges.reshape(len(eta), r, len(sub)).min(axis=2)

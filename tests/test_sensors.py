@@ -55,8 +55,8 @@ def test_a_beam_is_the_minimum_of_its_sub_rays():
     sub = BEAMS.beam_offsets_rad
     assert np.rad2deg(np.diff(sub)).max() <= BEAM_RESOLUTION_DEG + 1e-9
     assert np.rad2deg(sub[-1] - sub[0]) == pytest.approx(15.0)
-    dense = cast_rays(NORTH[:, :2], (BEAMS.ray_offsets_rad[:, None] + sub[None, :]).reshape(1, -1),
-                      circles[None], np.zeros((1, 0, 4)), 30.0).reshape(13, len(sub))
+    bearings = (BEAMS.ray_offsets_rad[:, None] + sub[None, :]).reshape(1, -1)  # beam by beam
+    dense = cast_rays(NORTH[:, :2], bearings, circles[None], np.zeros((1, 0, 4)), 30.0).reshape(13, len(sub))
     np.testing.assert_array_equal(fan(BEAMS, circles=circles), dense.min(axis=1))
 
 
