@@ -15,6 +15,7 @@ import json
 import logging
 import signal
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from companion.clock import Clock
@@ -24,6 +25,7 @@ from companion.perception import FanConfig
 from companion.policy_runtime import POLICY_NAMES, PolicyLoadError, PolicyRuntime, load_policy
 from companion.protocol import MAV_COMP_ID_ONBOARD_COMPUTER
 from sim.mavlink.signing import SigningKeyError, load_key
+from sim.sensors import BEAM_RESOLUTION_DEG
 
 log = logging.getLogger("companion")
 MAX_WAIT_S = 0.02
@@ -59,8 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
                                                                 "mission item gives none")
     p.add_argument("--time-scale", type=float, default=None,
                    help="vehicle seconds per wall second (default: the vehicle's SIM_SPEEDUP, else 1)")
-    p.add_argument("--max-range", type=float, default=FanConfig.max_range_m,
-                   help="range (m) of the fan the policy was trained with")
+    p.add_argument("--max-range", type=float, default=None,
+                   help="range (m) beyond which a return reads 'nothing seen' (default: the range the "
+                        f"checkpoint was trained with, else {FanConfig.max_range_m:g})")
     p.add_argument("--seed", type=int, default=0, help="seed of the random policy")
     p.add_argument("--cruise-throttle", type=float, default=None, metavar="PCT",
                    help="throttle (%%) to hold while steering (default: the vehicle's CRUISE_THROTTLE)")
@@ -103,6 +106,25 @@ def run(companion: Companion, link, clock, max_wait_s: float = MAX_WAIT_S) -> No
         companion.tick()
 
 
+def policy_fan(policy, max_range_m: float | None) -> FanConfig:
+    """The fan ``policy`` was trained on (``trained_laser``; else the paper's), ``max_range_m`` overriding its
+    range with a warning where the two differ."""
+    trained = getattr(policy, "trained_laser", None)
+    fan = (FanConfig(int(trained["laser_rays"]), float(trained["laser_span_deg"]), float(trained["laser_range_m"]))
+           if trained else FanConfig())
+    if trained and abs(float(trained["laser_beam_width_deg"]) - fan.spacing_deg) > BEAM_RESOLUTION_DEG:
+        log.warning("the policy was trained on %g° beams, but this companion reads each of its rays as the "
+                    "nearest return within a %g° sector (companion.perception): retrain on %g° beams "
+                    "(scenario laser_beam_width_deg)", float(trained["laser_beam_width_deg"]), fan.spacing_deg,
+                    fan.spacing_deg)
+    if max_range_m is None or max_range_m == fan.max_range_m:
+        return fan
+    if trained:
+        log.warning("--max-range %g m differs from the %g m the policy was trained with: it will read ranges "
+                    "it never saw in training", max_range_m, fan.max_range_m)
+    return replace(fan, max_range_m=max_range_m)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -124,8 +146,9 @@ def main(argv: list[str] | None = None) -> int:
     except PolicyLoadError as exc:
         log.error("%s", exc)
         return 2
+    fan = policy_fan(policy, args.max_range)
     cfg = CompanionConfig(goal_latlon=args.goal, arm=args.arm, sysid=args.sysid, wp_radius_m=args.wp_radius,
-                          time_scale=args.time_scale, fan=FanConfig(max_range_m=args.max_range),
+                          time_scale=args.time_scale, fan=fan,
                           sensor_stale_s=args.sensor_stale, position_stale_s=args.position_stale,
                           cruise_throttle_pct=args.cruise_throttle, dry_run=args.dry_run, compid=args.compid,
                           target_system=args.target_system, target_component=args.target_component)

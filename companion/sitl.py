@@ -269,18 +269,22 @@ def main(argv: list[str] | None = None) -> int:
         print("uanoa-sitl: --episodes must be >= 1 and --speedup > 0", file=sys.stderr)
         return 2
     from companion.policy_runtime import PolicyLoadError, load_policy
+    from policies.base import laser_mismatch
     from sim.scenario import ScenarioError, load_scenario
 
     from sim.mavlink.signing import SigningKeyError, load_key
 
     try:
-        load_scenario(args.scenario)
-        load_policy(args.policy, args.checkpoint)  # fail here, not in every episode
+        sensors = load_scenario(args.scenario).sensors
+        policy = load_policy(args.policy, args.checkpoint)  # fail here, not in every episode
         if args.signing_key:
             load_key(args.signing_key)
     except (ScenarioError, PolicyLoadError, SigningKeyError) as exc:
         print(f"uanoa-sitl: {exc}", file=sys.stderr)
         return 2
+    warning = laser_mismatch(policy, sensors)
+    if warning:
+        print(f"uanoa-sitl: warning: {warning}", file=sys.stderr)
     scenario = str(Path(args.scenario).resolve()) if Path(args.scenario).is_file() else args.scenario
     checkpoint = str(Path(args.checkpoint).resolve()) if args.checkpoint else None
     cfg = SitlConfig(scenario, episodes=args.episodes, seed=args.seed, speedup=args.speedup, policy=args.policy,

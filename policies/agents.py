@@ -13,6 +13,7 @@ from policies.checkpoint import CheckpointError, load_checkpoint, save_checkpoin
 from policies.networks import FeedForwardQNet, RecurrentQNet
 from sim.memory import MemoryConfig
 from sim.observation import observation_size
+from sim.sensors import SensorConfig
 
 ALGOS = ("uanoa", "dqn")
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
@@ -26,6 +27,25 @@ class NetConfig:
     prev_action: bool = False  # UANOA only: previous rudder command into the GRU (R2D2)
     memory_sectors: int = 0  # sectors of remembered returns in the observation (sim.memory); 0 = paper's
     memory_steps: int = MemoryConfig.steps  # decisions the memory holds
+    # The laser fan the net was trained on (sim.sensors.SensorConfig, with n_rays); None in checkpoints
+    # written before checkpoints recorded it.
+    laser_span_deg: float | None = None
+    laser_range_m: float | None = None
+    laser_beam_width_deg: float | None = None
+
+    @classmethod
+    def for_sensors(cls, sensors: SensorConfig, **fields) -> "NetConfig":
+        """The config of a net that reads ``sensors``' fan (its geometry recorded); ``fields`` set the rest."""
+        geometry = sensors.laser_geometry()
+        return cls(n_rays=geometry.pop("laser_rays"), **geometry, **fields)
+
+    @property
+    def trained_laser(self) -> dict[str, float] | None:
+        """``SensorConfig.laser_geometry()`` of the training laser; None where the checkpoint did not record it."""
+        if self.laser_range_m is None:
+            return None
+        return {"laser_rays": self.n_rays, "laser_span_deg": self.laser_span_deg,
+                "laser_range_m": self.laser_range_m, "laser_beam_width_deg": self.laser_beam_width_deg}
 
     @property
     def memory(self) -> MemoryConfig:
@@ -57,6 +77,7 @@ class QPolicy:
         self.epsilon = epsilon
         self.rng = np.random.default_rng(seed)
         self.memory = net_config.memory
+        self.trained_laser = net_config.trained_laser
 
     def initial_state(self, n: int) -> np.ndarray:
         return self.net.initial_hidden(n)[0].numpy()

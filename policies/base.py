@@ -7,6 +7,8 @@ hidden state, or None for stateless policies); ``initial_state(n)`` gives a fres
 ``reset_state(state, mask)`` clears the rows of boats that start a new episode or a new goal.
 A policy that reads the remembered-return sectors of observation v2 (``sim.memory``) says how they
 are built in a ``memory`` attribute (``observation_memory``); the others see the paper's inputs.
+A learned policy records the laser fan it was trained on in a ``trained_laser`` attribute
+(``sim.sensors.SensorConfig.laser_geometry``); ``laser_mismatch`` compares it with a scenario's.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from sim.memory import MemoryConfig
+from sim.sensors import SensorConfig
 from sim.vector_env import RUDDER_ACTIONS_DEG
 
 N_ACTIONS = len(RUDDER_ACTIONS_DEG)
@@ -34,6 +37,26 @@ class Policy(Protocol):
 def observation_memory(policy: Policy) -> MemoryConfig:
     """The observation memory ``policy`` expects (none unless it has a ``memory`` attribute)."""
     return getattr(policy, "memory", MemoryConfig())
+
+
+def laser_mismatch(policy: Policy, sensors: SensorConfig) -> str | None:
+    """Why ``policy``'s scores on a fan like ``sensors`` may not be its own, or None where nothing is amiss.
+
+    A learned policy sees only the fan it was trained on: the same weights lose about 9 points on the
+    medium maps when ideal rays turn into 15° beams (README). Classical policies read any fan.
+    """
+    if not hasattr(policy, "trained_laser"):
+        return None
+    trained = policy.trained_laser
+    if trained is None:
+        return ("the checkpoint does not record the laser it was trained on (written before checkpoints did); "
+                "make sure the scenario's [sensors] laser_* keys are those of its training scenario")
+    here = sensors.laser_geometry()
+    diffs = [f"{k} {trained[k]:g} (scenario {here[k]:g})" for k in here if float(trained[k]) != float(here[k])]
+    if not diffs:
+        return None
+    return ("the policy was trained on another laser: " + ", ".join(diffs) + "; its scores here are not those "
+            "on its own sensor: set the scenario's [sensors] to match, or retrain on this laser")
 
 
 class StatelessPolicy:

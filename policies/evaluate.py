@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from policies.base import Policy, observation_memory
+from policies.base import Policy, laser_mismatch, observation_memory
 from policies.checkpoint import CheckpointError
 from policies.registry import POLICY_NAMES, make_policy
 from sim.scenario import ScenarioError, load_scenario
@@ -104,11 +104,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")
     try:
-        load_scenario(args.scenario)
+        scenario = load_scenario(args.scenario)
         policy = make_policy(args.policy, args.checkpoint, args.seed)
     except (ScenarioError, CheckpointError, ValueError) as exc:
         print(f"uanoa-eval: {exc}", file=sys.stderr)
         return 2
+    warning = laser_mismatch(policy, scenario.sensors)
+    if warning:
+        print(f"uanoa-eval: warning: {warning}", file=sys.stderr)
     t0 = time.time()
     result = evaluate_policy(policy, args.scenario, args.episodes, args.seed)
     result = {"policy": args.policy, "scenario": args.scenario, "seed": args.seed,

@@ -43,9 +43,7 @@ from policies.replay import SequenceReplay
 from policies.rollout import Episode, Rollout
 from policies.teacher import MPCTeacher
 from sim.memory import MemoryConfig
-from sim.observation import observation_size
 from sim.scenario import ScenarioError, load_scenario
-from sim.sensors import SensorConfig
 from sim.vector_env import REWARD_PRESETS, RewardWeights
 
 log = logging.getLogger("uanoa.train")
@@ -158,11 +156,6 @@ def training_rollout(cfg: TrainConfig, net: torch.nn.Module, rng: np.random.Gene
                    memory=MemoryConfig(cfg.memory_sectors, cfg.memory_steps))
 
 
-def scenario_observation_size(scenario: str, memory_sectors: int = 0) -> int:
-    """Length of the encoded observation of ``scenario``'s sensors (with that many memory sectors)."""
-    return observation_size(SensorConfig.from_table(load_scenario(scenario)["sensors"]).laser_rays, memory_sectors)
-
-
 class Trainer:
     def __init__(self, cfg: TrainConfig, out_dir: Path, tensorboard: bool = False) -> None:
         self.cfg = cfg
@@ -171,8 +164,10 @@ class Trainer:
         self.tb = None  # the TensorBoard writer, open while run() runs
         torch.manual_seed(cfg.seed)
         self.rng = np.random.default_rng(cfg.seed)
-        self.net_cfg = NetConfig(head_units=cfg.head_units, prev_action=cfg.prev_action and cfg.algo == "uanoa",
-                                 memory_sectors=cfg.memory_sectors, memory_steps=cfg.memory_steps)
+        sensors = load_scenario(cfg.scenario).sensors
+        self.net_cfg = NetConfig.for_sensors(sensors, head_units=cfg.head_units,
+                                             prev_action=cfg.prev_action and cfg.algo == "uanoa",
+                                             memory_sectors=cfg.memory_sectors, memory_steps=cfg.memory_steps)
         self.online = build_net(cfg.algo, self.net_cfg)
         self.target = build_net(cfg.algo, self.net_cfg)
         self.target.load_state_dict(self.online.state_dict())
@@ -183,8 +178,7 @@ class Trainer:
                                                         .get_ema_multi_avg_fn(cfg.ema_decay))
                     if cfg.ema_decay > 0 else None)
         hidden = self.online.initial_hidden(1).shape[-1]
-        obs_size = scenario_observation_size(cfg.scenario, cfg.memory_sectors)
-        self.replay = SequenceReplay(cfg.replay_steps, cfg.lanes, obs_size, hidden,
+        self.replay = SequenceReplay(cfg.replay_steps, cfg.lanes, self.net_cfg.obs_size, hidden,
                                      cfg.priority_exponent)
         self.env_steps = 0
         self.updates = 0

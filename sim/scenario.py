@@ -18,6 +18,7 @@ import numpy as np
 
 from sim.boat import BoatParams, wrap_angle_rad
 from sim.geometry import hull_collides, point_segment_distance_m, polygon_segments
+from sim.sensors import SensorConfig
 from sim.planning import is_solvable, shortest_path_m
 from sim.world import World
 
@@ -87,6 +88,11 @@ class Scenario:
     @property
     def step_limit(self) -> int:
         return int(self.spec["step_limit"])
+
+    @property
+    def sensors(self) -> SensorConfig:
+        """The ``[sensors]`` table as a ``SensorConfig``."""
+        return SensorConfig.from_table(self.spec["sensors"])
 
 
 def available_scenarios() -> list[str]:

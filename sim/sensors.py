@@ -23,6 +23,8 @@ from sim.geometry import cast_rays
 
 BEAM_RESOLUTION_DEG = 1.0
 """Largest spacing of the sub-rays of one beam (deg): 0.52 m apart at the 30 m range."""
+LASER_GEOMETRY_KEYS = ("laser_rays", "laser_span_deg", "laser_range_m", "laser_beam_width_deg")
+"""The fields that say what a fan reading means (noise aside): a policy is trained for one geometry."""
 
 
 @dataclass(frozen=True)
@@ -41,6 +43,10 @@ class SensorConfig:
     @classmethod
     def from_table(cls, table: dict) -> "SensorConfig":
         return cls(**{k: table[k] for k in cls.__dataclass_fields__})
+
+    def laser_geometry(self) -> dict[str, float]:
+        """The ``LASER_GEOMETRY_KEYS`` of this config: what a trained policy records of its laser."""
+        return {k: getattr(self, k) for k in LASER_GEOMETRY_KEYS}
 
     @cached_property
     def ray_offsets_rad(self) -> np.ndarray:

@@ -22,7 +22,7 @@ from sim.noise import NoiseStreams, gauss_markov_step
 from sim.memory import MemoryConfig, ObstacleMemory
 from sim.observation import encode_observation, observation_size
 from sim.planning import goal_distance_field
-from sim.sensors import SensorConfig, gnss_compass, laser_ranges
+from sim.sensors import gnss_compass, laser_ranges
 from sim.scenario import Scenario, draw_value as _draw, generate_world, load_scenario
 from sim.world import World, WorldBatch
 
@@ -117,7 +117,7 @@ class USVNavBatch:
         self.with_shortest_path = with_shortest_path
         self.world_cache = world_cache  # (scenario source, seed) -> (world, generator state after drawing it)
         self.params = params
-        self.sensors = SensorConfig.from_table(self.scenario["sensors"])
+        self.sensors = self.scenario.sensors
         self.n_rays = self.sensors.laser_rays
         self.ray_offsets_rad = self.sensors.ray_offsets_rad
         self.max_range_m = float(self.sensors.laser_range_m)

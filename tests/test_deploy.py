@@ -23,6 +23,7 @@ from companion.deploy.systemd import (CONFIG_PATH, SYSUSERS_PATH, UNIT_PATH, com
                                       escape_path, quote_arg)
 from policies.agents import NetConfig, QPolicy, build_net
 from policies.checkpoint import CheckpointError
+from sim.sensors import SensorConfig
 from sitl_helpers import SitlFactory, set_param
 
 torch.set_num_threads(1)
@@ -258,7 +259,7 @@ def test_systemd_analyze_accepts_the_unit(tmp_path, checkpoint):
 @pytest.mark.parametrize("algo,prev_action", [("uanoa", False), ("uanoa", True), ("dqn", False)])
 def test_torchscript_export_acts_like_the_checkpoint(tmp_path, algo, prev_action):
     torch.manual_seed(0)
-    net_cfg = NetConfig(prev_action=prev_action)
+    net_cfg = NetConfig.for_sensors(SensorConfig(laser_range_m=25.0, laser_beam_width_deg=15.0), prev_action=prev_action)
     net = build_net(algo, net_cfg)
     with torch.no_grad():  # untrained, but with weights large enough that the greedy action varies
         for p in net.parameters():
@@ -269,6 +270,7 @@ def test_torchscript_export_acts_like_the_checkpoint(tmp_path, algo, prev_action
     assert is_torchscript(out) and not is_torchscript(ckpt)
     ref, ts = QPolicy.load(ckpt), TorchScriptPolicy.load(out)
     assert ts.name == algo and isinstance(load_any_policy(algo, out), TorchScriptPolicy)
+    assert ts.trained_laser == ref.trained_laser and ts.trained_laser["laser_range_m"] == 25.0  # survives export
     raw = torch.jit.load(str(out))  # the file alone: (obs (B,16), h (1,B,H)) -> (q (B,13), h)
     q, h = raw(torch.zeros(2, 16), torch.zeros(1, 2, ts.hidden))
     assert q.shape == (2, 13) and h.shape == (1, 2, ts.hidden)

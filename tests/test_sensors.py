@@ -62,7 +62,7 @@ def test_a_beam_is_the_minimum_of_its_sub_rays():
 
 def test_shipped_scenarios_sense_with_15_degree_beams():
     for name in ("train", "primary", "medium", "advanced"):
-        assert SensorConfig.from_table(load_scenario(name)["sensors"]).laser_beam_width_deg == 15.0
+        assert load_scenario(name).sensors.laser_beam_width_deg == 15.0
 
 
 def test_negative_beam_width_is_rejected(tmp_path):

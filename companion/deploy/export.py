@@ -25,6 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from policies.agents import NetConfig
 from policies.checkpoint import CheckpointError
 from sim.memory import MemoryConfig
 from sim.observation import OBS_ENCODING_VERSION, READABLE_OBS_ENCODING_VERSIONS
@@ -192,6 +193,7 @@ class TorchScriptPolicy:
         self.obs_size = int(meta["obs_size"])
         net = meta.get("net", {})
         self.memory = MemoryConfig(int(net.get("memory_sectors", 0)), int(net.get("memory_steps", MemoryConfig.steps)))
+        self.trained_laser = NetConfig(**net).trained_laser if net else None
 
     @classmethod
     def load(cls, path: str | Path) -> "TorchScriptPolicy":

@@ -23,7 +23,7 @@ from sim.geometry import hull_collides
 from sim.noise import gauss_markov_step
 from sim.planning import shortest_path_m
 from sim.scenario import HULL_CLEARANCE_MARGIN_M, Scenario, draw_value, generate_world
-from sim.sensors import SensorConfig, gnss_compass, laser_ranges
+from sim.sensors import gnss_compass, laser_ranges
 from sim.vector_env import DECISION_PERIOD_S, seed_generator
 from sim.world import World
 
@@ -38,7 +38,7 @@ class Plant:
         self.scenario = scenario
         self.base_seed = int(seed)
         self.params = params
-        self.sensors = SensorConfig.from_table(scenario["sensors"])
+        self.sensors = scenario.sensors
         self.clearance_m = 0.5 * params.beam_m + HULL_CLEARANCE_MARGIN_M
         self.new_episode(episode)
 
