@@ -15,17 +15,16 @@ import json
 import logging
 import signal
 import sys
-from dataclasses import replace
 from pathlib import Path
 
 from companion.clock import Clock
 from companion.controller import Companion, CompanionConfig
-from companion.link import MavlinkLink
+from companion.help_format import DefaultsHelpFormatter, positive_float
+from companion.link import MavlinkLink, connection_problem
 from companion.perception import FanConfig
-from companion.policy_runtime import POLICY_NAMES, PolicyLoadError, PolicyRuntime, load_policy
+from companion.policy_runtime import POLICY_NAMES, PolicyLoadError, PolicyRuntime, load_policy, policy_fan
 from companion.protocol import MAV_COMP_ID_ONBOARD_COMPUTER
 from sim.mavlink.signing import SigningKeyError, load_key
-from sim.sensors import BEAM_RESOLUTION_DEG
 
 log = logging.getLogger("companion")
 MAX_WAIT_S = 0.02
@@ -44,11 +43,11 @@ def parse_latlon(text: str) -> tuple[float, float]:
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uanoa-companion", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                formatter_class=DefaultsHelpFormatter)
     p.add_argument("--connect", required=True,
                    help="pymavlink connection string: tcp:HOST:PORT, udpin:0.0.0.0:PORT, udpout:HOST:PORT, "
                         "/dev/ttyUSB0,921600")
-    p.add_argument("--policy", choices=POLICY_NAMES, default="uanoa")
+    p.add_argument("--policy", choices=POLICY_NAMES, default="uanoa", help="which policy steers")
     p.add_argument("--checkpoint", help="checkpoint for uanoa/dqn (default: policies/pretrained/{policy}.pt)")
     p.add_argument("--goal", type=parse_latlon, metavar="LAT,LON",
                    help="sail to this point instead of the vehicle's mission")
@@ -57,19 +56,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sysid to send as (default: the vehicle's SYSID_MYGCS, the only sysid whose RC "
                         "overrides it obeys)")
     p.add_argument("--baud", type=int, default=921600, help="serial baud rate when not given in --connect")
-    p.add_argument("--wp-radius", type=float, default=10.0, help="waypoint acceptance radius (m) when the "
+    p.add_argument("--wp-radius", type=positive_float, default=10.0, help="waypoint acceptance radius (m) when the "
                                                                 "mission item gives none")
-    p.add_argument("--time-scale", type=float, default=None,
+    p.add_argument("--time-scale", type=positive_float, default=None,
                    help="vehicle seconds per wall second (default: the vehicle's SIM_SPEEDUP, else 1)")
-    p.add_argument("--max-range", type=float, default=None,
+    p.add_argument("--max-range", type=positive_float, default=None,
                    help="range (m) beyond which a return reads 'nothing seen' (default: the range the "
                         f"checkpoint was trained with, else {FanConfig.max_range_m:g})")
     p.add_argument("--seed", type=int, default=0, help="seed of the random policy")
     p.add_argument("--cruise-throttle", type=float, default=None, metavar="PCT",
                    help="throttle (%%) to hold while steering (default: the vehicle's CRUISE_THROTTLE)")
-    p.add_argument("--sensor-stale", type=float, default=0.5, metavar="S",
+    p.add_argument("--sensor-stale", type=positive_float, default=0.5, metavar="S",
                    help="rangefinder age (s) that triggers the failsafe")
-    p.add_argument("--position-stale", type=float, default=0.5, metavar="S",
+    p.add_argument("--position-stale", type=positive_float, default=0.5, metavar="S",
                    help="position age (s) that triggers the failsafe")
     p.add_argument("--compid", type=int, default=MAV_COMP_ID_ONBOARD_COMPUTER, help="component id to send as")
     p.add_argument("--target-system", type=int, default=None,
@@ -106,30 +105,14 @@ def run(companion: Companion, link, clock, max_wait_s: float = MAX_WAIT_S) -> No
         companion.tick()
 
 
-def policy_fan(policy, max_range_m: float | None) -> FanConfig:
-    """The fan ``policy`` was trained on (``trained_laser``; else the paper's), ``max_range_m`` overriding its
-    range with a warning where the two differ."""
-    trained = getattr(policy, "trained_laser", None)
-    fan = (FanConfig(int(trained["laser_rays"]), float(trained["laser_span_deg"]), float(trained["laser_range_m"]))
-           if trained else FanConfig())
-    if trained and abs(float(trained["laser_beam_width_deg"]) - fan.spacing_deg) > BEAM_RESOLUTION_DEG:
-        log.warning("the policy was trained on %g° beams, but this companion reads each of its rays as the "
-                    "nearest return within a %g° sector (companion.perception): retrain on %g° beams "
-                    "(scenario laser_beam_width_deg)", float(trained["laser_beam_width_deg"]), fan.spacing_deg,
-                    fan.spacing_deg)
-    if max_range_m is None or max_range_m == fan.max_range_m:
-        return fan
-    if trained:
-        log.warning("--max-range %g m differs from the %g m the policy was trained with: it will read ranges "
-                    "it never saw in training", max_range_m, fan.max_range_m)
-    return replace(fan, max_range_m=max_range_m)
-
-
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     if args.require_signing and not args.signing_key:
         parser.error("--require-signing needs --signing-key FILE")
+    problem = connection_problem(args.connect)
+    if problem:
+        parser.error(f"--connect: {problem}")
     handlers: list[logging.Handler] = [logging.StreamHandler()]
     if args.log_dir:
         Path(args.log_dir).mkdir(parents=True, exist_ok=True)

@@ -25,6 +25,29 @@ RECONNECT_BACKOFF_S = 0.5
 """Wall-clock pause between two attempts to (re)open the connection."""
 
 
+NETWORK_PREFIXES = ("tcp:", "tcpin:", "udp:", "udpin:", "udpout:", "udpbcast:")
+"""pymavlink's network connection forms; each takes HOST:PORT after the prefix."""
+MAVSDK_PREFIXES = {"serial://": "/dev/ttyUSB0,921600", "udpin://": "udpin:0.0.0.0:14540",
+                   "udpout://": "udpout:HOST:14540", "tcpout://": "tcp:HOST:5760", "tcpin://": "tcpin:0.0.0.0:5760",
+                   "udp://": "udpin:0.0.0.0:14540", "tcp://": "tcp:HOST:5760"}
+"""MAVSDK connection URLs, which users bring from MAVSDK examples, and the pymavlink string for each."""
+
+
+def connection_problem(connection: str) -> str | None:
+    """What is wrong with a connection string, or None: a MAVSDK URL, or a network form that is not
+    PREFIX:HOST:PORT (pymavlink would retry that for ever). Serial devices pass through unchecked."""
+    for prefix, instead in MAVSDK_PREFIXES.items():
+        if connection.startswith(prefix):
+            return f"that is a MAVSDK URL; the companion uses pymavlink strings, e.g. \"{instead}\""
+    prefix = next((p for p in NETWORK_PREFIXES if connection.startswith(p)), None)
+    if prefix is None:
+        return None
+    host, _, port = connection[len(prefix):].rpartition(":")
+    if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+        return f"expected {prefix}HOST:PORT with a port from 1 to 65535 (e.g. tcp:127.0.0.1:5760, udpin:0.0.0.0:14550)"
+    return None
+
+
 class Link(Protocol):
     generation: int
     """Incremented every time the connection is (re)opened: the companion then redoes its link setup."""

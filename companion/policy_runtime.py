@@ -8,6 +8,8 @@ laser returns (``sim.memory``) of a policy trained with one: the runtime encodes
 
 from __future__ import annotations
 
+import logging
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -17,9 +19,11 @@ from companion.perception import FanConfig
 from policies.base import observation_memory
 from sim.memory import ObstacleMemory
 from sim.observation import encode_observation
+from sim.sensors import BEAM_RESOLUTION_DEG
 from sim.vector_env import RUDDER_ACTIONS_DEG
 
 POLICY_NAMES = ("uanoa", "dqn", "apf", "gap", "random")
+log = logging.getLogger("companion")
 
 
 class PolicyLoadError(RuntimeError):
@@ -45,13 +49,38 @@ def load_policy(name: str, checkpoint: str | Path | None = None, seed: int = 0) 
             return load_any_policy(name, checkpoint, seed)
         return make_policy(name, checkpoint, seed)
     except (CheckpointError, ValueError, FileNotFoundError, RuntimeError) as exc:
-        raise PolicyLoadError(f"{exc} (or use --policy gap/apf, which need no checkpoint)") from exc
+        hint = " (or use --policy gap/apf, which need no checkpoint)" if name in ("uanoa", "dqn") else ""
+        raise PolicyLoadError(f"{exc}{hint}") from exc
+
+
+def policy_fan(policy: Any, max_range_m: float | None = None) -> FanConfig:
+    """The fan ``policy`` was trained on (its ``trained_laser``; else the paper's 13 × 15° to 30 m), with
+    ``max_range_m`` overriding the range. Logs a warning where the companion cannot give the policy the
+    readings it was trained on."""
+    trained = getattr(policy, "trained_laser", None)
+    fan = (FanConfig(int(trained["laser_rays"]), float(trained["laser_span_deg"]), float(trained["laser_range_m"]))
+           if trained else FanConfig())
+    if hasattr(policy, "trained_laser") and trained is None:
+        log.warning("the checkpoint does not record the laser it was trained on; the companion reads the paper's "
+                    "fan, each ray the nearest return within its %g° sector", fan.spacing_deg)
+    if trained and abs(float(trained["laser_beam_width_deg"]) - fan.spacing_deg) > BEAM_RESOLUTION_DEG:
+        log.warning("the policy was trained on %g° beams, but this companion reads each of its rays as the "
+                    "nearest return within a %g° sector (companion.perception): retrain on %g° beams "
+                    "(scenario laser_beam_width_deg)", float(trained["laser_beam_width_deg"]), fan.spacing_deg,
+                    fan.spacing_deg)
+    if max_range_m is None or max_range_m == fan.max_range_m:
+        return fan
+    if trained:
+        log.warning("--max-range %g m differs from the %g m the policy was trained with: it will read ranges "
+                    "it never saw in training", max_range_m, fan.max_range_m)
+    return replace(fan, max_range_m=max_range_m)
 
 
 class PolicyRuntime:
-    """One boat's policy with its memory between decisions."""
+    """One boat's policy with its memory between decisions; ``fan`` defaults to ``policy_fan(policy)``."""
 
-    def __init__(self, policy: Any, fan: FanConfig = FanConfig()) -> None:
+    def __init__(self, policy: Any, fan: FanConfig | None = None) -> None:
+        fan = policy_fan(policy) if fan is None else fan
         self.policy = policy
         self.fan = fan
         self.name = getattr(policy, "name", type(policy).__name__)

@@ -27,6 +27,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+from companion.help_format import DefaultsHelpFormatter
 from companion.policy_runtime import POLICY_NAMES
 from sim.boat import CRUISE_SPEED_MPS
 from sim.vector_env import DECISION_PERIOD_S
@@ -128,6 +129,7 @@ def run_episode(cfg: SitlConfig, index: int, workdir: Path, step_limit: int) -> 
     port = free_port()
     result_path = workdir / f"result-{seed}.json"
     sim_log, comp_log = workdir / f"sim-{seed}.log", workdir / f"companion-{seed}.log"
+    comp_stats = workdir / f"companion-stats-{seed}.json"
     timeout_s = cfg.episode_timeout_s or (step_limit * DECISION_PERIOD_S / cfg.speedup * 3.0 + 60.0)
     t0 = time.monotonic()
     sim = companion = None
@@ -141,7 +143,8 @@ def run_episode(cfg: SitlConfig, index: int, workdir: Path, step_limit: int) -> 
         sim = _start(sim_command(cfg.scenario, seed, port, cfg.speedup, result_path,
                                  ("--params", str(params), *gcs, *sim_sign)), sim_log)
         # both start at once (their imports overlap); the companion retries until the simulator listens
-        companion = _start(companion_command(port, cfg.policy, cfg.checkpoint, (*cfg.companion_args, *comp_sign)),
+        companion = _start(companion_command(port, cfg.policy, cfg.checkpoint,
+                                             (*cfg.companion_args, *comp_sign, "--stats-json", str(comp_stats))),
                            comp_log)
         wait_ready(sim, sim_log)
         while not result_path.exists():
@@ -164,10 +167,23 @@ def run_episode(cfg: SitlConfig, index: int, workdir: Path, step_limit: int) -> 
     finally:
         _stop(companion)
         _stop(sim)
+    record["companion_failsafes"] = companion_failsafes(comp_stats)
+    if record["companion_failsafes"]:
+        # a failsafe (stale fan or position) held the rudder amidships: the outcome is not the policy's alone
+        log.warning("episode seed %d: the companion failsafed %d time(s) (log: %s); on a loaded machine, "
+                    "lower --speedup", seed, record["companion_failsafes"], comp_log)
     record["wall_time_s"] = round(time.monotonic() - t0, 3)
     log.info("seed %d: %s in %d steps (%.1f s wall)", seed, record["outcome"], record.get("steps") or 0,
              record["wall_time_s"])
     return record
+
+
+def companion_failsafes(stats_path: Path) -> int | None:
+    """The failsafe count the companion wrote at exit (``--stats-json``); None where it wrote none."""
+    try:
+        return int(json.loads(stats_path.read_text())["failsafes"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
 
 
 def _number(v) -> float:
@@ -181,6 +197,7 @@ def summarise(records: list[dict]) -> dict:
     ran = [r for r in records if r["outcome"] != "error"]
     out = eval_summarise(ran) if ran else {"n_episodes": 0}
     out["n_errors"] = len(records) - len(ran)
+    out["n_failsafed"] = sum(1 for r in ran if r.get("companion_failsafes"))
     return out
 
 
@@ -238,12 +255,12 @@ def _json_safe(v):
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uanoa-sitl", description=__doc__.split("\n\n")[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+                                formatter_class=DefaultsHelpFormatter)
     p.add_argument("--scenario", required=True, help="shipped scenario name or path of a .toml file")
-    p.add_argument("--episodes", type=int, default=1)
+    p.add_argument("--episodes", type=int, default=1, help="episodes to sail, one seed each")
     p.add_argument("--seed", type=int, default=0, help="seed of the first episode (episode i: seed + i)")
     p.add_argument("--speedup", type=float, default=10.0, help="simulation speed over real time")
-    p.add_argument("--policy", choices=POLICY_NAMES, default="uanoa")
+    p.add_argument("--policy", choices=POLICY_NAMES, default="uanoa", help="which policy the companion runs")
     p.add_argument("--checkpoint", help="checkpoint for uanoa/dqn (default: the shipped one)")
     p.add_argument("--jobs", type=int, default=1, help="episodes run at once (each is two processes)")
     p.add_argument("--json", required=True, metavar="OUT", help="write the metrics and episode records here")
@@ -279,10 +296,10 @@ def main(argv: list[str] | None = None) -> int:
         policy = load_policy(args.policy, args.checkpoint)  # fail here, not in every episode
         if args.signing_key:
             load_key(args.signing_key)
-    except (ScenarioError, PolicyLoadError, SigningKeyError) as exc:
+        warning = laser_mismatch(policy, sensors)
+    except (ScenarioError, PolicyLoadError, SigningKeyError, ValueError) as exc:
         print(f"uanoa-sitl: {exc}", file=sys.stderr)
         return 2
-    warning = laser_mismatch(policy, sensors)
     if warning:
         print(f"uanoa-sitl: warning: {warning}", file=sys.stderr)
     scenario = str(Path(args.scenario).resolve()) if Path(args.scenario).is_file() else args.scenario

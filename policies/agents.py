@@ -57,6 +57,20 @@ class NetConfig:
         return observation_size(self.n_rays, self.memory_sectors)
 
 
+def net_config_from(raw: object, path: str | Path) -> NetConfig:
+    """The ``NetConfig`` saved in ``path``; CheckpointError where it is missing or from a newer version."""
+    if not isinstance(raw, dict):
+        raise CheckpointError(f"{path} lacks its network config; it is damaged: retrain (or export it again)")
+    unknown = sorted(set(raw) - set(NetConfig.__dataclass_fields__))
+    if unknown:
+        raise CheckpointError(f"{path} was written by a newer version of this project (network settings "
+                              f"{', '.join(unknown)} unknown here); update the project, or retrain")
+    try:
+        return NetConfig(**raw)
+    except TypeError as exc:
+        raise CheckpointError(f"{path}: network config unreadable ({exc}); it is damaged, retrain") from exc
+
+
 def build_net(algo: str, cfg: NetConfig) -> torch.nn.Module:
     if algo == "uanoa":
         return RecurrentQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units, cfg.prev_action, cfg.memory_sectors)
@@ -78,6 +92,7 @@ class QPolicy:
         self.rng = np.random.default_rng(seed)
         self.memory = net_config.memory
         self.trained_laser = net_config.trained_laser
+        self.n_rays = net_config.n_rays
 
     def initial_state(self, n: int) -> np.ndarray:
         return self.net.initial_hidden(n)[0].numpy()
@@ -112,7 +127,8 @@ class QPolicy:
         algo = payload["algo"]
         if algo not in ALGOS:
             raise CheckpointError(f"{path} holds algo {algo!r}; this version knows {ALGOS}")
-        net_cfg = NetConfig(**payload["config"]["net"])
+        net_cfg = net_config_from(payload["config"].get("net") if isinstance(payload["config"], dict) else None,
+                                  path)
         net = build_net(algo, net_cfg)
         try:
             net.load_state_dict(payload["model"])

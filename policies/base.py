@@ -43,10 +43,15 @@ def laser_mismatch(policy: Policy, sensors: SensorConfig) -> str | None:
     """Why ``policy``'s scores on a fan like ``sensors`` may not be its own, or None where nothing is amiss.
 
     A learned policy sees only the fan it was trained on: the same weights lose about 9 points on the
-    medium maps when ideal rays turn into 15° beams (README). Classical policies read any fan.
+    medium maps when ideal rays turn into 15° beams (README). Classical policies read any fan. Raises
+    ValueError where the policy cannot read the fan at all (another number of rays).
     """
     if not hasattr(policy, "trained_laser"):
         return None
+    n_rays = getattr(policy, "n_rays", sensors.laser_rays)
+    if n_rays != sensors.laser_rays:
+        raise ValueError(f"the policy reads {n_rays} rays but the scenario's laser has {sensors.laser_rays} "
+                         f"(laser_rays): give it a scenario with {n_rays} rays, or retrain on this one")
     trained = policy.trained_laser
     if trained is None:
         return ("the checkpoint does not record the laser it was trained on (written before checkpoints did); "

@@ -37,7 +37,8 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist; pass --checkpoint with a file written by "
-                              "uanoa-train, or leave it out to use the shipped one")
+                              "uanoa-train (uanoa-eval, uanoa-sitl and uanoa-companion use the shipped one "
+                              "when it is left out)")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=False)
     except (pickle.UnpicklingError, EOFError, RuntimeError, zipfile.BadZipFile, io.UnsupportedOperation,
@@ -45,8 +46,10 @@ def load_checkpoint(path: str | Path) -> dict[str, Any]:
         raise CheckpointError(f"checkpoint {path} is corrupted or not a torch file ({type(exc).__name__}: "
                               f"{exc}); retrain or restore it from policies/pretrained/") from exc
     if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        hint = (" (a TorchScript export runs in uanoa-companion and uanoa-sitl; evaluate the .pt it came from)"
+                if path.suffix == ".ts" else "")
         raise CheckpointError(f"{path} is not a UANOA checkpoint (no '{FORMAT}' header); use a file written "
-                              "by uanoa-train")
+                              f"by uanoa-train{hint}")
     if payload.get("format_version") != FORMAT_VERSION:
         raise CheckpointError(f"{path} has checkpoint format {payload.get('format_version')}, this version "
                               f"reads {FORMAT_VERSION}; retrain with this version")

@@ -88,28 +88,41 @@ def evaluate_policy(policy: Policy, scenario: str, episodes: int, seed: int = 0,
     return {**summarise(records), "episodes": records}
 
 
+def check_writable(path: Path) -> None:
+    """Raise OSError now, not after the episodes, where ``path`` cannot be written (its folder is made)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("a"):
+        pass
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="uanoa-eval", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--policy", choices=POLICY_NAMES, default="uanoa")
+    ap.add_argument("--policy", choices=POLICY_NAMES, default="uanoa", help="(default: uanoa)")
     ap.add_argument("--checkpoint", help="checkpoint for uanoa/dqn (default: policies/pretrained/ALGO.pt)")
-    ap.add_argument("--scenario", default="primary", help="scenario name or .toml path")
-    ap.add_argument("--episodes", type=int, default=1000)
-    ap.add_argument("--seed", type=int, default=0, help="seed of the first episode")
+    ap.add_argument("--scenario", default="primary", help="scenario name or .toml path (default: primary)")
+    ap.add_argument("--episodes", type=int, default=1000, help="(default: 1000)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the first episode (default: 0)")
     ap.add_argument("--json", help="write the metrics and per-episode records here")
-    ap.add_argument("--threads", type=int, default=1, help="torch threads")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    torch.set_num_threads(args.threads)
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")
+    if args.seed < 0:
+        ap.error("--seed must be 0 or more")
+    if args.threads < 1:
+        ap.error("--threads must be at least 1")
+    torch.set_num_threads(args.threads)
     try:
         scenario = load_scenario(args.scenario)
         policy = make_policy(args.policy, args.checkpoint, args.seed)
-    except (ScenarioError, CheckpointError, ValueError) as exc:
+        warning = laser_mismatch(policy, scenario.sensors)
+        if args.json:
+            check_writable(Path(args.json))
+    except (ScenarioError, CheckpointError, ValueError, OSError) as exc:
         print(f"uanoa-eval: {exc}", file=sys.stderr)
         return 2
-    warning = laser_mismatch(policy, scenario.sensors)
     if warning:
         print(f"uanoa-eval: warning: {warning}", file=sys.stderr)
     t0 = time.time()
@@ -119,7 +132,6 @@ def main(argv: list[str] | None = None) -> int:
     short = {k: v for k, v in result.items() if k != "episodes"}
     print(json.dumps(short, indent=2))
     if args.json:
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(result, indent=2))
     return 0
 

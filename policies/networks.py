@@ -33,6 +33,9 @@ def _embedding(n_inputs: int) -> nn.Sequential:
 
 def _split(obs: torch.Tensor, n_rays: int, memory_sectors: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Observation (…, R+3+S) → the first layer's input (…, R+S) and the position input (…, 3)."""
+    if obs.shape[-1] != n_rays + 3 + memory_sectors:
+        raise ValueError("the observation's width is not this network's rays + 3 + memory sectors: the fan "
+                         "or the memory differs from the one the network was trained on")
     position = obs[..., n_rays:n_rays + 3]
     if not memory_sectors:
         return obs[..., :n_rays], position

@@ -36,7 +36,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from policies.agents import ALGOS, NetConfig, QPolicy, build_net
+from policies.agents import ALGOS, NetConfig, QPolicy, build_net, net_config_from
 from policies.actor import WEIGHT_SYNC_UPDATES, ActorProcess
 from policies.learner import sequence_loss
 from policies.replay import SequenceReplay
@@ -217,6 +217,11 @@ class Trainer:
 
     def resume(self, path: Path) -> None:
         payload = torch.load(path, map_location="cpu", weights_only=False)
+        started = net_config_from(payload["config"].get("net"), path)
+        if started.trained_laser not in (None, self.net_cfg.trained_laser):
+            raise ValueError(f"{path} was trained on the laser {started.trained_laser}, but scenario "
+                             f"{self.cfg.scenario!r} now has {self.net_cfg.trained_laser}: resume with the "
+                             "scenario the run started on, or start a new run")
         self.online.load_state_dict(payload["model"])
         self.target.load_state_dict(payload["target"])
         self.opt.load_state_dict(payload["optimizer"])
@@ -498,7 +503,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"uanoa-train: {exc}", file=sys.stderr)
         return 2
     if (out / "last.pt").exists():
-        trainer.resume(out / "last.pt")
+        try:
+            trainer.resume(out / "last.pt")
+        except ValueError as exc:  # CheckpointError among them
+            print(f"uanoa-train: {exc}", file=sys.stderr)
+            return 2
     trainer.run()
     return 0
 

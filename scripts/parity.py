@@ -55,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
     cfg = sitl.SitlConfig(args.scenario, episodes=args.episodes, seed=args.seed, speedup=args.speedup,
                           policy=args.policy, checkpoint=args.checkpoint, jobs=args.jobs)
     st = sitl.run(cfg)
-    print(f"uanoa-sitl: success {st['success_rate']:.3f} ({st['wall_s']:.0f} s, {st['n_errors']} errors)")
+    print(f"uanoa-sitl: success {st['success_rate']:.3f} ({st['wall_s']:.0f} s, {st['n_errors']} errors, "
+          f"{st['n_failsafed']} failsafed)")
     table = paired_table(ev["episodes"], st["episodes"])
     diff = st["success_rate"] - ev["success_rate"]
     # Paired standard error of the difference of two success rates over the same seeds.

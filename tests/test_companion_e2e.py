@@ -85,7 +85,8 @@ def test_sitl_boat_reaches_the_goal_of_an_easy_scenario(tmp_path: Path):
     ep = result["episodes"][0]
     logs = "\n".join(p.read_text()[-3000:] for p in sorted((tmp_path / "logs").glob("*.log")))
     assert ep["outcome"] == "success", logs
-    assert result["success_rate"] == 1.0 and result["n_errors"] == 0
+    assert result["success_rate"] == 1.0 and result["n_errors"] == 0 and result["n_failsafed"] == 0
+    assert ep["companion_failsafes"] == 0  # read from the companion's --stats-json at exit
     for key in ("success_rate", "collision_rate", "timeout_rate", "mean_distance_sailed_m",
                 "mean_closest_distance_to_goal_m", "rudder_switch_rate", "path_efficiency", "episodes"):
         assert key in result

@@ -5,9 +5,11 @@ from __future__ import annotations
 import socket
 import time
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from companion.link import MavlinkLink
+from companion.cli import main as companion_main
+from companion.link import MavlinkLink, connection_problem
 from companion.protocol import MessageBuilder
 
 
@@ -80,3 +82,14 @@ def test_link_keeps_trying_while_nothing_listens():
     finally:
         link.close()
         srv2.close()
+
+
+def test_malformed_connection_strings_are_refused_at_start(capsys):
+    for bad in ("tcp:localhost", "udp:1.2.3", "udpin:0.0.0.0:99999", "udpout::14550", "tcp:host:port"):
+        assert "HOST:PORT" in connection_problem(bad), bad
+    assert "MAVSDK URL" in connection_problem("udp://:14540")
+    for good in ("tcp:127.0.0.1:5760", "udpin:0.0.0.0:14550", "/dev/ttyUSB0,921600", "/dev/serial/by-id/usb-x"):
+        assert connection_problem(good) is None, good
+    with pytest.raises(SystemExit) as exit_:  # before any connection attempt: nothing retries for ever
+        companion_main(["--connect", "tcp:localhost"])
+    assert exit_.value.code == 2 and "--connect: expected tcp:HOST:PORT" in capsys.readouterr().err

@@ -444,6 +444,14 @@ def test_ship_takes_the_ema_weights_by_default_or_a_named_snapshot(tmp_path):
     Trainer(replace(cfg, ema_decay=0.0, snapshot_every_steps=0), without_ema).run()
     ship(without_ema, dest=tmp_path / "pretrained2")
     assert json.loads((tmp_path / "pretrained2" / "uanoa_summary.json").read_text())["checkpoint"] == "final.pt"
+    # an unfinished run (no summary.json yet) leaves the shipped files as they were
+    (without_ema / "summary.json").unlink()
+    before = {p.name: p.read_bytes() for p in (tmp_path / "pretrained2").iterdir()}
+    with pytest.raises(FileNotFoundError, match="summary.json is missing"):
+        ship(without_ema, "last.pt", dest=tmp_path / "pretrained2")
+    assert {p.name: p.read_bytes() for p in (tmp_path / "pretrained2").iterdir()} == before
+    from policies.ship import main as ship_main
+    assert ship_main([str(tmp_path / "no-such-run")]) == 2
 
 
 def _favouring(action: int) -> torch.nn.Module:

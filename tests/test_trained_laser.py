@@ -6,10 +6,15 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
-from companion.cli import policy_fan
+import numpy as np
+import pytest
+import torch
+
 from companion.perception import FanConfig
+from companion.policy_runtime import policy_fan
 from policies.agents import NetConfig, QPolicy, build_net, pretrained_path
 from policies.base import laser_mismatch
+from policies.checkpoint import CheckpointError
 from policies.classical import GapFollowerPolicy
 from policies.evaluate import main as eval_main
 from policies.train import TrainConfig, Trainer
@@ -76,4 +81,36 @@ def test_the_companion_reads_the_fan_the_policy_was_trained_on(caplog):
         caplog.clear()
         policy_fan(_policy(SensorConfig()), None)  # ideal rays: the companion bins 15° sectors
         assert "trained on 0° beams" in caplog.text
+        caplog.clear()
+        assert policy_fan(_policy(None)) == FanConfig() and "does not record the laser" in caplog.text
     assert policy_fan(GapFollowerPolicy(), None) == FanConfig()
+
+
+def test_a_policy_for_another_number_of_rays_is_refused(tmp_path, capsys):
+    nine = _policy(SensorConfig(laser_rays=9, laser_beam_width_deg=22.5))
+    with pytest.raises(ValueError, match=r"reads 9 rays but the scenario's laser has 13 \(laser_rays\)"):
+        laser_mismatch(nine, BEAMS)
+    ckpt = nine.save(tmp_path / "nine.pt")
+    assert eval_main(["--checkpoint", str(ckpt), "--scenario", "primary", "--episodes", "1"]) == 2
+    assert "reads 9 rays" in capsys.readouterr().err
+    with pytest.raises(ValueError, match="observation's width"):  # the network itself refuses a 13-ray input
+        nine.act(np.zeros((1, 16), dtype=np.float32), nine.initial_state(1))
+
+
+def test_a_checkpoint_from_a_newer_version_is_a_clear_error(tmp_path):
+    path = _policy(BEAMS).save(tmp_path / "p.pt")
+    payload = torch.load(path, weights_only=False)
+    payload["config"]["net"]["rudder_trim_deg"] = 2.0
+    torch.save(payload, tmp_path / "newer.pt")
+    with pytest.raises(CheckpointError, match="newer version of this project .*rudder_trim_deg"):
+        QPolicy.load(tmp_path / "newer.pt")
+
+
+def test_a_run_does_not_resume_on_a_scenario_whose_laser_changed(tmp_path):
+    trainer = Trainer(TrainConfig(env_steps=64, lanes=4, replay_steps=50), tmp_path / "run")
+    last = trainer.save("last.pt")
+    trainer.resume(last)  # the same laser: fine
+    rays = _scenario_copy(tmp_path, "train", "laser_beam_width_deg = 15.0", "laser_beam_width_deg = 0.0")
+    other = Trainer(TrainConfig(scenario=str(rays), env_steps=64, lanes=4, replay_steps=50), tmp_path / "run")
+    with pytest.raises(ValueError, match="resume with the scenario the run started on"):
+        other.resume(last)

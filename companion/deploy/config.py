@@ -15,17 +15,14 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from companion.link import NETWORK_PREFIXES, connection_problem
+
 POLICY_NAMES = ("uanoa", "dqn", "apf", "gap", "random")
 """As ``companion.policy_runtime.POLICY_NAMES`` (held equal by a test; kept here to validate without torch)."""
 LEARNED_POLICIES = ("uanoa", "dqn")
 STANDARD_BAUDS = (9600, 19200, 38400, 57600, 111100, 115200, 230400, 256000, 460800, 500000, 921600, 1500000,
                   2000000)
 """Rates ArduPilot's SERIALn_BAUD offers (its values 9, 19, 38, 57, 111, 115, 230, 256, 460, 500, 921, 1500, 2000)."""
-NETWORK_PREFIXES = ("tcp:", "tcpin:", "udp:", "udpin:", "udpout:", "udpbcast:")
-"""pymavlink connection-string prefixes for network links (``mavutil.mavlink_connection``)."""
-MAVSDK_PREFIXES = {"serial://": "/dev/ttyUSB0,921600", "udpin://": "udpin:0.0.0.0:14540",
-                   "udpout://": "udpout:HOST:14540", "tcpout://": "tcp:HOST:5760", "tcpin://": "tcpin:0.0.0.0:5760",
-                   "udp://": "udpin:0.0.0.0:14540", "tcp://": "tcp:HOST:5760"}
 """MAVSDK-style URLs people paste by habit, with the pymavlink form to write instead."""
 
 
@@ -179,10 +176,9 @@ def parse_config(data: dict[str, Any], path: str | Path = "<config>", base_dir: 
     conn = values["connection"].strip()
     if not conn:
         raise fail("connection", conn, "empty; write e.g. connection = \"/dev/ttyUSB0\"")
-    for prefix, instead in MAVSDK_PREFIXES.items():
-        if conn.startswith(prefix):
-            raise fail("connection", conn, f"that is a MAVSDK URL; the companion uses pymavlink strings, "
-                                            f"e.g. connection = \"{instead}\"")
+    problem = connection_problem(conn)
+    if problem:
+        raise fail("connection", conn, problem)
     device = serial_device(conn)
     if device is not None:
         if not device.startswith("/dev/"):

@@ -25,9 +25,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from policies.agents import NetConfig
+from policies.agents import net_config_from
 from policies.checkpoint import CheckpointError
-from sim.memory import MemoryConfig
 from sim.observation import OBS_ENCODING_VERSION, READABLE_OBS_ENCODING_VERSIONS
 
 META_NAME = "uanoa_meta.json"
@@ -191,9 +190,10 @@ class TorchScriptPolicy:
         self.name = meta["algo"]
         self.hidden = int(meta["hidden"])
         self.obs_size = int(meta["obs_size"])
-        net = meta.get("net", {})
-        self.memory = MemoryConfig(int(net.get("memory_sectors", 0)), int(net.get("memory_steps", MemoryConfig.steps)))
-        self.trained_laser = NetConfig(**net).trained_laser if net else None
+        net = net_config_from(meta.get("net"), meta.get("source_checkpoint", "the export"))
+        self.memory = net.memory
+        self.trained_laser = net.trained_laser
+        self.n_rays = net.n_rays
 
     @classmethod
     def load(cls, path: str | Path) -> "TorchScriptPolicy":

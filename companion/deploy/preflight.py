@@ -456,7 +456,7 @@ def check_policy(opts: PreflightOptions) -> CheckResult:
     except PolicyLoadError as exc:
         fix = "pass a checkpoint written by uanoa-train or uanoa-deploy export ([policy] checkpoint)"
         if opts.checkpoint and is_torchscript(opts.checkpoint):
-            fix = ("this uanoa-companion cannot run TorchScript files yet; give it the .pt checkpoint the file "
+            fix = ("export the TorchScript file again with `uanoa-deploy export`, or give the .pt checkpoint it "
                    "was exported from")
         return CheckResult(name, False, f"{opts.policy}: {exc}", fix)
     what = opts.checkpoint or ("shipped checkpoint" if opts.policy in ("uanoa", "dqn") else "no checkpoint needed")
