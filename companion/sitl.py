@@ -282,8 +282,8 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    if args.episodes < 1 or args.speedup <= 0:
-        print("uanoa-sitl: --episodes must be >= 1 and --speedup > 0", file=sys.stderr)
+    if args.episodes < 1 or args.speedup <= 0 or args.seed < 0 or args.jobs < 1:
+        print("uanoa-sitl: --episodes and --jobs must be >= 1, --speedup > 0 and --seed >= 0", file=sys.stderr)
         return 2
     from companion.policy_runtime import PolicyLoadError, load_policy
     from policies.base import laser_mismatch

@@ -126,15 +126,22 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="uanoa-results", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--episodes", type=int, default=1000)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", default="docs/RESULTS.md")
-    ap.add_argument("--policies", default=",".join(POLICIES))
-    ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--episodes", type=int, default=1000, help="episodes per scenario and policy (default: 1000)")
+    ap.add_argument("--seed", type=int, default=0, help="seed of the first episode (default: 0)")
+    ap.add_argument("--out", default="docs/RESULTS.md",
+                    help="markdown to write; results.json and figures/ go beside it (default: docs/RESULTS.md)")
+    ap.add_argument("--policies", default=",".join(POLICIES),
+                    help=f"comma-separated policies to evaluate (default: {','.join(POLICIES)})")
+    ap.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
     ap.add_argument("--markdown-only", action="store_true",
                     help="rewrite OUT from the results.json beside it and the shipped summaries, evaluating nothing "
                          "(--episodes and --seed must then be those the JSON was made with)")
     args = ap.parse_args(argv)
+    if args.episodes < 1 or args.seed < 0 or args.threads < 1:
+        ap.error("--episodes and --threads must be at least 1, --seed 0 or more")
+    unknown = sorted({p for p in args.policies.split(",") if p} - set(POLICIES))
+    if unknown:
+        ap.error(f"--policies: unknown {', '.join(unknown)}; choose from {','.join(POLICIES)}")
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_num_threads(args.threads)
     out = Path(args.out)

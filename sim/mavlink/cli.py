@@ -62,6 +62,9 @@ def main(argv: list[str] | None = None) -> int:
     if args.speedup is not None and not args.speedup > 0:
         log.error("--speedup must be positive")
         return 2
+    if args.seed < 0:
+        log.error("--seed must be 0 or more")
+        return 2
     cfg = SitlConfig(scenario=args.scenario, seed=args.seed, masters=tuple(args.master or DEFAULT_MASTERS),
                      outs=tuple(args.out), speedup=args.speedup, params_path=args.params,
                      result_json=args.result_json, on_end=args.on_end, home=args.home, mission_path=args.mission,
