@@ -186,3 +186,23 @@ def test_a_three_waypoint_mission_uploaded_by_a_ground_station_is_sailed_in_orde
     finally:
         gcs.close()
     assert not result_json.exists() or json.loads(result_json.read_text())["outcome"] != "collision"
+
+
+def test_parity_pairs_outcomes_by_seed_and_tabulates_them():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("parity", "scripts/parity.py")
+    parity = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(parity)
+    ev = [{"seed": s, "outcome": o} for s, o in [(0, "success"), (1, "collision"), (2, "success"), (3, "timeout")]]
+    st = [{"seed": s, "outcome": o} for s, o in [(3, "timeout"), (2, "collision"), (1, "success"), (0, "success")]]
+    table = parity.paired_table(ev, st)
+    assert table == {"pairs": 4, "same_outcome": 2, "success_both": 1, "success_only_eval": 1,
+                     "success_only_sitl": 1, "seeds_that_differ": [2, 1]}
+    run = {"scenario": "medium", "policy": "uanoa", "episodes": 4, "seed": 0, "eval": {"success_rate": 0.5},
+           "sitl": {"success_rate": 0.5, "n_errors": 0, "n_failsafed": 1, "wall_s": 12.0},
+           "difference_points": 0.0, "paired_se_points": 40.8, **table}
+    page = parity.markdown([run], "python scripts/parity.py --scenario medium --episodes 4")
+    row = [line for line in page.splitlines() if line.startswith("| medium")]
+    assert row == ["| medium | uanoa | 4 (0–3) | 50.0 % | 50.0 % | +0.0 (40.8) points | 2/4 | 1 / 1 | 0 | 1 | 12 s |"]
+    assert "`python scripts/parity.py --scenario medium --episodes 4`" in page
