@@ -29,6 +29,9 @@ from sim.mavlink.signing import SigningKeyError, load_key
 log = logging.getLogger("companion")
 MAX_WAIT_S = 0.02
 """Longest receive wait (vehicle seconds) between two passes of the timed work."""
+MAX_BACKLOG_MESSAGES = 200
+"""Most messages handled in one pass before the timed work runs again: about 4 vehicle seconds of the
+streams the companion asks for (``companion.controller.STREAMS_HZ``, 47 Hz in all)."""
 
 
 def parse_latlon(text: str) -> tuple[float, float]:
@@ -95,13 +98,20 @@ def _on_signal(signum, frame) -> None:
     raise _Terminate(signal.Signals(signum).name)
 
 
-def run(companion: Companion, link, clock, max_wait_s: float = MAX_WAIT_S) -> None:
-    """The event loop (until interrupted)."""
-    while True:
+def run(companion: Companion, link, clock, max_wait_s: float = MAX_WAIT_S, max_passes: int | None = None) -> None:
+    """The event loop (until interrupted, or for ``max_passes`` passes). Each pass handles every message
+    already received before the timed work, so a process that was paused (a loaded onboard computer)
+    catches up on the frames that arrived meanwhile before it judges them stale."""
+    passes = 0
+    while max_passes is None or passes < max_passes:
+        passes += 1
         wait = min(max(companion.next_event_s() - clock.now(), 0.0), max_wait_s)
         msg = link.recv(clock.to_wall_s(wait))
-        if msg is not None:
+        for _ in range(MAX_BACKLOG_MESSAGES):
+            if msg is None:
+                break
             companion.handle(msg)
+            msg = link.recv(0.0)
         companion.tick()
 
 
@@ -141,9 +151,9 @@ def main(argv: list[str] | None = None) -> int:
     companion = Companion(cfg, link, clock, PolicyRuntime(policy, cfg.fan))
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, _on_signal)
-    log.info("companion up: policy %s, link %s%s%s", args.policy, args.connect,
-             " (dry run)" if args.dry_run else "",
-             (", signed, unsigned input ignored" if args.require_signing else ", signed") if key else "")
+    log.info("companion up: policy %s, link %s%s%s; stale limits: fan %g s, position %g s", args.policy, args.connect, " (dry run)" if args.dry_run else "",
+             (", signed, unsigned input ignored" if args.require_signing else ", signed") if key else "",
+             args.sensor_stale, args.position_stale)
     code = 0
     try:
         run(companion, link, clock)

@@ -34,6 +34,11 @@ from sim.vector_env import DECISION_PERIOD_S
 
 log = logging.getLogger("uanoa.sitl")
 REPO_ROOT = Path(__file__).resolve().parents[1]
+SITL_WALL_PAUSE_S = 0.15
+"""Wall-clock pause of a process that a shared machine may cause (this project's 2-core CI box pauses
+processes for 50–60 ms every 2 minutes). At ``--speedup`` k a pause lasts k times as long in vehicle
+time, so uanoa-sitl gives the companion stale limits of ``stale_limit_s(k)`` vehicle seconds: the
+failsafe still catches a sensor that stops, not the scheduler."""
 RECORD_KEYS = ("outcome", "steps", "distance_sailed_m", "closest_distance_to_goal_m", "rudder_switches",
                "shortest_path_m", "start_goal_distance_m", "sim_time_s", "final_distance_to_goal_m")
 
@@ -104,6 +109,12 @@ def companion_command(port: int, policy: str, checkpoint: str | None, extra: tup
     return cmd + list(extra)
 
 
+def stale_limit_s(speedup: float) -> float:
+    """The companion's ``--sensor-stale``/``--position-stale`` in SITL (vehicle s): its field default 0.5 s,
+    or ``SITL_WALL_PAUSE_S`` of wall time at this speed-up if that is longer."""
+    return max(0.5, SITL_WALL_PAUSE_S * speedup)
+
+
 def signing_args(key_file: str | None) -> tuple[tuple[str, ...], tuple[str, ...]]:
     """(simulator options, companion options) for MAVLink 2 signing with ``key_file`` (none without one)."""
     if not key_file:
@@ -140,11 +151,14 @@ def run_episode(cfg: SitlConfig, index: int, workdir: Path, step_limit: int) -> 
                           f"SIM_START_SPD,{cfg.start_speed_mps:g}\n")
         gcs = tuple(a for out in cfg.gcs_outputs for a in ("--out", out))
         sim_sign, comp_sign = signing_args(cfg.signing_key)
+        limit = f"{stale_limit_s(cfg.speedup):g}"  # cfg.companion_args come after: theirs win
+        stale = ("--sensor-stale", limit, "--position-stale", limit)
         sim = _start(sim_command(cfg.scenario, seed, port, cfg.speedup, result_path,
                                  ("--params", str(params), *gcs, *sim_sign)), sim_log)
         # both start at once (their imports overlap); the companion retries until the simulator listens
         companion = _start(companion_command(port, cfg.policy, cfg.checkpoint,
-                                             (*cfg.companion_args, *comp_sign, "--stats-json", str(comp_stats))),
+                                             (*stale, *cfg.companion_args, *comp_sign,
+                                              "--stats-json", str(comp_stats))),
                            comp_log)
         wait_ready(sim, sim_log)
         while not result_path.exists():

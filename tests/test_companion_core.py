@@ -200,6 +200,20 @@ def test_stale_sensor_failsafe_centres_the_rudder_holds_releases_and_waits_for_t
     assert h.companion.engaged
 
 
+def test_a_paused_companion_reads_the_frames_that_came_meanwhile_before_judging_them_stale():
+    """A loaded onboard computer pauses the process for 0.7 s while the vehicle keeps sending: the next
+    pass handles the backlog (ATTITUDE first, the fresh fan behind it) before the failsafe check."""
+    h = _engaged_harness()
+    h.clock.advance(0.7)
+    h.vehicle.advance(0.7)
+    h.link.inbox.extend(h.vehicle.sensors(h.clock.now()))  # attitude, position, then the fan
+    cli.run(h.companion, h.link, h.clock, max_passes=1)
+    assert h.companion.engaged and h.companion.failsafes == 0 and not h.link.inbox
+    h.clock.advance(0.7)  # a real outage: nothing arrives
+    cli.run(h.companion, h.link, h.clock, max_passes=1)
+    assert not h.companion.engaged and h.companion.failsafes == 1
+
+
 def test_failsafe_stays_latched_while_the_mode_never_left_manual():
     h = _engaged_harness()
     h.vehicle.ignore_mode_commands = True  # HOLD refused: the vehicle stays in MANUAL

@@ -21,6 +21,7 @@ from pymavlink import mavutil  # noqa: E402
 from companion import sitl  # noqa: E402
 from policies.agents import pretrained_path  # noqa: E402
 from sim.geodesy import DEFAULT_ORIGIN  # noqa: E402
+from sim.scenario import load_scenario  # noqa: E402
 
 SPEEDUP = 10.0
 POLICY = "uanoa" if pretrained_path("uanoa").exists() else "gap"
@@ -96,6 +97,8 @@ def test_sitl_boat_reaches_the_goal_of_an_easy_scenario(tmp_path: Path):
     assert ep["closest_distance_to_goal_m"] <= 10.0  # inside the goal circle
     companion_log = (tmp_path / "logs" / "companion-0.log").read_text()
     assert "engaged" in companion_log and "ignored" not in (tmp_path / "logs" / "sim-0.log").read_text()
+    # at 10x a 0.15 s pause of either process is 1.5 s of vehicle time: the SITL stale limits allow for it
+    assert "stale limits: fan 1.5 s, position 1.5 s" in companion_log
     assert list((tmp_path / "png").glob("*.png"))
 
 
@@ -105,7 +108,7 @@ def test_a_policy_with_a_memory_of_returns_decides_on_time_over_sitl(tmp_path: P
 
     from policies.agents import NetConfig, QPolicy, build_net
 
-    cfg_net = NetConfig(prev_action=True, memory_sectors=24)
+    cfg_net = NetConfig.for_sensors(load_scenario("primary").sensors, prev_action=True, memory_sectors=24)
     QPolicy("uanoa", build_net("uanoa", cfg_net), cfg_net).save(tmp_path / "memory.pt")
     scenario = tmp_path / "easy.toml"
     scenario.write_text(EASY)
