@@ -30,11 +30,12 @@ CHUNK = 250
 
 
 def run_episodes(policy: Policy, scenario: str, seeds: list[int], world_cache: dict | None = None,
-                 keep_tracks: int = 0) -> tuple[list[dict], list[np.ndarray], list]:
+                 keep_tracks: int = 0, noise_salt: int | None = None) -> tuple[list[dict], list[np.ndarray], list]:
     """One episode per seed, all boats stepped together. Returns per-episode records, the first
-    ``keep_tracks`` trajectories (T, 3) and their worlds."""
+    ``keep_tracks`` trajectories (T, 3) and their worlds. ``noise_salt``: ``USVNavBatch``'s (the same
+    maps with the noise drawn anew)."""
     env = USVNavBatch(scenario, len(seeds), seeds=seeds, autoreset=False, with_shortest_path=True,
-                      world_cache=world_cache, memory=observation_memory(policy))
+                      world_cache=world_cache, memory=observation_memory(policy), noise_salt=noise_salt)
     obs, _ = env.reset(seeds=seeds)
     state = policy.initial_state(len(seeds))
     done = np.zeros(len(seeds), dtype=bool)
@@ -79,12 +80,12 @@ def summarise(records: list[dict]) -> dict:
 
 
 def evaluate_policy(policy: Policy, scenario: str, episodes: int, seed: int = 0,
-                    world_cache: dict | None = None) -> dict:
+                    world_cache: dict | None = None, noise_salt: int | None = None) -> dict:
     """Metrics over ``episodes`` seeded episodes (seeds seed … seed+episodes−1), in chunks of boats."""
     records: list[dict] = []
     for start in range(0, episodes, CHUNK):
         seeds = list(range(seed + start, seed + min(episodes, start + CHUNK)))
-        records += run_episodes(policy, scenario, seeds, world_cache)[0]
+        records += run_episodes(policy, scenario, seeds, world_cache, noise_salt=noise_salt)[0]
     return {**summarise(records), "episodes": records}
 
 

@@ -62,10 +62,29 @@ def compare(scenario: str, args: argparse.Namespace) -> dict:
           f"{table['success_only_eval']}, only in sitl {table['success_only_sitl']}")
     print(f"{scenario}: seeds whose outcome differs (replay one with uanoa-sitl --seed S --episodes 1): "
           f"{table['seeds_that_differ']}", flush=True)
-    return {"scenario": scenario, "episodes": args.episodes, "seed": args.seed, "policy": args.policy,
+    redraws = noise_redraws(scenario, args, ev["episodes"])
+    if redraws:
+        print(f"{scenario}: uanoa-eval with the noise drawn anew ({len(redraws)} times): success "
+              f"{100 * min(r['success_rate'] for r in redraws):.0f}–{100 * max(r['success_rate'] for r in redraws):.0f} %, "
+              f"same outcome as the first run in {min(r['same_outcome'] for r in redraws)}–"
+              f"{max(r['same_outcome'] for r in redraws)} episodes", flush=True)
+    return {"noise_redraws": redraws, "scenario": scenario, "episodes": args.episodes, "seed": args.seed, "policy": args.policy,
             "eval": {k: v for k, v in ev.items() if k != "episodes"}, "eval_wall_s": round(eval_s, 1),
             "sitl": {k: v for k, v in st.items() if k != "episodes"},
             "difference_points": round(100 * diff, 2), "paired_se_points": round(100 * se, 2), **table}
+
+
+def noise_redraws(scenario: str, args: argparse.Namespace, eval_episodes: list[dict]) -> list[dict]:
+    """``uanoa-eval`` again ``args.noise_redraws`` times on the same maps (and current means and wave
+    strengths) with everything else drawn anew (``USVNavBatch(noise_salt=k)``): how much a seed's outcome
+    moves with the noise alone, the yardstick for the SITL run, whose noise draws differ too."""
+    policy = make_policy(args.policy, args.checkpoint)
+    out = []
+    for salt in range(1, args.noise_redraws + 1):
+        again = evaluate_policy(policy, scenario, args.episodes, args.seed, noise_salt=salt)
+        out.append({"salt": salt, "success_rate": again["success_rate"],
+                    "same_outcome": paired_table(eval_episodes, again["episodes"])["same_outcome"]})
+    return out
 
 
 def markdown(runs: list[dict], command: str) -> str:
@@ -78,15 +97,30 @@ def markdown(runs: list[dict], command: str) -> str:
              "marginal episodes can go either way (`same outcome` counts the episodes that ended alike).",
              f"Measured {time.strftime('%Y-%m-%d')} on {os.cpu_count()} CPU cores.", "",
              "| scenario | policy | episodes (seeds) | uanoa-eval | uanoa-sitl | sitl − eval (paired s.e.) "
-             "| same outcome | success only eval / only sitl | errors | failsafed | sitl wall |",
-             "|---|---|---|---|---|---|---|---|---|---|---|"]
+             "| same outcome | success only eval / only sitl | errors | failsafed | sitl wall "
+             "| uanoa-eval, noise redrawn: success (mean) / same outcome |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in runs:
         lines.append(f"| {r['scenario']} | {r['policy']} | {r['episodes']} ({r['seed']}–{r['seed'] + r['episodes'] - 1}) "
                      f"| {100 * r['eval']['success_rate']:.1f} % | {100 * r['sitl']['success_rate']:.1f} % "
                      f"| {r['difference_points']:+.1f} ({r['paired_se_points']:.1f}) points "
                      f"| {r['same_outcome']}/{r['pairs']} | {r['success_only_eval']} / {r['success_only_sitl']} "
-                     f"| {r['sitl']['n_errors']} | {r['sitl'].get('n_failsafed', 0)} | {r['sitl']['wall_s']:.0f} s |")
+                     f"| {r['sitl']['n_errors']} | {r['sitl'].get('n_failsafed', 0)} | {r['sitl']['wall_s']:.0f} s "
+                     f"| {_redraw_cell(r.get('noise_redraws') or [])} |")
+    lines += ["", "The last column runs `uanoa-eval` again on the same maps, current means and wave strengths",
+              "with the sensor noise, current variation and waves drawn anew (`--noise-redraws` times): the",
+              "range of its success (and mean), and of its agreement with the first run. A SITL run inside",
+              "those ranges differs from the simulator by no more than the noise does."]
     return "\n".join(lines) + "\n"
+
+
+def _redraw_cell(redraws: list[dict]) -> str:
+    if not redraws:
+        return "–"
+    rates = [100 * r["success_rate"] for r in redraws]
+    same = [r["same_outcome"] for r in redraws]
+    return (f"{min(rates):.0f}–{max(rates):.0f} % ({sum(rates) / len(rates):.1f} %) / "
+            f"{min(same)}–{max(same)}")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -98,12 +132,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--checkpoint", default=None, help="for uanoa/dqn (default: the shipped one)")
     ap.add_argument("--speedup", type=float, default=10.0, help="SITL speed over real time (default: 10)")
     ap.add_argument("--jobs", type=int, default=2, help="SITL episodes at once, each two processes (default: 2)")
+    ap.add_argument("--noise-redraws", type=int, default=10,
+                    help="uanoa-eval runs on the same maps with the noise drawn anew, the yardstick (default: 10)")
     ap.add_argument("--json", default=None, help="write every run's metrics and paired table here")
     ap.add_argument("--markdown", default=None, help="write the parity table as a markdown page here "
                     "(docs/PARITY.md is made this way)")
     args = ap.parse_args(argv)
-    if args.episodes < 2 or args.seed < 0 or args.jobs < 1 or not args.speedup > 0:
-        ap.error("--episodes must be at least 2, --seed 0 or more, --jobs at least 1, --speedup above 0")
+    if args.episodes < 2 or args.seed < 0 or args.jobs < 1 or not args.speedup > 0 or args.noise_redraws < 0:
+        ap.error("--episodes must be at least 2, --seed and --noise-redraws 0 or more, --jobs at least 1, "
+                 "--speedup above 0")
     runs = [compare(scenario, args) for scenario in args.scenario.split(",") if scenario]
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -109,8 +109,12 @@ class USVNavBatch:
     def __init__(self, scenario: str | Scenario, num_boats: int = 1, seeds: list[int] | None = None,
                  reward: RewardWeights = RewardWeights(), autoreset: bool = True,
                  with_shortest_path: bool = False, params: BoatParams = BoatParams(),
-                 world_cache: dict | None = None, memory: MemoryConfig = MemoryConfig()) -> None:
+                 world_cache: dict | None = None, memory: MemoryConfig = MemoryConfig(),
+                 noise_salt: int | None = None) -> None:
         self.scenario = load_scenario(scenario)
+        # With a salt, a seeded episode keeps its map, current mean and wave strengths, and draws everything
+        # after them (sensor noise, current variation, waves) from a generator of (seed, salt) instead.
+        self.noise_salt = noise_salt
         self.n = num_boats
         self.reward_weights = reward
         self.autoreset = autoreset
@@ -174,6 +178,9 @@ class USVNavBatch:
         self.tau_env[i] = 0.0
         dist = self.scenario["disturbance"]
         self.tau_env_std[i] = [_draw(g, dist[k]) for k in ("surge_std_n", "sway_std_n", "yaw_std_nm")]
+        if seed is not None and self.noise_salt is not None:
+            self.generators[i] = self.noise.generators[i] = np.random.default_rng([seed, self.noise_salt])
+            self.noise.invalidate(i)
         idx = np.array([i])
         if self.memory is not None:
             self.memory.reset(idx)

@@ -204,8 +204,11 @@ def test_parity_pairs_outcomes_by_seed_and_tabulates_them():
                      "success_only_sitl": 1, "seeds_that_differ": [2, 1]}
     run = {"scenario": "medium", "policy": "uanoa", "episodes": 4, "seed": 0, "eval": {"success_rate": 0.5},
            "sitl": {"success_rate": 0.5, "n_errors": 0, "n_failsafed": 1, "wall_s": 12.0},
-           "difference_points": 0.0, "paired_se_points": 40.8, **table}
+           "difference_points": 0.0, "paired_se_points": 40.8, **table,
+           "noise_redraws": [{"salt": 1, "success_rate": 0.25, "same_outcome": 3},
+                             {"salt": 2, "success_rate": 0.75, "same_outcome": 2}]}
     page = parity.markdown([run], "python scripts/parity.py --scenario medium --episodes 4")
     row = [line for line in page.splitlines() if line.startswith("| medium")]
-    assert row == ["| medium | uanoa | 4 (0–3) | 50.0 % | 50.0 % | +0.0 (40.8) points | 2/4 | 1 / 1 | 0 | 1 | 12 s |"]
+    assert row == ["| medium | uanoa | 4 (0–3) | 50.0 % | 50.0 % | +0.0 (40.8) points | 2/4 | 1 / 1 | 0 | 1 | 12 s "
+                   "| 25–75 % (50.0 %) / 2–3 |"]
     assert "`python scripts/parity.py --scenario medium --episodes 4`" in page

@@ -337,3 +337,19 @@ def test_save_trajectory_png(tmp_path):
     data = path.read_bytes()
     assert data[:8] == b"\x89PNG\r\n\x1a\n" and len(data) > 5000
     assert len(env.trajectory) == 11
+
+
+def test_a_noise_salt_keeps_the_maps_and_draws_the_noise_anew():
+    plain = USVNavBatch("medium", 3, seeds=[4, 5, 6], autoreset=False)
+    salted = USVNavBatch("medium", 3, seeds=[4, 5, 6], autoreset=False, noise_salt=1)
+    other = USVNavBatch("medium", 3, seeds=[4, 5, 6], autoreset=False, noise_salt=2)
+    obs = [env.reset(seeds=[4, 5, 6])[0] for env in (plain, salted, other)]
+    for env in (salted, other):
+        np.testing.assert_array_equal(env.worlds.circles, plain.worlds.circles)
+        np.testing.assert_array_equal(env.worlds.goal_ne_m, plain.worlds.goal_ne_m)
+        np.testing.assert_array_equal(env.current_mean, plain.current_mean)
+        np.testing.assert_array_equal(env.tau_env_std, plain.tau_env_std)
+    # the noisy goal bearing (GNSS and compass noise) differs with the salt, and differs between salts
+    assert not np.allclose(obs[1][:, 13:], obs[0][:, 13:]) and not np.allclose(obs[2][:, 13:], obs[1][:, 13:])
+    again = USVNavBatch("medium", 3, seeds=[4, 5, 6], autoreset=False, noise_salt=1)
+    np.testing.assert_array_equal(again.reset(seeds=[4, 5, 6])[0], obs[1])  # a salt is repeatable
