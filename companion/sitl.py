@@ -35,10 +35,11 @@ from sim.vector_env import DECISION_PERIOD_S
 log = logging.getLogger("uanoa.sitl")
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SITL_WALL_PAUSE_S = 0.15
-"""Wall-clock pause of a process that a shared machine may cause (this project's 2-core CI box pauses
-processes for 50–60 ms every 2 minutes). At ``--speedup`` k a pause lasts k times as long in vehicle
-time, so uanoa-sitl gives the companion stale limits of ``stale_limit_s(k)`` vehicle seconds: the
-failsafe still catches a sensor that stops, not the scheduler."""
+"""Wall-clock pause of a process that a shared machine may cause (on this project's 2-core machine,
+pauses of 50–60 ms, minutes apart, failsafed 3 of 80 parity episodes at 10× with 0.5 s limits;
+docs/companion.md). At ``--speedup`` k a pause lasts k times as long in vehicle time, so uanoa-sitl
+gives the companion stale limits of ``stale_limit_s(k)`` vehicle seconds: the failsafe still
+catches a sensor that stops, not the scheduler."""
 RECORD_KEYS = ("outcome", "steps", "distance_sailed_m", "closest_distance_to_goal_m", "rudder_switches",
                "shortest_path_m", "start_goal_distance_m", "sim_time_s", "final_distance_to_goal_m")
 
