@@ -353,3 +353,7 @@ def test_a_noise_salt_keeps_the_maps_and_draws_the_noise_anew():
     assert not np.allclose(obs[1][:, 13:], obs[0][:, 13:]) and not np.allclose(obs[2][:, 13:], obs[1][:, 13:])
     again = USVNavBatch("medium", 3, seeds=[4, 5, 6], autoreset=False, noise_salt=1)
     np.testing.assert_array_equal(again.reset(seeds=[4, 5, 6])[0], obs[1])  # a salt is repeatable
+    for env in (plain, salted):  # the waves and the current's variation are drawn anew too
+        for _ in range(5):
+            env.step(np.full(3, 6))
+    assert not np.allclose(salted.tau_env, plain.tau_env) and not np.allclose(salted.current_var, plain.current_var)
