@@ -151,7 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     companion = Companion(cfg, link, clock, PolicyRuntime(policy, cfg.fan))
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, _on_signal)
-    log.info("companion up: policy %s, link %s%s%s; stale limits: fan %g s, position %g s", args.policy, args.connect, " (dry run)" if args.dry_run else "",
+    log.info("companion up: policy %s, link %s%s%s; stale limits: fan %g s, position %g s", args.policy,
+             args.connect, " (dry run)" if args.dry_run else "",
              (", signed, unsigned input ignored" if args.require_signing else ", signed") if key else "",
              args.sensor_stale, args.position_stale)
     code = 0

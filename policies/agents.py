@@ -13,7 +13,7 @@ from policies.checkpoint import CheckpointError, load_checkpoint, save_checkpoin
 from policies.networks import FeedForwardQNet, RecurrentQNet
 from sim.memory import MemoryConfig
 from sim.observation import observation_size
-from sim.sensors import SensorConfig
+from sim.sensors import LASER_GEOMETRY_KEYS, SensorConfig
 
 ALGOS = ("uanoa", "dqn")
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
@@ -44,8 +44,7 @@ class NetConfig:
         """``SensorConfig.laser_geometry()`` of the training laser; None where the checkpoint did not record it."""
         if self.laser_range_m is None:
             return None
-        return {"laser_rays": self.n_rays, "laser_span_deg": self.laser_span_deg,
-                "laser_range_m": self.laser_range_m, "laser_beam_width_deg": self.laser_beam_width_deg}
+        return {k: self.n_rays if k == "laser_rays" else getattr(self, k) for k in LASER_GEOMETRY_KEYS}
 
     @property
     def memory(self) -> MemoryConfig:
