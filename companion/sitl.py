@@ -103,8 +103,13 @@ def sim_command(scenario: str, seed: int, port: int, speedup: float, result_json
             *extra]
 
 
-def companion_command(port: int, policy: str, checkpoint: str | None, extra: tuple[str, ...] = ()) -> list[str]:
-    cmd = [sys.executable, "-m", "companion.cli", "--connect", f"tcp:127.0.0.1:{port}", "--policy", policy, "--arm"]
+def companion_command(port: int, policy: str, checkpoint: str | None, extra: tuple[str, ...] = (),
+                      speedup: float = 1.0) -> list[str]:
+    """The companion against a simulator at ``speedup``, with the stale limits of ``stale_limit_s``;
+    ``extra`` options come after, so theirs win."""
+    limit = f"{stale_limit_s(speedup):g}"
+    cmd = [sys.executable, "-m", "companion.cli", "--connect", f"tcp:127.0.0.1:{port}", "--policy", policy, "--arm",
+           "--sensor-stale", limit, "--position-stale", limit]
     if checkpoint:
         cmd += ["--checkpoint", str(checkpoint)]
     return cmd + list(extra)
@@ -152,14 +157,12 @@ def run_episode(cfg: SitlConfig, index: int, workdir: Path, step_limit: int) -> 
                           f"SIM_START_SPD,{cfg.start_speed_mps:g}\n")
         gcs = tuple(a for out in cfg.gcs_outputs for a in ("--out", out))
         sim_sign, comp_sign = signing_args(cfg.signing_key)
-        limit = f"{stale_limit_s(cfg.speedup):g}"  # cfg.companion_args come after: theirs win
-        stale = ("--sensor-stale", limit, "--position-stale", limit)
         sim = _start(sim_command(cfg.scenario, seed, port, cfg.speedup, result_path,
                                  ("--params", str(params), *gcs, *sim_sign)), sim_log)
         # both start at once (their imports overlap); the companion retries until the simulator listens
         companion = _start(companion_command(port, cfg.policy, cfg.checkpoint,
-                                             (*stale, *cfg.companion_args, *comp_sign,
-                                              "--stats-json", str(comp_stats))),
+                                             (*cfg.companion_args, *comp_sign, "--stats-json", str(comp_stats)),
+                                             cfg.speedup),
                            comp_log)
         wait_ready(sim, sim_log)
         while not result_path.exists():

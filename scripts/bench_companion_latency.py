@@ -100,7 +100,8 @@ def main() -> int:
         try:
             sitl.wait_ready(sim, tmp / "sim.log")
             comp = sitl._start(sitl.companion_command(port, args.policy, checkpoint and str(checkpoint),
-                                                      ("--stats-json", str(stats_path))), tmp / "companion.log")
+                                                      ("--stats-json", str(stats_path)), args.speedup),
+                               tmp / "companion.log")
             deadline = time.monotonic() + 60.0
             while "engaged" not in sitl._read(tmp / "companion.log"):
                 if time.monotonic() > deadline or comp.poll() is not None:

@@ -151,7 +151,7 @@ def test_a_three_waypoint_mission_uploaded_by_a_ground_station_is_sailed_in_orde
     result_json = tmp_path / "result.json"
     sim_log, comp_log = tmp_path / "sim.log", tmp_path / "companion.log"
     procs.append(sitl._start(sitl.sim_command(str(scenario), 0, port, SPEEDUP, result_json), sim_log))
-    procs.append(sitl._start(sitl.companion_command(port, POLICY, None), comp_log))
+    procs.append(sitl._start(sitl.companion_command(port, POLICY, None, speedup=SPEEDUP), comp_log))
     sitl.wait_ready(procs[0], sim_log)
     gcs = mavutil.mavlink_connection(f"tcp:127.0.0.1:{port}", source_system=250, source_component=190,
                                      dialect="ardupilotmega")
