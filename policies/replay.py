@@ -9,6 +9,13 @@ the priority of a sequence being R2D2's mix of the largest and the mean absolute
 trained steps; new steps enter at the largest priority seen, and ``SequenceBatch.weight`` carries the
 importance-sampling correction (N·P)^−β, normalised by the batch's largest.
 The feed-forward DQN uses the same memory with one trained step per sequence and no burn-in.
+
+Where a training window starts: drawn uniformly (``align=False``), a window never reaches back before
+its episode's first step, so step k of an episode lies in min(k + 1, L) of the L-step windows that can
+cover it, and the opening steps are trained on less than the rest (step 0 L times less). With
+``align=True`` the drawn start snaps down to a multiple of L from the episode's first step: the
+windows tile each episode as R2D2's stored sequences do (with stride L, not L/2), so every step is
+trained on equally often.
 """
 
 from __future__ import annotations
@@ -101,9 +108,10 @@ class SequenceReplay:
         return t_abs, lane, weight.astype(np.float32)
 
     def sample(self, rng: np.random.Generator, batch: int, burn_in: int, learn: int, n_step: int,
-               beta: float = 1.0) -> SequenceBatch:
+               beta: float = 1.0, align: bool = False) -> SequenceBatch:
         """B sequences: up to ``burn_in`` steps before a training window of ``learn`` steps, plus ``n_step``
-        look-ahead steps for the targets, all inside one episode. ``beta``: the IS exponent."""
+        look-ahead steps for the targets, all inside one episode. ``beta``: the IS exponent; ``align``:
+        training windows tile each episode from its first step (module docstring)."""
         oldest = max(0, self.written - self.capacity)
         newest = self.written - 1
         if newest - oldest < 1:
@@ -111,7 +119,11 @@ class SequenceReplay:
         T = burn_in + learn + n_step
         s, lane, weight = self._draw_starts(rng, batch, oldest, newest, beta)  # s: first trained step
         ep = self.episode_id[s % self.capacity, lane]
-        ep_first = np.maximum(s - self.episode_step[s % self.capacity, lane], oldest)
+        ep_step = self.episode_step[s % self.capacity, lane]
+        if align:
+            s = np.maximum(s - ep_step % learn, oldest)
+            ep_step = self.episode_step[s % self.capacity, lane]
+        ep_first = np.maximum(s - ep_step, oldest)
         b0 = np.maximum(s - burn_in, ep_first)  # sequence start, never before the episode
         t_abs = b0[:, None] + np.arange(T)[None, :]
         idx = t_abs % self.capacity

@@ -65,6 +65,8 @@ class TrainConfig:
     batch: int = 32  # sequences per update
     burn_in: int = 5
     learn_len: int = 10  # UANOA: trained steps per sequence (DQN: 1)
+    align_windows: bool = False  # training windows tile each episode, so its opening steps are trained
+    #                              as often as the rest (policies.replay)
     updates_per_step: float = 1.0  # gradient updates per batched env step
     gamma: float = 0.99
     lr: float = 3e-4
@@ -100,7 +102,7 @@ class TrainConfig:
         return self.algo == "uanoa"
 
 
-BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_start": 0.4, "ema_decay": 0.0,
+BEFORE_OPTION = {"align_windows": False, "lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_start": 0.4, "ema_decay": 0.0,
                  "explore_repeat_max": 1, "collision_reward": -2.0,
                  "snapshot_every_steps": 0, "actor_process": False, "imitation_weight": 0.0,
                  "imitation_margin": 0.8, "teacher_drive_start": 0.0, "teacher_drive_end": 0.0,
@@ -372,7 +374,7 @@ class Trainer:
             group["lr"] = self.learning_rate()
         frac = min(1.0, self.env_steps / max(1, c.env_steps))
         beta = c.priority_is_start + frac * (1.0 - c.priority_is_start)
-        batch = self.replay.sample(self.rng, c.batch, burn, learn, c.n_step, beta)
+        batch = self.replay.sample(self.rng, c.batch, burn, learn, c.n_step, beta, c.align_windows)
         loss, stats = sequence_loss(self.online, self.target, batch, c.gamma, c.double, c.n_step,
                                     c.imitation_weight, c.imitation_margin)
         if c.priority_exponent > 0:
@@ -395,6 +397,8 @@ OPTION_HELP = {
     "actor_process": "sail the boats in a second process while this one learns: two cores at once, "
                      "not bit-for-bit repeatable ",
     "snapshot_every_steps": "keep the weights every N boat-steps in OUT/snapshots (0 = none) ",
+    "align_windows": "start training windows at multiples of --learn-len from the episode's first step, "
+                     "so an episode's opening steps are trained on as often as the rest ",
     "explore_repeat_max": "hold a random command for up to this many decisions (1 = plain epsilon-greedy) ",
     "ema_decay": "also keep an exponential moving average of the weights (0 = none) ",
     "imitation_weight": "label every step with a privileged MPC teacher's command and add this weight times "

@@ -75,6 +75,40 @@ def test_sequence_sampler_never_crosses_an_episode_boundary(alpha):
         assert (b.learn <= b.mask).all() and (b.learn.sum(1) <= 6).all()
 
 
+def _trained_steps_per_episode_step(align: bool, learn: int) -> np.ndarray:
+    """How often each episode step (0 … 29 of 30-step episodes) lands in a training window."""
+    rng = np.random.default_rng(3)
+    lanes, length = 4, 30
+    replay = SequenceReplay(capacity_steps=600, lanes=lanes, obs_size=4, hidden_size=3)
+    for t in range(600):
+        obs = np.zeros((lanes, 4), dtype=np.float32)
+        obs[:, 1] = t % length
+        replay.add(obs, np.zeros((lanes, 3), np.float32), np.zeros(lanes, int), np.zeros(lanes, np.float32),
+                   np.full(lanes, float(t % length == length - 1), np.float32), np.full(lanes, t // length),
+                   np.full(lanes, t % length))
+    counts = np.zeros(length)
+    for _ in range(300):
+        b = replay.sample(rng, batch=64, burn_in=3, learn=learn, n_step=1, align=align)
+        np.add.at(counts, b.obs[..., 1][b.learn == 1].astype(int), 1)
+    return counts
+
+
+def test_aligned_windows_train_the_opening_steps_of_an_episode_as_often_as_the_rest():
+    learn = 6
+    drawn = _trained_steps_per_episode_step(align=False, learn=learn)
+    aligned = _trained_steps_per_episode_step(align=True, learn=learn)
+    # uniformly drawn starts: step k of an episode is covered by min(k + 1, L) windows
+    assert drawn[0] < 0.3 * drawn[10:24].mean()
+    # aligned windows tile the episode: every step equally often, within sampling noise
+    assert aligned.min() > 0.8 * aligned.mean() and aligned.max() < 1.2 * aligned.mean()
+    b = SequenceReplay(capacity_steps=5, lanes=1, obs_size=1, hidden_size=1)
+    for t in range(5):
+        b.add(np.zeros((1, 1), np.float32), np.zeros((1, 1), np.float32), np.zeros(1, int), np.zeros(1, np.float32),
+              np.zeros(1, np.float32), np.zeros(1, int), np.array([t]))
+    starts = b.sample(np.random.default_rng(0), batch=50, burn_in=0, learn=2, n_step=1, align=True).start[:, 0]
+    assert set(starts.tolist()) <= {0, 2}
+
+
 def test_prioritised_sampling_follows_priority_and_weights_correct_for_it():
     rng = np.random.default_rng(1)
     replay = SequenceReplay(capacity_steps=30, lanes=2, obs_size=4, hidden_size=3, priority_exponent=1.0)
