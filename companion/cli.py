@@ -32,8 +32,9 @@ MAX_WAIT_S = 0.02
 MAX_BACKLOG_MESSAGES = 200
 """Most messages handled in one pass before the timed work runs again: about 4 vehicle seconds of the
 streams the companion asks for (``companion.controller.STREAMS_HZ``, 47 Hz in all)."""
-
-
+PAUSE_DETECT_WALL_S = 0.05
+"""A pass that ends this many wall seconds after its receive wait should have: the process, or the whole
+machine with the vehicle on it (SITL), stood still."""
 def parse_latlon(text: str) -> tuple[float, float]:
     try:
         lat, lon = (float(v) for v in text.split(","))
@@ -101,18 +102,49 @@ def _on_signal(signum, frame) -> None:
 def run(companion: Companion, link, clock, max_wait_s: float = MAX_WAIT_S, max_passes: int | None = None) -> None:
     """The event loop (until interrupted, or for ``max_passes`` passes). Each pass handles every message
     already received before the timed work, so a process that was paused (a loaded onboard computer)
-    catches up on the frames that arrived meanwhile before it judges them stale."""
+    catches up on the frames that arrived meanwhile before it judges them stale. When the vehicle stood
+    still too (the whole machine paused under SITL), nothing new has arrived yet: the pass then waits for
+    the next rangefinder frame and position, for up to the longer stale limit, and counts the heartbeat's
+    silence from after the pause (``Companion.excuse_pause``)."""
     passes = 0
     while max_passes is None or passes < max_passes:
         passes += 1
         wait = min(max(companion.next_event_s() - clock.now(), 0.0), max_wait_s)
-        msg = link.recv(clock.to_wall_s(wait))
-        for _ in range(MAX_BACKLOG_MESSAGES):
-            if msg is None:
-                break
-            companion.handle(msg)
-            msg = link.recv(0.0)
+        due_s = clock.now() + wait
+        _handle_received(companion, link, link.recv(clock.to_wall_s(wait)))
+        late_s = clock.now() - due_s
+        if companion.engaged and clock.to_wall_s(late_s) > PAUSE_DETECT_WALL_S:
+            companion.excuse_pause(late_s)
+            _await_fresh_inputs(companion, link, clock, due_s)
         companion.tick()
+
+
+def _handle_received(companion: Companion, link, msg) -> None:
+    """Handle ``msg`` and every message already waiting behind it (at most ``MAX_BACKLOG_MESSAGES``)."""
+    for _ in range(MAX_BACKLOG_MESSAGES):
+        if msg is None:
+            return
+        companion.handle(msg)
+        msg = link.recv(0.0)
+
+
+def _await_fresh_inputs(companion: Companion, link, clock, since_s: float) -> None:
+    """Receive until the rangefinder and the position have both been updated after ``since_s`` (vehicle
+    seconds), for at most the longer of the two stale limits; decisions wait until then, so neither input
+    is judged before the other could come. A real outage is then judged as before, that much later."""
+    cfg = companion.cfg
+    deadline_s = clock.now() + max(cfg.sensor_stale_s, cfg.position_stale_s)
+    companion.hold_decisions = True
+    try:
+        for _ in range(MAX_BACKLOG_MESSAGES):
+            if min(companion.perception.last_update_s(), companion.position_s) >= since_s \
+                    or clock.now() >= deadline_s:
+                return
+            msg = link.recv(clock.to_wall_s(deadline_s - clock.now()))
+            if msg is not None:
+                companion.handle(msg)
+    finally:
+        companion.hold_decisions = False
 
 
 def main(argv: list[str] | None = None) -> int:

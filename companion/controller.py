@@ -130,6 +130,7 @@ class Companion:
         self.mode: int | None = None
         self.armed = False
         self.vehicle_hb_s = -np.inf
+        self.hold_decisions = False  # True while the loop catches up after a pause (companion.cli.run)
         self.params: dict[str, float] = {}
         self._param_tries: dict[str, int] = {}
         self._param_first_s: float | None = None
@@ -383,7 +384,7 @@ class Companion:
     def _on_new_ranges(self, now: float) -> None:
         self._range_rx_perf = time.perf_counter()
         self._new_range = True
-        if self.engaged and now >= self.decision_due_s - 0.02:
+        if self.engaged and not self.hold_decisions and now >= self.decision_due_s - 0.02:
             self._check_failsafe(now)
             if self.engaged:
                 self._decide(now)
@@ -589,6 +590,12 @@ class Companion:
         if all(p in self.params for p in PARAMS if p != "SIM_SPEEDUP"):
             return True
         return self._param_first_s is not None and now - self._param_first_s >= self.cfg.param_timeout_s
+
+    def excuse_pause(self, pause_s: float) -> None:
+        """The process stood still for ``pause_s`` (vehicle s), perhaps with the vehicle (the whole machine
+        under SITL). A heartbeat due meanwhile could not be read, so the silence counts from after the
+        pause; one the vehicle did send is already in the backlog the loop has just handled."""
+        self.vehicle_hb_s = min(self.vehicle_hb_s + pause_s, self.clock.now())
 
     def next_event_s(self) -> float:
         """Vehicle time of the next timed action (for the receive timeout)."""

@@ -214,6 +214,49 @@ def test_a_paused_companion_reads_the_frames_that_came_meanwhile_before_judging_
     assert not h.companion.engaged and h.companion.failsafes == 1
 
 
+def _freeze_whole_machine(h, freeze_s: float, vehicle_resumes: bool) -> None:
+    """The next receive returns after ``freeze_s`` with nothing: vehicle and companion stood still
+    together. Then the vehicle's next frames come (``vehicle_resumes``; the fan before the position, and
+    no heartbeat yet) or nothing ever does."""
+    calls = {"n": 0}
+
+    def recv(timeout_s: float):
+        calls["n"] += 1
+        if calls["n"] == 1:
+            h.clock.advance(freeze_s)
+            return None
+        if calls["n"] == 2 and vehicle_resumes:
+            h.vehicle.advance(0.02)
+            h.link.inbox.extend(reversed(h.vehicle.sensors(h.clock.advance(0.02))))
+        if h.link.inbox:
+            return h.link.inbox.popleft()
+        h.clock.advance(timeout_s)
+        return None
+
+    h.link.recv = recv
+
+
+@pytest.mark.parametrize("freeze_s", [0.7, 3.5])
+def test_a_pause_of_the_whole_machine_waits_for_the_vehicles_next_frames_before_judging_them_stale(freeze_s):
+    """Under SITL the vehicle stands still with the companion: after the freeze the last fan is old by the
+    freeze, but nothing new could have come yet. The pass waits for the next fan and position, deciding
+    only once both are in, instead of failsafing. After 3.5 s the heartbeat is also older than its 3 s
+    limit, and that silence is excused too."""
+    h = _engaged_harness()
+    _freeze_whole_machine(h, freeze_s, vehicle_resumes=True)
+    cli.run(h.companion, h.link, h.clock, max_passes=1)
+    assert h.companion.engaged and h.companion.failsafes == 0
+
+
+def test_a_pause_of_the_whole_machine_still_failsafes_when_no_frame_follows():
+    h = _engaged_harness()
+    _freeze_whole_machine(h, 0.7, vehicle_resumes=False)
+    t0 = h.clock.now()
+    cli.run(h.companion, h.link, h.clock, max_passes=1)
+    assert not h.companion.engaged and h.companion.failsafes == 1
+    assert h.clock.now() - t0 == pytest.approx(0.7 + h.companion.cfg.sensor_stale_s, abs=0.03)
+
+
 def test_failsafe_stays_latched_while_the_mode_never_left_manual():
     h = _engaged_harness()
     h.vehicle.ignore_mode_commands = True  # HOLD refused: the vehicle stays in MANUAL

@@ -18,6 +18,7 @@ runs this file and lists them.
 
 from __future__ import annotations
 
+import os
 import re
 import select
 import signal
@@ -684,6 +685,27 @@ def test_strays_on_a_real_link_change_nothing(boat):
     assert len(nearest) >= 10 and set(nearest) == {30.0}  # open water: the strays' 1 m obstacles never counted
     assert not [t for t in texts if t.startswith("UANOA") and ("disengaged" in t or "failsafe" in t)], texts
     assert "disengaged" not in log_text(tmp / "comp1")
+
+
+def test_a_pause_of_the_simulator_and_the_companion_together_is_not_an_outage(boat):
+    """A loaded machine stops every process at once (seen in SITL runs on CI). Afterwards the last fan is
+    as old as the pause, but the vehicle could not have sent a newer one: the companion waits for it
+    (``companion.cli.run``) instead of failsafing, and steers on."""
+    sim, gcs, comp, tmp = boat["sim"], boat["gcs"], boat["comp"], boat["tmp"]
+    assert wait_steering(gcs) is not None, log_text(tmp / "comp1")[-3000:]
+    failsafes = log_text(tmp / "comp1").count("failsafe: ")
+    for pid in (sim.proc.pid, comp.pid):
+        os.kill(pid, signal.SIGSTOP)
+    time.sleep(0.4)  # 2 s of vehicle time at 5x: four times the companion's 0.5 s stale limits
+    for pid in (comp.pid, sim.proc.pid):  # the companion first, so it wakes before any new frame
+        os.kill(pid, signal.SIGCONT)
+    time.sleep(1.0)
+    after = drain(gcs)
+    text = log_text(tmp / "comp1")
+    figure("whole-machine pause of 0.4 s wall (2 s vehicle): failsafes",
+           text.count("failsafe: ") - failsafes)
+    assert text.count("failsafe: ") == failsafes, text[-2000:]
+    assert after is not None and after.chan3_raw == CRUISE_PWM
 
 
 def _log_lines(log_dir: Path) -> list[str]:
