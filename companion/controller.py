@@ -631,6 +631,7 @@ class Companion:
         if self.engaged:
             self._check_failsafe(now)
         if self.engaged and now - self.vehicle_hb_s > VEHICLE_TIMEOUT_S:
+            self.failsafes += 1
             self._failsafe_like_stop("failsafe: vehicle heartbeat lost")
         self._update_engagement(now)
         if self.engaged and now >= self.decision_due_s + 0.1:

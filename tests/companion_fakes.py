@@ -111,6 +111,7 @@ class FakeVehicle:
         self.overrides: list = []
         self.commands: list = []
         self.send_ranges = True
+        self.send_heartbeat = True
         self.send_position = True
         self.gnss_offset = np.zeros(2)
         self.ignore_mode_commands = False
@@ -227,7 +228,8 @@ class Harness:
             now = self.clock.now()
             if now >= self._next_hb - 1e-9:
                 self._next_hb += 1.0
-                self.deliver(self.vehicle.heartbeat())
+                if self.vehicle.send_heartbeat:
+                    self.deliver(self.vehicle.heartbeat())
             if now >= self._next_sensor - 1e-9:
                 self._next_sensor += 0.1
                 for msg in self.vehicle.sensors(now):

@@ -200,6 +200,19 @@ def test_stale_sensor_failsafe_centres_the_rudder_holds_releases_and_waits_for_t
     assert h.companion.engaged
 
 
+def test_a_vehicle_whose_heartbeat_stops_is_given_up_after_three_seconds_and_counted_as_a_failsafe():
+    """Sensors still stream, heartbeats stop (an autopilot whose main loop hangs): steering on would
+    command a vehicle that may not obey, so the companion stops after VEHICLE_TIMEOUT_S."""
+    h = _engaged_harness()
+    h.vehicle.send_heartbeat = False
+    h.run(2.0)
+    assert h.companion.engaged
+    h.run(2.0)
+    texts = [t for _, t in h.companion.events]
+    assert not h.companion.engaged and h.companion.failsafes == 1
+    assert any("vehicle heartbeat lost" in t for t in texts), texts
+
+
 def test_a_paused_companion_reads_the_frames_that_came_meanwhile_before_judging_them_stale():
     """A loaded onboard computer pauses the process for 0.7 s while the vehicle keeps sending: the next
     pass handles the backlog (ATTITUDE first, the fresh fan behind it) before the failsafe check."""
