@@ -35,6 +35,8 @@ streams the companion asks for (``companion.controller.STREAMS_HZ``, 47 Hz in al
 PAUSE_DETECT_WALL_S = 0.05
 """A pass that ends this many wall seconds after its receive wait should have: the process, or the whole
 machine with the vehicle on it (SITL), stood still."""
+
+
 def parse_latlon(text: str) -> tuple[float, float]:
     try:
         lat, lon = (float(v) for v in text.split(","))
@@ -114,6 +116,8 @@ def run(companion: Companion, link, clock, max_wait_s: float = MAX_WAIT_S, max_p
         _handle_received(companion, link, link.recv(clock.to_wall_s(wait)))
         late_s = clock.now() - due_s
         if companion.engaged and clock.to_wall_s(late_s) > PAUSE_DETECT_WALL_S:
+            log.info("the loop stood still for %.2f s (vehicle time); waiting for a new fan and position",
+                     late_s)
             companion.excuse_pause(late_s)
             _await_fresh_inputs(companion, link, clock, due_s)
         companion.tick()
