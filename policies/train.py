@@ -102,8 +102,8 @@ class TrainConfig:
         return self.algo == "uanoa"
 
 
-BEFORE_OPTION = {"align_windows": False, "lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_start": 0.4, "ema_decay": 0.0,
-                 "explore_repeat_max": 1, "collision_reward": -2.0,
+BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_start": 0.4, "ema_decay": 0.0,
+                 "align_windows": False, "explore_repeat_max": 1, "collision_reward": -2.0,
                  "snapshot_every_steps": 0, "actor_process": False, "imitation_weight": 0.0,
                  "imitation_margin": 0.8, "teacher_drive_start": 0.0, "teacher_drive_end": 0.0,
                  "memory_sectors": 0, "memory_steps": MemoryConfig.steps}
