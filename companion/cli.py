@@ -107,7 +107,7 @@ def run(companion: Companion, link, clock, max_wait_s: float = MAX_WAIT_S, max_p
     catches up on the frames that arrived meanwhile before it judges them stale. When the vehicle stood
     still too (the whole machine paused under SITL), nothing new has arrived yet: the pass then waits for
     the next rangefinder frame and position, for up to the longer stale limit, and counts the heartbeat's
-    silence from after the pause (``Companion.excuse_pause``)."""
+    silence from after the pause (``Companion.recover_from_pause``)."""
     passes = 0
     while max_passes is None or passes < max_passes:
         passes += 1
@@ -118,8 +118,7 @@ def run(companion: Companion, link, clock, max_wait_s: float = MAX_WAIT_S, max_p
         if companion.engaged and clock.to_wall_s(late_s) > PAUSE_DETECT_WALL_S:
             log.info("the loop stood still for %.2f s (vehicle time); waiting for a new fan and position",
                      late_s)
-            companion.excuse_pause(late_s)
-            _await_fresh_inputs(companion, link, clock, due_s)
+            companion.recover_from_pause(late_s, due_s, MAX_BACKLOG_MESSAGES)
         companion.tick()
 
 
@@ -130,25 +129,6 @@ def _handle_received(companion: Companion, link, msg) -> None:
             return
         companion.handle(msg)
         msg = link.recv(0.0)
-
-
-def _await_fresh_inputs(companion: Companion, link, clock, since_s: float) -> None:
-    """Receive until the rangefinder and the position have both been updated after ``since_s`` (vehicle
-    seconds), for at most the longer of the two stale limits; decisions wait until then, so neither input
-    is judged before the other could come. A real outage is then judged as before, that much later."""
-    cfg = companion.cfg
-    deadline_s = clock.now() + max(cfg.sensor_stale_s, cfg.position_stale_s)
-    companion.hold_decisions = True
-    try:
-        for _ in range(MAX_BACKLOG_MESSAGES):
-            if min(companion.perception.last_update_s(), companion.position_s) >= since_s \
-                    or clock.now() >= deadline_s:
-                return
-            msg = link.recv(clock.to_wall_s(deadline_s - clock.now()))
-            if msg is not None:
-                companion.handle(msg)
-    finally:
-        companion.hold_decisions = False
 
 
 def main(argv: list[str] | None = None) -> int:

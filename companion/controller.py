@@ -130,7 +130,7 @@ class Companion:
         self.mode: int | None = None
         self.armed = False
         self.vehicle_hb_s = -np.inf
-        self.hold_decisions = False  # True while the loop catches up after a pause (companion.cli.run)
+        self._catching_up = False  # True while recover_from_pause waits for fresh inputs
         self.params: dict[str, float] = {}
         self._param_tries: dict[str, int] = {}
         self._param_first_s: float | None = None
@@ -384,7 +384,7 @@ class Companion:
     def _on_new_ranges(self, now: float) -> None:
         self._range_rx_perf = time.perf_counter()
         self._new_range = True
-        if self.engaged and not self.hold_decisions and now >= self.decision_due_s - 0.02:
+        if self.engaged and not self._catching_up and now >= self.decision_due_s - 0.02:
             self._check_failsafe(now)
             if self.engaged:
                 self._decide(now)
@@ -591,11 +591,25 @@ class Companion:
             return True
         return self._param_first_s is not None and now - self._param_first_s >= self.cfg.param_timeout_s
 
-    def excuse_pause(self, pause_s: float) -> None:
-        """The process stood still for ``pause_s`` (vehicle s), perhaps with the vehicle (the whole machine
-        under SITL). A heartbeat due meanwhile could not be read, so the silence counts from after the
-        pause; one the vehicle did send is already in the backlog the loop has just handled."""
+    def recover_from_pause(self, pause_s: float, since_s: float, max_messages: int = 200) -> None:
+        """The process stood still for ``pause_s`` (vehicle s) from ``since_s`` on, perhaps with the vehicle
+        (the whole machine under SITL); the loop has handled the backlog already. A heartbeat due meanwhile
+        could not be read, so its silence counts from after the pause. Then receive, without deciding,
+        until the rangefinder and the position have both been updated after ``since_s``, for at most the
+        longer stale limit (at most ``max_messages``): a fresh fan handled before the position would
+        otherwise be judged against the old one. A real outage is judged as before, that much later."""
         self.vehicle_hb_s = min(self.vehicle_hb_s + pause_s, self.clock.now())
+        deadline_s = self.clock.now() + max(self.cfg.sensor_stale_s, self.cfg.position_stale_s)
+        self._catching_up = True
+        try:
+            for _ in range(max_messages):
+                if min(self.perception.last_update_s(), self.position_s) >= since_s or self.clock.now() >= deadline_s:
+                    return
+                msg = self.link.recv(self.clock.to_wall_s(deadline_s - self.clock.now()))
+                if msg is not None:
+                    self.handle(msg)
+        finally:
+            self._catching_up = False
 
     def next_event_s(self) -> float:
         """Vehicle time of the next timed action (for the receive timeout)."""
