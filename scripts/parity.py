@@ -64,10 +64,8 @@ def compare(scenario: str, args: argparse.Namespace) -> dict:
           f"{table['seeds_that_differ']}", flush=True)
     redraws = noise_redraws(scenario, args, ev["episodes"])
     if redraws:
-        print(f"{scenario}: uanoa-eval with the noise drawn anew ({len(redraws)} times): success "
-              f"{100 * min(r['success_rate'] for r in redraws):.0f}–{100 * max(r['success_rate'] for r in redraws):.0f} %, "
-              f"same outcome as the first run in {min(r['same_outcome'] for r in redraws)}–"
-              f"{max(r['same_outcome'] for r in redraws)} episodes", flush=True)
+        print(f"{scenario}: uanoa-eval with the noise drawn anew ({len(redraws)} times): success (mean) / "
+              f"episodes with the first run's outcome: {_redraw_cell(redraws)}", flush=True)
     return {"noise_redraws": redraws, "scenario": scenario, "episodes": args.episodes, "seed": args.seed, "policy": args.policy,
             "eval": {k: v for k, v in ev.items() if k != "episodes"}, "eval_wall_s": round(eval_s, 1),
             "sitl": {k: v for k, v in st.items() if k != "episodes"},
@@ -115,6 +113,7 @@ def markdown(runs: list[dict], command: str) -> str:
 
 
 def _redraw_cell(redraws: list[dict]) -> str:
+    """Range (and mean) of the redraws' success and range of their agreement with the first run."""
     if not redraws:
         return "–"
     rates = [100 * r["success_rate"] for r in redraws]
