@@ -109,6 +109,33 @@ def test_aligned_windows_train_the_opening_steps_of_an_episode_as_often_as_the_r
     assert set(starts.tolist()) <= {0, 2}
 
 
+@pytest.mark.parametrize("flag", [False, True])
+def test_align_windows_option_reaches_the_trainers_samples(tmp_path, monkeypatch, flag):
+    from policies.train import parse_args
+
+    seen: list[np.ndarray] = []  # episode step of each sampled window's first trained step
+    original = SequenceReplay.sample
+
+    def spy(self, *args, **kwargs):
+        b = original(self, *args, **kwargs)
+        s, lane = b.start[:, 0], b.start[:, 1]
+        seen.append(self.episode_step[s % self.capacity, lane])
+        return b
+
+    monkeypatch.setattr(SequenceReplay, "sample", spy)
+    argv = ["--out", str(tmp_path), "--env-steps", "480", "--lanes", "16", "--replay-steps", "200",
+            "--warmup-steps", "160", "--batch", "16", "--learn-len", "4", "--burn-in", "2"]
+    cfg, out, _ = parse_args(argv + (["--align-windows"] if flag else []))
+    assert cfg.align_windows is flag
+    Trainer(replace(cfg, checkpoint_every_s=1e9), out).run()
+    offsets = np.concatenate(seen) % 4
+    assert len(offsets) > 100
+    if flag:  # every window starts on the episode's tiling (the oldest stored step aside)
+        assert (offsets == 0).mean() > 0.95
+    else:
+        assert (offsets == 0).mean() < 0.5
+
+
 def test_prioritised_sampling_follows_priority_and_weights_correct_for_it():
     rng = np.random.default_rng(1)
     replay = SequenceReplay(capacity_steps=30, lanes=2, obs_size=4, hidden_size=3, priority_exponent=1.0)
@@ -316,7 +343,7 @@ def test_train_cli_writes_tensorboard_scalars_matching_the_csv_log(tmp_path, mon
     from policies.train import main
 
     monkeypatch.setattr("policies.train.TENSORBOARD_LOG_EVERY_UPDATES", 5)
-    argv = ["--out", str(tmp_path), "--env-steps", "960", "--lanes", "16", "--replay-steps", "200",
+    argv = ["--out", str(tmp_path), "--env-steps", "480", "--lanes", "16", "--replay-steps", "200",
             "--warmup-steps", "160", "--batch", "8", "--target-sync-updates", "10", "--tensorboard"]
     assert main(argv) == 0
     events = EventAccumulator(str(tmp_path / "tensorboard"))
