@@ -110,7 +110,8 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
         ema = c.get("ema_decay", 0.0)
         shipped = t.get("checkpoint", "final.pt")
         weights = shipped + (f" (EMA, decay {ema:g})" if "ema" in shipped else "")
-        reward = f"{c.get('reward', '?')}, collision {c.get('collision_reward', -2.0):g}"
+        reward = (f"{c.get('reward', '?')}, collision {c.get('collision_reward', -2.0):g}, "
+                  f"goal {c.get('goal_reward', 2.0):g}")
         stepped = "in an actor process" if c.get("actor_process") else "in the learner's process"
         teacher = teacher_text(c)
         lines.append(f"| {name} | {t['wall_s'] / 60:.1f} | {t['episodes']} | {t['env_steps']} | {t['updates']} | "

@@ -58,6 +58,7 @@ class TrainConfig:
     seed: int = 0
     reward: str = "potential_clearance"  # a key of sim.vector_env.REWARD_PRESETS
     collision_reward: float = -2.0  # replaces the preset's collision term (the paper's −2, §4.1)
+    goal_reward: float = 2.0  # replaces the preset's goal term (the paper gives no value)
     env_steps: int = 2_400_000  # boat-steps (decisions) collected
     lanes: int = 64  # boats stepped together
     replay_steps: int = 4000  # time steps kept per lane
@@ -104,6 +105,7 @@ class TrainConfig:
 
 BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_start": 0.4, "ema_decay": 0.0,
                  "align_windows": False, "explore_repeat_max": 1, "collision_reward": -2.0,
+                 "goal_reward": 2.0,
                  "snapshot_every_steps": 0, "actor_process": False, "imitation_weight": 0.0,
                  "imitation_margin": 0.8, "teacher_drive_start": 0.0, "teacher_drive_end": 0.0,
                  "memory_sectors": 0, "memory_steps": MemoryConfig.steps}
@@ -146,8 +148,9 @@ def teacher_drive_at(cfg: TrainConfig, env_steps: int) -> float:
 
 
 def training_reward(cfg: TrainConfig) -> RewardWeights:
-    """The reward preset named by ``cfg.reward`` with its collision term set to ``cfg.collision_reward``."""
-    return replace(REWARD_PRESETS[cfg.reward], collision=cfg.collision_reward)
+    """The reward preset named by ``cfg.reward`` with its collision and goal terms set to
+    ``cfg.collision_reward`` and ``cfg.goal_reward``."""
+    return replace(REWARD_PRESETS[cfg.reward], collision=cfg.collision_reward, goal=cfg.goal_reward)
 
 
 def training_rollout(cfg: TrainConfig, net: torch.nn.Module, rng: np.random.Generator) -> Rollout:
@@ -400,6 +403,7 @@ OPTION_HELP = {
     "align_windows": "start training windows at multiples of --learn-len from the episode's first step, "
                      "so an episode's opening steps are trained on as often as the rest ",
     "explore_repeat_max": "hold a random command for up to this many decisions (1 = plain epsilon-greedy) ",
+    "goal_reward": "the reward for arriving, in place of the preset's (the paper gives no value) ",
     "ema_decay": "also keep an exponential moving average of the weights (0 = none) ",
     "imitation_weight": "label every step with a privileged MPC teacher's command and add this weight times "
                         "DQfD's margin loss (0 = none; the teacher costs about 1 ms per boat-step it labels, "
@@ -457,6 +461,8 @@ def config_problem(cfg: TrainConfig) -> str | None:
     if cfg.collision_reward > 0:
         return (f"--collision-reward is a penalty and must be 0 or below (the paper uses -2), "
                 f"got {cfg.collision_reward}")
+    if cfg.goal_reward < 0:
+        return f"--goal-reward is a reward for arriving and must be 0 or above (default 2), got {cfg.goal_reward}"
     if cfg.snapshot_every_steps and cfg.snapshot_every_steps < cfg.lanes:
         return (f"--snapshot-every-steps must be 0 (none) or at least --lanes ({cfg.lanes}), "
                 f"got {cfg.snapshot_every_steps}")

@@ -434,6 +434,7 @@ def test_epsilon_z_greedy_holds_random_commands_and_plain_mode_is_epsilon_greedy
                                          (["--ema-decay", "1.0"], "in [0, 1)"),
                                          (["--env-steps", "10"], "at least --lanes"),
                                          (["--collision-reward", "1.5"], "0 or below"),
+                                         (["--goal-reward", "-1"], "0 or above"),
                                          (["--updates-per-step", "0"], "above 0"),
                                          (["--imitation-weight", "-1"], "0 or above"),
                                          (["--imitation-weight", "1", "--teacher-drive-start", "1.5"],
@@ -447,17 +448,18 @@ def test_train_cli_rejects_bad_options_before_creating_the_run(tmp_path, capsys,
     assert not (tmp_path / "run").exists()
 
 
-def test_collision_reward_option_replaces_only_the_presets_collision_term(tmp_path):
+def test_collision_and_goal_reward_options_replace_only_the_presets_terminal_terms(tmp_path):
     from policies.train import parse_args, training_reward, training_rollout
     from sim.vector_env import REWARD_PRESETS
 
-    cfg, _, _ = parse_args(["--out", str(tmp_path), "--reward", "clearance", "--collision-reward", "-7.5"])
-    assert cfg.collision_reward == -7.5
-    assert training_reward(cfg) == replace(REWARD_PRESETS["clearance"], collision=-7.5)
-    assert training_reward(TrainConfig()) == REWARD_PRESETS["potential_clearance"]  # default: the paper's -2
-    cfg = replace(TrainConfig(), lanes=2, collision_reward=-7.5)
+    cfg, _, _ = parse_args(["--out", str(tmp_path), "--reward", "clearance", "--collision-reward", "-7.5",
+                            "--goal-reward", "4"])
+    assert (cfg.collision_reward, cfg.goal_reward) == (-7.5, 4.0)
+    assert training_reward(cfg) == replace(REWARD_PRESETS["clearance"], collision=-7.5, goal=4.0)
+    assert training_reward(TrainConfig()) == REWARD_PRESETS["potential_clearance"]  # defaults: -2 and +2
+    cfg = replace(TrainConfig(), lanes=2, collision_reward=-7.5, goal_reward=4.0)
     rollout = training_rollout(cfg, build_net("uanoa", NetConfig(prev_action=True)), np.random.default_rng(0))
-    assert rollout.env.reward_weights.collision == -7.5
+    assert (rollout.env.reward_weights.collision, rollout.env.reward_weights.goal) == (-7.5, 4.0)
 
 
 def test_snapshots_every_n_steps_and_selection_script_ranks_them(tmp_path, capsys):
