@@ -68,7 +68,7 @@ class TrainConfig:
     learn_len: int = 10  # UANOA: trained steps per sequence (DQN: 1)
     align_windows: bool = False  # training windows tile each episode, so its opening steps are trained
     #                              as often as the rest (policies.replay)
-    updates_per_step: float = 1.0  # gradient updates per batched env step
+    updates_per_step: float = 2.0  # gradient updates per batched env step (the replay ratio; 1 until December 2026)
     gamma: float = 0.99
     lr: float = 3e-4
     lr_end_frac: float = 0.1  # learning rate at the end of the run, as a fraction of lr (linear decay; 1 = constant)

@@ -21,7 +21,7 @@ def test_shipped_checkpoints_load_with_their_config():
 @pytest.fixture(scope="module")
 def primary_100():
     # seeds 9000+ are neither the RESULTS.md seeds (0-999) nor the held-out seeds the shipped weights were
-    # chosen on (5000-5299, scripts/select_snapshot.py): an independent sample
+    # chosen on (5000-5999, scripts/select_snapshot.py): an independent sample
     return evaluate_policy(QPolicy.load(pretrained_path("uanoa")), "primary", episodes=100, seed=9000)
 
 
