@@ -4,8 +4,8 @@ stepped in the learner's process and with ``--actor-process``, compared in one r
 
 Each repeat trains the shipped recipe's network and batch from scratch for ``--boat-steps`` boat-steps
 in a temporary folder, with a short warm-up so that most of the time is spent learning; the figures
-are medians over ``--repeats``. ``--updates-per-step`` is the replay ratio of both modes (1 is the
-in-process default: one update per step of the 64 boats).
+are medians over ``--repeats``. ``--updates-per-step`` is the replay ratio of both modes (default 1 here:
+one update per step of the 64 boats; the shipped recipe takes 2).
 
     OMP_NUM_THREADS=1 .venv/bin/python scripts/bench_train.py [--boat-steps 64000] [--repeats 3]
 """
