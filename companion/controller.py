@@ -591,7 +591,7 @@ class Companion:
             return True
         return self._param_first_s is not None and now - self._param_first_s >= self.cfg.param_timeout_s
 
-    def recover_from_pause(self, pause_s: float, since_s: float, max_messages: int = 200) -> None:
+    def recover_from_pause(self, pause_s: float, since_s: float, max_messages: int) -> None:
         """The process stood still for ``pause_s`` (vehicle s) from ``since_s`` on, perhaps with the vehicle
         (the whole machine under SITL); the loop has handled the backlog already. A heartbeat due meanwhile
         could not be read, so its silence counts from after the pause. Then receive, without deciding,

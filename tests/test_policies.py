@@ -343,7 +343,7 @@ def test_train_cli_writes_tensorboard_scalars_matching_the_csv_log(tmp_path, mon
     from policies.train import main
 
     monkeypatch.setattr("policies.train.TENSORBOARD_LOG_EVERY_UPDATES", 5)
-    argv = ["--out", str(tmp_path), "--env-steps", "480", "--lanes", "16", "--replay-steps", "200",
+    argv = ["--out", str(tmp_path), "--env-steps", "960", "--lanes", "16", "--replay-steps", "200",
             "--warmup-steps", "160", "--batch", "8", "--target-sync-updates", "10", "--tensorboard"]
     assert main(argv) == 0
     events = EventAccumulator(str(tmp_path / "tensorboard"))
