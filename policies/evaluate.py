@@ -22,6 +22,7 @@ import torch
 from policies.base import Policy, laser_mismatch, observation_memory
 from policies.checkpoint import CheckpointError
 from policies.registry import POLICY_NAMES, make_policy
+from sim.contact import OBSTACLE_KINDS, contact_of, is_abaft_beam
 from sim.scenario import ScenarioError, load_scenario
 from sim.vector_env import USVNavBatch
 
@@ -56,6 +57,9 @@ def run_episodes(policy: Policy, scenario: str, seeds: list[int], world_cache: d
                 "rudder_switches": int(info["rudder_switches"][i]),
                 "shortest_path_m": float(info["shortest_path_m"][i]),
             }
+            if info["outcome"][i] == "collision":
+                contact = contact_of(env.worlds.worlds[i], env.state.eta[i], env.params.length_m, env.params.beam_m)
+                records[i].update(contact_obstacle=contact.kind, contact_bearing_deg=round(contact.bearing_deg, 1))
         done |= term | trunc
     return records, [np.array(t) for t in tracks], env.worlds.worlds[: len(tracks)]
 
@@ -67,7 +71,8 @@ def summarise(records: list[dict]) -> dict:
     succ = [r for r in records if r["outcome"] == "success"]
     eff = [r["shortest_path_m"] / r["distance_sailed_m"] for r in succ
            if np.isfinite(r["shortest_path_m"]) and r["distance_sailed_m"] > 0]
-    return {
+    hits = [r for r in records if r["outcome"] == "collision"]
+    out = {
         "success_rate": outcomes.count("success") / n,
         "collision_rate": outcomes.count("collision") / n,
         "timeout_rate": outcomes.count("timeout") / n,
@@ -77,6 +82,12 @@ def summarise(records: list[dict]) -> dict:
         "path_efficiency": float(np.mean(eff)) if eff else float("nan"),
         "n_episodes": n,
     }
+    if all("contact_obstacle" in r for r in hits):  # uanoa-sitl's records name no contact
+        out["collision_rate_by_obstacle"] = {k: sum(r["contact_obstacle"] == k for r in hits) / n
+                                             for k in OBSTACLE_KINDS}
+        out["collisions_abaft_beam"] = (float(np.mean([is_abaft_beam(r["contact_bearing_deg"]) for r in hits]))
+                                        if hits else float("nan"))
+    return out
 
 
 def evaluate_policy(policy: Policy, scenario: str, episodes: int, seed: int = 0,

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 import time
 from pathlib import Path
@@ -21,6 +22,7 @@ from policies.agents import pretrained_path
 from policies.evaluate import CHUNK, run_episodes, summarise
 from policies.plots import plot_bars, plot_training, read_train_log
 from policies.registry import make_policy
+from sim.contact import OBSTACLE_KINDS
 from sim.render import save_trajectory_png
 
 log = logging.getLogger("uanoa.results")
@@ -75,6 +77,26 @@ def teacher_text(train_config: dict) -> str:
     return "; ".join(parts) or "none"
 
 
+def collision_lines(table: dict) -> list[str]:
+    """The failure breakdown (``sim.contact``): per scenario and policy, the share of episodes that
+    ended on each kind of obstacle and the share of collisions touched abaft the beam."""
+    lines = ["", "## What the boats ran into", "",
+             "Share of episodes that ended in a collision with each kind of obstacle (`sim/contact.py`: the "
+             "obstacle nearest to the hull outline at contact), and the share of collisions touched more than "
+             "90° off the bow, outside the forward fan.", "",
+             "| scenario | policy | " + " | ".join(k.replace("_", " ") for k in OBSTACLE_KINDS) + " | abaft the beam |",
+             "|---|---|" + "---|" * (len(OBSTACLE_KINDS) + 1)]
+    for s, row in table.items():
+        for p, m in row.items():
+            if p == "random" or "collision_rate_by_obstacle" not in m:
+                continue
+            by = m["collision_rate_by_obstacle"]
+            abaft = m["collisions_abaft_beam"]
+            lines.append(f"| {s} | {p} | " + " | ".join(f"{100 * by[k]:.1f} %" for k in OBSTACLE_KINDS)
+                         + (" | – |" if math.isnan(abaft) else f" | {100 * abaft:.0f} % |"))
+    return lines
+
+
 def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: Path, fig_dir: Path) -> None:
     rel = fig_dir.relative_to(path.parent)
     lines = ["# Results", "",
@@ -97,6 +119,7 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
             lines.append(f"| {s} | {p} | {m['success_rate']:.3f} | {m['collision_rate']:.3f} | {m['timeout_rate']:.3f} "
                          f"| {m['mean_distance_sailed_m']:.1f} | {m['mean_closest_distance_to_goal_m']:.1f} | "
                          f"{m['rudder_switch_rate']:.3f} | {m['path_efficiency']:.3f} |")
+    lines += collision_lines(table)
     lines += ["", "## Training of the shipped checkpoints", "",
               "| policy | wall time (min) | episodes | boat-steps | gradient updates | reward | batch | "
               "learning rate | exploration | teacher | boats stepped | shipped weights |",

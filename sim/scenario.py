@@ -301,7 +301,8 @@ def _fixed_world(sp: dict, start: tuple[float, float], heading: float, goal: np.
                        dtype=float).reshape(-1, 3)
     polys = [np.asarray(p["vertices_ne_m"], dtype=float) for p in sp["obstacles"]["polygons"]]
     return World(tuple(sp["bounds"]["north_m"]), tuple(sp["bounds"]["east_m"]), circles, polys,
-                 np.array(start, dtype=float), heading, goal, float(sp["goal"]["radius_m"]))
+                 np.array(start, dtype=float), heading, goal, float(sp["goal"]["radius_m"]),
+                 circle_kinds=["fixed"] * len(circles), polygon_kinds=["fixed"] * len(polys))
 
 
 def _distance_to_obstacles(world: World, point: np.ndarray) -> float:
@@ -322,7 +323,9 @@ def _rect(center: np.ndarray, along: np.ndarray, half_len: float, half_thick: fl
 
 
 def _procedural(sp: dict, rng: np.random.Generator, start: np.ndarray, goal: np.ndarray,
-                bounds: tuple) -> tuple[list[list[float]], list[np.ndarray]]:
+                bounds: tuple) -> tuple[list[list[float]], list[np.ndarray], list[str]]:
+    """Draw the procedural obstacles: circles, polygons and what each polygon is (a breakwater's two
+    pieces, a trap, or a plain "polygon")."""
     pr = sp["procedural"]
     (n0, n1), (e0, e1) = bounds
     rn = pr["region_north_m"] or [n0, n1]
@@ -332,6 +335,7 @@ def _procedural(sp: dict, rng: np.random.Generator, start: np.ndarray, goal: np.
     length = float(np.linalg.norm(goal - start))
     circles: list[list[float]] = []
     polys: list[np.ndarray] = []
+    kinds: list[str] = []
     for _ in range(_draw_int(rng, pr["walls"]["count"])):
         # A wall across the start→goal line with one gap: a narrow passage.
         w = pr["walls"]
@@ -342,6 +346,7 @@ def _procedural(sp: dict, rng: np.random.Generator, start: np.ndarray, goal: np.
         for lo, hi in ((-200.0, gap_at - gap / 2), (gap_at + gap / 2, 200.0)):
             mid = center + 0.5 * (lo + hi) * side
             polys.append(_rect(mid, side, 0.5 * (hi - lo), half_t))
+            kinds.append("breakwater")
     for _ in range(_draw_int(rng, pr["traps"]["count"])):
         # A U open towards the start, across the direct line: a greedy heading sails into it.
         t = pr["traps"]
@@ -353,6 +358,7 @@ def _procedural(sp: dict, rng: np.random.Generator, start: np.ndarray, goal: np.
                base - (hw - th) * side, back - (hw - th) * side - th * axis,
                back + (hw - th) * side - th * axis, base + (hw - th) * side]
         polys.append(np.array(pts))
+        kinds.append("trap")
     for _ in range(_draw_int(rng, pr["circles"]["count"])):
         r = draw_value(rng, pr["circles"]["radius_m"])
         circles.append([rng.uniform(*rn), rng.uniform(*re), r])
@@ -366,17 +372,20 @@ def _procedural(sp: dict, rng: np.random.Generator, start: np.ndarray, goal: np.
         ang = 2 * np.pi * (np.arange(k) + rng.uniform(-0.3, 0.3, k)) / k + rng.uniform(0, 2 * np.pi)
         rad = r * rng.uniform(0.7, 1.0, k)
         polys.append(center + np.stack([rad * np.cos(ang), rad * np.sin(ang)], axis=1))
-    return circles, polys
+        kinds.append("polygon")
+    return circles, polys, kinds
 
 
-def _clear_of(points: np.ndarray, circles: list[list[float]], polys: list[np.ndarray],
-              clearance_m: float) -> tuple[list[list[float]], list[np.ndarray]]:
-    """Drop procedural obstacles closer than ``clearance_m`` to any of ``points`` (P, 2)."""
+def _clear_of(points: np.ndarray, circles: list[list[float]], polys: list[np.ndarray], kinds: list[str],
+              clearance_m: float) -> tuple[list[list[float]], list[np.ndarray], list[str]]:
+    """Drop procedural obstacles closer than ``clearance_m`` to any of ``points`` (P, 2); ``kinds``
+    (one per polygon) follows its polygons."""
     keep_c = [c for c in circles
               if (np.linalg.norm(points - np.array(c[:2]), axis=1) - c[2]).min() > clearance_m]
-    keep_p = [p for p in polys if point_segment_distance_m(points, polygon_segments(p)).min() > clearance_m
+    keep_p = [i for i, p in enumerate(polys)
+              if point_segment_distance_m(points, polygon_segments(p)).min() > clearance_m
               and not _inside(points, p)]
-    return keep_c, keep_p
+    return keep_c, [polys[i] for i in keep_p], [kinds[i] for i in keep_p]
 
 
 def _inside(points: np.ndarray, poly: np.ndarray) -> bool:
@@ -406,11 +415,13 @@ def generate_world(scenario: Scenario, rng: np.random.Generator, with_shortest_p
         jitter = np.deg2rad(draw_value(rng, [-1, 1]) * draw_value(rng, sp["start"]["heading_jitter_deg"]))
         psi = float(wrap_angle_rad(base + jitter))
         world = _fixed_world(sp, tuple(start), psi, goal)
-        circles, polys = _procedural(sp, rng, start, goal, bounds)
-        circles, polys = _clear_of(start[None], circles, polys, pr["clearance_start_m"])
-        circles, polys = _clear_of(goal[None], circles, polys, pr["clearance_goal_m"])
+        circles, polys, kinds = _procedural(sp, rng, start, goal, bounds)
+        circles, polys, kinds = _clear_of(start[None], circles, polys, kinds, pr["clearance_start_m"])
+        circles, polys, kinds = _clear_of(goal[None], circles, polys, kinds, pr["clearance_goal_m"])
         world.circles = np.concatenate([world.circles, np.array(circles).reshape(-1, 3)])
         world.polygons = world.polygons + polys
+        world.circle_kinds = world.circle_kinds + ["circle"] * len(circles)
+        world.polygon_kinds = world.polygon_kinds + kinds
         eta = np.array([[start[0], start[1], psi]])
         if hull_collides(eta, params.length_m + 2, params.beam_m + 2, world.circles[None],
                          world.segments()[None])[0]:

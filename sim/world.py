@@ -24,6 +24,8 @@ class World:
     goal_radius_m: float
     shortest_path_m: float = float("nan")  # hull-clearance shortest path start → goal, if computed
     goal_field: Any = None  # sim.planning.GoalDistanceField, if computed (training's geodesic reward)
+    circle_kinds: list[str] = field(default_factory=list)  # what each circle is (sim.contact.OBSTACLE_KINDS);
+    polygon_kinds: list[str] = field(default_factory=list)  # empty = plain "circle" / "polygon"
     meta: dict = field(default_factory=dict)
 
     def bound_segments(self) -> np.ndarray:
