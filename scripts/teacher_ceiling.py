@@ -6,6 +6,10 @@ sails ``--episodes`` seeded episodes per scenario from ``--seed`` (the maps ``ua
 the same seed) and prints success / collision / timeout and the milliseconds per decision::
 
     python scripts/teacher_ceiling.py --episodes 300 --seed 5000
+
+With ``--seen-only`` the teacher plans on the obstacles that the boat's fan has shown so far
+(``policies.teacher.SeenChart``), with the true pose and dynamics still: what a boat that remembered
+everything its sensors showed, and planned on it, could sail.
 """
 
 from __future__ import annotations
@@ -15,23 +19,27 @@ import time
 
 import numpy as np
 
-from policies.teacher import MPCTeacher
+from policies.teacher import MPCTeacher, SeenChart
 from sim.vector_env import USVNavBatch
 
 SCENARIOS = ("primary", "medium", "advanced", "train")
 
 
-def sail(scenario: str, seeds: list[int], teacher: MPCTeacher) -> tuple[dict[str, float], float]:
+def sail(scenario: str, seeds: list[int], teacher: MPCTeacher,
+         seen_only: bool = False) -> tuple[dict[str, float], float]:
     """Outcome rates of the teacher on one episode per seed, and its milliseconds per decision."""
     env = USVNavBatch(scenario, len(seeds), seeds=seeds, autoreset=False)
     env.reset(seeds=seeds)
+    chart = SeenChart(len(seeds)) if seen_only else None
     done = np.zeros(len(seeds), dtype=bool)
     outcomes: list[str] = []
     decisions, t0 = 0, time.perf_counter()
     while not done.all():
         boats = np.flatnonzero(~done)
         actions = np.zeros(len(seeds), dtype=int)
-        actions[boats] = teacher.actions(env, boats)
+        if chart is not None:
+            chart.update(env, boats)
+        actions[boats] = teacher.actions(env, boats, chart)
         decisions += len(boats)
         _, _, term, trunc, info = env.step(actions)
         outcomes += [str(o) for o in info["outcome"][(term | trunc) & ~done]]
@@ -45,13 +53,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--episodes", type=int, default=300, help="episodes per scenario (default 300)")
     ap.add_argument("--seed", type=int, default=5000, help="seed of the first episode (default 5000)")
     ap.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated (default: all four)")
+    ap.add_argument("--seen-only", action="store_true",
+                    help="plan on the obstacles the fan has shown so far, not the whole chart")
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")
     teacher = MPCTeacher()
     print("| scenario | success | collision | timeout | ms per decision |\n|---|---|---|---|---|")
     for scenario in args.scenarios.split(","):
-        rates, ms = sail(scenario, list(range(args.seed, args.seed + args.episodes)), teacher)
+        rates, ms = sail(scenario, list(range(args.seed, args.seed + args.episodes)), teacher,
+                         args.seen_only)
         print(f"| {scenario} | {rates['success']:.1%} | {rates['collision']:.1%} | {rates['timeout']:.1%} | "
               f"{ms:.2f} |", flush=True)
     return 0

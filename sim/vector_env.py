@@ -271,10 +271,12 @@ class USVNavBatch:
               sailed_m, closest_m, collided, reached, dist)
         return collided, reached, dist
 
-    def preview(self, boats: np.ndarray, plans_rad: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def preview(self, boats: np.ndarray, plans_rad: np.ndarray,
+                obstacles: tuple[np.ndarray, np.ndarray] | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Sail copies of boats ``boats`` (M,) through rudder-command plans ``plans_rad`` (P, H) (one
         command per decision period, rad) under their present current and wave forces, leaving the
-        batch as it is: the look-ahead of a model-predictive planner.
+        batch as it is: the look-ahead of a model-predictive planner. ``obstacles``: circles (M, K, 3)
+        and segments (M, S, 4) to plan against instead of the boats' charts (what a planner knows).
 
         Returns the end positions (M, P, 2) m, whether each copy touched an obstacle (M, P), and the
         decision period in which it entered its goal circle (M, P; H where it did not).
@@ -289,7 +291,11 @@ class USVNavBatch:
         eta, nu, rudder = rep(self.state.eta), rep(self.state.nu), rep(self.state.rudder_rad)
         current, tau_env = rep(self.current_mean + self.current_var), rep(self.tau_env)
         w = self.worlds
-        circles, segments, goal, radius = rep(w.circles), rep(w.segments), rep(w.goal_ne_m), rep(w.goal_radius_m)
+        goal, radius = rep(w.goal_ne_m), rep(w.goal_radius_m)
+        if obstacles is None:
+            circles, segments = rep(w.circles), rep(w.segments)
+        else:
+            circles, segments = (np.ascontiguousarray(np.repeat(a, n_plans, axis=0)) for a in obstacles)
         sailed, closest = np.zeros(copies), np.full(copies, np.inf)
         touched, arrived = np.zeros(copies, dtype=bool), np.zeros(copies, dtype=bool)
         arrival = np.full(copies, horizon)

@@ -10,7 +10,7 @@ from policies.agents import NetConfig, build_net
 from policies.learner import margin_loss, sequence_loss
 from policies.replay import SequenceReplay
 from policies.rollout import Rollout
-from policies.teacher import MPCTeacher
+from policies.teacher import MPCTeacher, SeenChart
 from sim.vector_env import RUDDER_ACTIONS_DEG, RewardWeights, USVNavBatch
 from sim.world import World
 from sitl_helpers import OPEN_WATER
@@ -56,6 +56,38 @@ def test_preview_flags_a_plan_that_touches_and_the_period_a_plan_arrives():
     _, touched, arrival = batch.preview(np.array([0, 1]), straight)
     assert touched[0, 0] and arrival[0, 0] == 8
     assert not touched[1, 0] and arrival[1, 0] == 5
+
+
+def test_preview_plans_against_the_obstacles_it_is_given():
+    batch = USVNavBatch(OPEN_WATER, 1, seeds=[0], autoreset=False)
+    batch.reset(seeds=[0])
+    batch.set_world(0, _world([[40.0, 75.0, 4.0]], (130.0, 75.0)))
+    straight = np.zeros((1, 8))
+    nothing = (np.zeros((1, 0, 3)), np.zeros((1, 0, 4)))
+    assert batch.preview(np.array([0]), straight)[1][0, 0]
+    assert not batch.preview(np.array([0]), straight, nothing)[1][0, 0]
+
+
+def test_seen_chart_holds_only_what_the_fan_has_shown():
+    square = np.array([[33.0, 88.0], [33.0, 92.0], [37.0, 92.0], [37.0, 88.0]])  # 21 m off, 45° to starboard
+    far = square + 90.0
+    world = _world([[40.0, 75.0, 3.0], [5.0, 75.0, 3.0], [70.0, 75.0, 3.0]], (130.0, 75.0))
+    world.polygons = [square, far]  # the buoys: 20 m ahead, 15 m astern, 50 m ahead (out of range)
+    batch = USVNavBatch(OPEN_WATER, 1, seeds=[0], autoreset=False)
+    batch.reset(seeds=[0])
+    batch.set_world(0, world)
+    chart = SeenChart(1)
+    empty_field = chart.goal_field(batch, 0)
+    chart.update(batch, np.array([0]))
+    assert chart.circles[0] == {0} and chart.polygons[0] == {0}
+    circles, segments = chart.obstacles(batch, np.array([0]))
+    np.testing.assert_array_equal(circles[0, 0], [40.0, 75.0, 3.0])
+    assert (circles[0, 1:, 0] > 1e6).all()  # the rest is padding that nothing touches
+    assert len(world.polygons[0]) + 4 <= (segments[0, :, 0] < 1e6).sum() < len(world.segments())
+    before_buoy = np.array([[33.0, 75.0]])  # the known buoy now blocks the straight way to the goal
+    assert chart.goal_field(batch, 0).at(before_buoy)[0] > empty_field.at(before_buoy)[0] + 1.0
+    chart.reset(np.array([0]))
+    assert chart.circles[0] == set() and chart.polygons[0] == set()
 
 
 def _sail(batch: USVNavBatch, choose) -> str:
