@@ -70,11 +70,13 @@ def teacher_text(train_config: dict) -> str:
     c = train_config
     drive = (c.get("teacher_drive_start", 0.0), c.get("teacher_drive_end", 0.0))
     parts = []
+    chart = "; plans on the obstacles seen so far" if c.get("teacher_seen_only") else ""
     if c.get("imitation_weight", 0.0) > 0:
-        parts.append(f"MPC labels, DQfD margin {c.get('imitation_margin', 0.8):g} × {c['imitation_weight']:g}")
+        boats = f" of {c['label_lanes']} boats" if c.get("label_lanes") else ""
+        parts.append(f"MPC labels{boats}, DQfD margin {c.get('imitation_margin', 0.8):g} × {c['imitation_weight']:g}")
     if any(drive):
         parts.append(f"steers {100 * drive[0]:.0f} % → {100 * drive[1]:.0f} % of episodes")
-    return "; ".join(parts) or "none"
+    return "; ".join(parts) + chart if parts else "none"
 
 
 def collision_lines(table: dict) -> list[str]:

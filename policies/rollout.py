@@ -9,9 +9,11 @@ process (``uanoa-train``) and in the actor process of ``--actor-process`` (``pol
 With a ``teacher`` (``policies.teacher.MPCTeacher``), an episode is steered by the teacher instead of
 the net with probability ``teacher_drive`` (drawn when it starts), so that the replay holds
 demonstrations beside the net's own episodes (R2D3, Paine et al. 2019; DAgger's mixture, Ross et al.
-2011). With ``label_all`` every step is also labelled with the command the teacher would give there,
-for the imitation term of DQfD (Hester et al. 2018); otherwise only the steps the teacher steers
-carry its label.
+2011). The first ``label_lanes`` boats have every step labelled with the command the teacher would
+give there, for the imitation term of DQfD (Hester et al. 2018); the others carry a label only where
+the teacher steers. With ``seen_only`` the teacher plans on the obstacles each boat's fan has shown
+in its present episode (``policies.teacher.SeenChart``), so that its labels rest on what the net can
+have seen.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import torch
 
 from policies.base import N_ACTIONS
 from policies.exploration import EpsilonZGreedy
-from policies.teacher import MPCTeacher
+from policies.teacher import MPCTeacher, SeenChart
 from sim.memory import MemoryConfig
 from sim.vector_env import RewardWeights, USVNavBatch
 
@@ -65,11 +67,12 @@ class Rollout:
 
     def __init__(self, scenario: str, lanes: int, seed: int, reward: RewardWeights, net: torch.nn.Module,
                  explore_repeat_max: int, rng: np.random.Generator, teacher: MPCTeacher | None = None,
-                 label_all: bool = False, memory: MemoryConfig = MemoryConfig()) -> None:
+                 label_lanes: int = 0, seen_only: bool = False, memory: MemoryConfig = MemoryConfig()) -> None:
         self.net = net
         self.rng = rng
         self.teacher = teacher
-        self.label_all = label_all
+        self.labelled = np.arange(lanes) < label_lanes  # lanes whose every step the teacher labels
+        self.chart = SeenChart(lanes) if seen_only else None
         self.driven = np.zeros(lanes, dtype=bool)  # lanes whose present episode the teacher steers
         self.env = USVNavBatch(scenario, lanes, seeds=lane_seeds(seed, lanes), reward=reward, memory=memory)
         self.explorer = EpsilonZGreedy(lanes, N_ACTIONS, explore_repeat_max)
@@ -94,9 +97,11 @@ class Rollout:
         actions = self.explorer.select(self.rng, q[:, 0].argmax(dim=1).numpy(), epsilon)
         labels = np.full(self.lanes, -1, dtype=np.int64)
         if self.teacher is not None:
-            asked = np.arange(self.lanes) if self.label_all else np.flatnonzero(self.driven)
+            asked = np.flatnonzero(self.labelled | self.driven)
             if len(asked):
-                labels[asked] = self.teacher.actions(self.env, asked)
+                if self.chart is not None:
+                    self.chart.update(self.env, asked)
+                labels[asked] = self.teacher.actions(self.env, asked, self.chart)
             actions = np.where(self.driven, labels, actions)
         h_next = self.net.with_action(h_next, torch.as_tensor(actions))
         next_obs, reward, term, trunc, info = self.env.step(actions)
@@ -121,5 +126,7 @@ class Rollout:
             h_next[:, torch.as_tensor(done)] = 0.0
             if self.teacher is not None:
                 self.driven[done] = self.rng.random(int(done.sum())) < teacher_drive
+            if self.chart is not None:
+                self.chart.reset(np.flatnonzero(done))
         self.obs, self.hidden = next_obs, h_next
         return taken, finished

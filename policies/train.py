@@ -94,6 +94,8 @@ class TrainConfig:
     imitation_margin: float = 0.8  # DQfD's margin (Hester et al. 2018)
     teacher_drive_start: float = 0.0  # chance that the teacher steers an episode, moving linearly to
     teacher_drive_end: float = 0.0  # this one as ε decays (policies.rollout)
+    teacher_seen_only: bool = False  # the teacher plans on the obstacles the fan has shown (SeenChart)
+    label_lanes: int = 0  # with imitation: lanes whose every step the teacher labels (0 = all)
     memory_sectors: int = 0  # > 0: remembered laser returns in this many sectors round the boat join the
     #                          observation (sim.memory; observation v2)
     memory_steps: int = MemoryConfig.steps  # decisions the memory holds
@@ -108,7 +110,7 @@ BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_star
                  "goal_reward": 2.0,
                  "snapshot_every_steps": 0, "actor_process": False, "imitation_weight": 0.0,
                  "imitation_margin": 0.8, "teacher_drive_start": 0.0, "teacher_drive_end": 0.0,
-                 "memory_sectors": 0, "memory_steps": MemoryConfig.steps}
+                 "teacher_seen_only": False, "label_lanes": 0, "memory_sectors": 0, "memory_steps": MemoryConfig.steps}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -157,8 +159,9 @@ def training_rollout(cfg: TrainConfig, net: torch.nn.Module, rng: np.random.Gene
     """The boats of a run, acting with ``net`` and exploring with ``rng``."""
     wanted = cfg.imitation_weight > 0 or cfg.teacher_drive_start > 0 or cfg.teacher_drive_end > 0
     return Rollout(cfg.scenario, cfg.lanes, cfg.seed, training_reward(cfg), net, cfg.explore_repeat_max, rng,
-                   MPCTeacher() if wanted else None, label_all=cfg.imitation_weight > 0,
-                   memory=MemoryConfig(cfg.memory_sectors, cfg.memory_steps))
+                   MPCTeacher() if wanted else None,
+                   label_lanes=(cfg.label_lanes or cfg.lanes) if cfg.imitation_weight > 0 else 0,
+                   seen_only=cfg.teacher_seen_only, memory=MemoryConfig(cfg.memory_sectors, cfg.memory_steps))
 
 
 class Trainer:
@@ -412,6 +415,9 @@ OPTION_HELP = {
     "teacher_drive_start": "chance that the privileged MPC teacher, not the net, steers an episode at the start "
                            "of the run: demonstrations in the replay, learned from by TD (R2D3) ",
     "teacher_drive_end": "the same chance once epsilon has decayed (linear in between) ",
+    "teacher_seen_only": "the teacher plans on the obstacles the boat's fan has shown so far, not the whole "
+                         "chart (policies.teacher.SeenChart; about 3 ms per boat-step it serves) ",
+    "label_lanes": "with --imitation-weight: the teacher labels the steps of this many of the boats (0 = all) ",
     "memory_sectors": "add a memory of the laser's recent returns, as the nearest one in each of this many "
                       "sectors round the boat, to the observation (sim.memory; 0 = the paper's inputs) ",
     "memory_steps": "decisions (of 0.5 s) the memory of returns holds ",
@@ -472,6 +478,8 @@ def config_problem(cfg: TrainConfig) -> str | None:
     if cfg.imitation_weight < 0 or cfg.imitation_margin < 0:
         return (f"--imitation-weight and --imitation-margin must be 0 or above (DQfD uses 1 and 0.8), "
                 f"got {cfg.imitation_weight} and {cfg.imitation_margin}")
+    if not 0 <= cfg.label_lanes <= cfg.lanes:
+        return f"--label-lanes must lie in 0 (all) … --lanes ({cfg.lanes}), got {cfg.label_lanes}"
     for name in ("teacher_drive_start", "teacher_drive_end"):
         if not 0.0 <= getattr(cfg, name) <= 1.0:
             return f"--{name.replace('_', '-')} is a probability in [0, 1], got {getattr(cfg, name)}"

@@ -629,3 +629,5 @@ def test_training_figure_and_table_tell_the_teachers_part(tmp_path):
     assert "MPC labels, DQfD margin 0.8 × 1; steers 50 % → 0 % of episodes" in rows[0]
     assert "| steers 30 % → 10 % of episodes |" in rows[1]
     assert teacher_text({}) == "none"
+    assert teacher_text({"imitation_weight": 1.0, "label_lanes": 8, "teacher_seen_only": True}) == \
+        "MPC labels of 8 boats, DQfD margin 0.8 × 1; plans on the obstacles seen so far"

@@ -147,21 +147,36 @@ def test_imitation_term_teaches_the_net_the_teachers_commands():
     assert np.mean(agreement[:10]) < 0.25 and np.mean(agreement[-20:]) > 0.8
 
 
-@pytest.mark.parametrize("label_all", [True, False])
-def test_rollout_labels_its_steps_and_the_teacher_steers_the_episodes_it_drives(label_all):
+@pytest.mark.parametrize("label_lanes, seen_only", [(4, False), (0, False), (2, True)])
+def test_rollout_labels_its_steps_and_the_teacher_steers_the_episodes_it_drives(label_lanes, seen_only):
     lanes = 4
     rollout = Rollout("primary", lanes, 0, RewardWeights(), build_net("uanoa", NetConfig(prev_action=True)),
-                      1, np.random.default_rng(0), teacher=MPCTeacher(), label_all=label_all)
-    driven_steps, finished = 0, []
+                      1, np.random.default_rng(0), teacher=MPCTeacher(), label_lanes=label_lanes,
+                      seen_only=seen_only)
+    driven_steps, finished, fresh, charted_steps = 0, [], 0, 0
     for _ in range(120):
         driven = rollout.driven.copy()
         taken, ended = rollout.step(epsilon=1.0, teacher_drive=1.0)  # the net's own steps are all random
         labelled = taken.teacher_actions >= 0
-        np.testing.assert_array_equal(labelled, np.ones(lanes, bool) if label_all else driven)
+        np.testing.assert_array_equal(labelled, (np.arange(lanes) < label_lanes) | driven)
         assert (taken.teacher_actions[labelled] < 13).all()
         np.testing.assert_array_equal(taken.actions[driven], taken.teacher_actions[driven])
         driven_steps += int(driven.sum())
         finished += ended
+        if seen_only:  # the chart starts afresh with each episode and grows with what the fans show
+            restarted = rollout.episode_step == 0
+            assert not any(rollout.chart.circles[i] or rollout.chart.polygons[i] for i in np.flatnonzero(restarted))
+            fresh += int(restarted.sum())
+            charted_steps += sum(bool(c) for c in rollout.chart.circles)
     assert driven_steps > 100
     assert {e.teacher_driven for e in finished} == {False, True}  # first episodes random, then the teacher's
     assert any(e.outcome == "success" for e in finished if e.teacher_driven)
+    if seen_only:
+        assert charted_steps > 0 and fresh > 0
+
+
+def test_label_lanes_out_of_range_is_refused_with_the_fix():
+    from policies.train import TrainConfig, config_problem
+
+    assert "--label-lanes" in config_problem(TrainConfig(label_lanes=65, lanes=64))
+    assert config_problem(TrainConfig(label_lanes=8, imitation_weight=1.0, teacher_seen_only=True)) is None
