@@ -55,10 +55,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated (default: all four)")
     ap.add_argument("--seen-only", action="store_true",
                     help="plan on the obstacles the fan has shown so far, not the whole chart")
+    ap.add_argument("--first-hold", type=int, default=2,
+                    help="decisions each plan holds its first command (default 2)")
+    ap.add_argument("--then-hold", type=int, default=6,
+                    help="decisions it then holds one of -30, 0, +30° (default 6)")
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")
-    teacher = MPCTeacher()
+    if args.first_hold < 1 or args.then_hold < 0:
+        ap.error("--first-hold must be at least 1 and --then-hold 0 or more")
+    teacher = MPCTeacher(args.first_hold, args.then_hold)
     print("| scenario | success | collision | timeout | ms per decision |\n|---|---|---|---|---|")
     for scenario in args.scenarios.split(","):
         rates, ms = sail(scenario, list(range(args.seed, args.seed + args.episodes)), teacher,
