@@ -357,3 +357,26 @@ def test_docs_toml_examples_load(tmp_path):
         sc = load_scenario(write(tmp_path, block, f"example{k}.toml"))
         for seed in range(3):
             assert is_solvable(generate_world(sc, np.random.default_rng(seed)), CLEARANCE_M)
+
+
+def _scenario_variant_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("scenario_variant", "scripts/scenario_variant.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_scenario_variant_changes_only_the_laser_it_is_told(tmp_path, capsys):
+    tool = _scenario_variant_module()
+    out = tmp_path / "advanced_r50.toml"
+    assert tool.main(["advanced", "--set", "laser_range_m=50.0", "--set", "laser_beam_width_deg=5.0",
+                      "--suffix", "r50", "--out", str(out)]) == 0
+    base, copy = load_scenario("advanced"), load_scenario(str(out))
+    assert copy.name == "advanced_r50" and copy.sensors.laser_range_m == 50.0
+    assert copy.sensors.laser_beam_width_deg == 5.0  # the source's own 15° line was replaced, not doubled
+    assert {k: v for k, v in copy.spec.items() if k not in ("sensors", "name")} == \
+        {k: v for k, v in base.spec.items() if k not in ("sensors", "name")}
+    assert tool.main(["advanced", "--set", "laser_rays=0", "--suffix", "x", "--out", str(tmp_path / "bad.toml")]) == 2
+    assert "laser_rays" in capsys.readouterr().err and not (tmp_path / "bad.toml").exists()
