@@ -9,14 +9,17 @@ for ``then_hold_steps``. It keeps the plans that touch nothing, scores them by t
 sail round the obstacles from where they end (``sim.planning`` goal field, the training's geodesic
 potential) and returns the first command of the best. Sampling plans through the true dynamics is
 the sampling-based MPC of e.g. Williams et al. 2016 (MPPI), reduced here to a small fixed plan set.
+
+``SeenChart`` takes the whole chart away: the teacher then plans on the obstacles the boat's fan has
+shown so far (``scripts/teacher_ceiling.py --seen-only``, ``uanoa-train --teacher-seen-only``).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from sim.geometry import PAD_CIRCLE, PAD_SEGMENT, cast_rays, point_segment_distance_m
-from sim.planning import goal_distance_field
+from sim.geometry import PAD_CIRCLE, PAD_SEGMENT, cast_rays, point_segment_distance_m, polygon_segments
+from sim.planning import GoalDistanceField, goal_distance_field
 from sim.vector_env import RUDDER_ACTIONS_DEG, USVNavBatch
 from sim.world import World
 
@@ -95,8 +98,7 @@ class SeenChart:
                 self.circles[i].update(np.flatnonzero((gap < HIT_TOLERANCE_M).any(axis=0)).tolist())
             for k, poly in enumerate(world.polygons):
                 if k not in self.polygons[i]:
-                    edges = np.concatenate([poly, np.roll(poly, -1, axis=0)], axis=1)
-                    if (point_segment_distance_m(points, edges) < HIT_TOLERANCE_M).any():
+                    if (point_segment_distance_m(points, polygon_segments(poly)) < HIT_TOLERANCE_M).any():
                         self.polygons[i].add(k)
 
     def known_world(self, env: USVNavBatch, i: int) -> World:
@@ -116,7 +118,7 @@ class SeenChart:
             segments[j, :len(segs)] = segs
         return circles, segments
 
-    def goal_field(self, env: USVNavBatch, i: int):
+    def goal_field(self, env: USVNavBatch, i: int) -> GoalDistanceField:
         """The goal field of boat ``i``'s known chart (recomputed when it grows)."""
         key = (frozenset(self.circles[i]), frozenset(self.polygons[i]))
         cached = self._fields.get(i)
