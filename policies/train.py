@@ -155,11 +155,15 @@ def training_reward(cfg: TrainConfig) -> RewardWeights:
     return replace(REWARD_PRESETS[cfg.reward], collision=cfg.collision_reward, goal=cfg.goal_reward)
 
 
+def uses_teacher(cfg: TrainConfig) -> bool:
+    """Whether the run asks the MPC teacher for labels or demonstrations."""
+    return cfg.imitation_weight > 0 or cfg.teacher_drive_start > 0 or cfg.teacher_drive_end > 0
+
+
 def training_rollout(cfg: TrainConfig, net: torch.nn.Module, rng: np.random.Generator) -> Rollout:
     """The boats of a run, acting with ``net`` and exploring with ``rng``."""
-    wanted = cfg.imitation_weight > 0 or cfg.teacher_drive_start > 0 or cfg.teacher_drive_end > 0
     return Rollout(cfg.scenario, cfg.lanes, cfg.seed, training_reward(cfg), net, cfg.explore_repeat_max, rng,
-                   MPCTeacher() if wanted else None,
+                   MPCTeacher() if uses_teacher(cfg) else None,
                    label_lanes=(cfg.label_lanes or cfg.lanes) if cfg.imitation_weight > 0 else 0,
                    seen_only=cfg.teacher_seen_only, memory=MemoryConfig(cfg.memory_sectors, cfg.memory_steps))
 
@@ -478,6 +482,9 @@ def config_problem(cfg: TrainConfig) -> str | None:
     if cfg.imitation_weight < 0 or cfg.imitation_margin < 0:
         return (f"--imitation-weight and --imitation-margin must be 0 or above (DQfD uses 1 and 0.8), "
                 f"got {cfg.imitation_weight} and {cfg.imitation_margin}")
+    if (cfg.teacher_seen_only or cfg.label_lanes) and not uses_teacher(cfg):
+        return ("--teacher-seen-only and --label-lanes shape the MPC teacher; give --imitation-weight or "
+                "--teacher-drive-start/--teacher-drive-end as well")
     if not 0 <= cfg.label_lanes <= cfg.lanes:
         return f"--label-lanes must lie in 0 (all) … --lanes ({cfg.lanes}), got {cfg.label_lanes}"
     for name in ("teacher_drive_start", "teacher_drive_end"):

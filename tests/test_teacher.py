@@ -178,5 +178,6 @@ def test_rollout_labels_its_steps_and_the_teacher_steers_the_episodes_it_drives(
 def test_label_lanes_out_of_range_is_refused_with_the_fix():
     from policies.train import TrainConfig, config_problem
 
-    assert "--label-lanes" in config_problem(TrainConfig(label_lanes=65, lanes=64))
+    assert "--label-lanes" in config_problem(TrainConfig(label_lanes=65, lanes=64, imitation_weight=1.0))
+    assert "--imitation-weight" in config_problem(TrainConfig(teacher_seen_only=True))  # no teacher asked for
     assert config_problem(TrainConfig(label_lanes=8, imitation_weight=1.0, teacher_seen_only=True)) is None
