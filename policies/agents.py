@@ -27,6 +27,7 @@ class NetConfig:
     prev_action: bool = False  # UANOA only: previous rudder command into the GRU (R2D2)
     memory_sectors: int = 0  # sectors of remembered returns in the observation (sim.memory); 0 = paper's
     memory_steps: int = MemoryConfig.steps  # decisions the memory holds
+    dueling: bool = False  # value and advantage streams in the last layer (policies.networks)
     # The laser fan the net was trained on (sim.sensors.SensorConfig, with n_rays); None in checkpoints
     # written before checkpoints recorded it.
     laser_span_deg: float | None = None
@@ -72,9 +73,10 @@ def net_config_from(raw: object, path: str | Path) -> NetConfig:
 
 def build_net(algo: str, cfg: NetConfig) -> torch.nn.Module:
     if algo == "uanoa":
-        return RecurrentQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units, cfg.prev_action, cfg.memory_sectors)
+        return RecurrentQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units, cfg.prev_action, cfg.memory_sectors,
+                             cfg.dueling)
     if algo == "dqn":
-        return FeedForwardQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units, cfg.memory_sectors)
+        return FeedForwardQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units, cfg.memory_sectors, cfg.dueling)
     raise ValueError(f"unknown algo {algo!r}; choose one of {ALGOS}")
 
 

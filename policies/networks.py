@@ -13,6 +13,10 @@ observation (ranges and goal, as in the paper) does not carry it. The recurrent 
 state followed by that one-hot vector (zeros at the start of an episode), and ``forward`` returns the
 state with the greedy action filled in; a caller that explores overwrites it with the action it took.
 
+Optionally (``dueling=True``, Wang et al. 2016, as R2D2 uses) the last layer is split into a state
+value V and 13 advantages A, and Q = V + A − mean(A). Neighbouring rudder commands differ little in
+value, and the split lets every update move the shared V. The paper's layers are otherwise unchanged.
+
 DQN (the paper's comparison): the same layers with the GRU removed.
 
 With ``memory_sectors`` S > 0 (observation v2, ``sim.memory``), the S remembered-return sectors that
@@ -42,9 +46,22 @@ def _split(obs: torch.Tensor, n_rays: int, memory_sectors: int) -> tuple[torch.T
     return torch.cat([obs[..., :n_rays], obs[..., n_rays + 3:]], dim=-1), position
 
 
-def _head(n_in: int, head_units: int, n_actions: int) -> nn.Sequential:
-    return nn.Sequential(nn.Linear(n_in, 128), nn.ReLU(), nn.Linear(128, head_units), nn.ReLU(),
-                         nn.Linear(head_units, n_actions))
+class DuelingOutput(nn.Module):
+    """Q = V + A − mean(A) from one feature vector (Wang et al. 2016): (…, n_in) → (…, n_actions)."""
+
+    def __init__(self, n_in: int, n_actions: int) -> None:
+        super().__init__()
+        self.value = nn.Linear(n_in, 1)
+        self.advantage = nn.Linear(n_in, n_actions)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        advantage = self.advantage(x)
+        return self.value(x) + advantage - advantage.mean(dim=-1, keepdim=True)
+
+
+def _head(n_in: int, head_units: int, n_actions: int, dueling: bool = False) -> nn.Sequential:
+    output = DuelingOutput(head_units, n_actions) if dueling else nn.Linear(head_units, n_actions)
+    return nn.Sequential(nn.Linear(n_in, 128), nn.ReLU(), nn.Linear(128, head_units), nn.ReLU(), output)
 
 
 class RecurrentQNet(nn.Module):
@@ -57,7 +74,7 @@ class RecurrentQNet(nn.Module):
     recurrent = True
 
     def __init__(self, n_rays: int = 13, n_actions: int = 13, hidden: int = 128, head_units: int = 64,
-                 prev_action: bool = False, memory_sectors: int = 0) -> None:
+                 prev_action: bool = False, memory_sectors: int = 0, dueling: bool = False) -> None:
         super().__init__()
         self.n_rays = n_rays
         self.memory_sectors = memory_sectors
@@ -66,7 +83,7 @@ class RecurrentQNet(nn.Module):
         self.prev_action = prev_action
         self.embed = _embedding(n_rays + memory_sectors)
         self.gru = nn.GRU(128 + 3 + (n_actions if prev_action else 0), hidden, batch_first=True)
-        self.head = _head(hidden, head_units, n_actions)
+        self.head = _head(hidden, head_units, n_actions, dueling)
 
     @property
     def state_size(self) -> int:
@@ -111,13 +128,13 @@ class FeedForwardQNet(nn.Module):
     recurrent = False
 
     def __init__(self, n_rays: int = 13, n_actions: int = 13, hidden: int = 128, head_units: int = 64,
-                 memory_sectors: int = 0) -> None:
+                 memory_sectors: int = 0, dueling: bool = False) -> None:
         super().__init__()
         self.n_rays = n_rays
         self.memory_sectors = memory_sectors
         self.hidden = hidden
         self.embed = _embedding(n_rays + memory_sectors)
-        self.head = _head(128 + 3, head_units, n_actions)
+        self.head = _head(128 + 3, head_units, n_actions, dueling)
 
     def initial_hidden(self, batch: int) -> torch.Tensor:
         return torch.zeros(1, batch, 1)

@@ -99,6 +99,7 @@ class TrainConfig:
     memory_sectors: int = 0  # > 0: remembered laser returns in this many sectors round the boat join the
     #                          observation (sim.memory; observation v2)
     memory_steps: int = MemoryConfig.steps  # decisions the memory holds
+    dueling: bool = False  # value and advantage streams in the net's last layer (policies.networks)
 
     @property
     def double(self) -> bool:
@@ -110,7 +111,8 @@ BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_star
                  "goal_reward": 2.0,
                  "snapshot_every_steps": 0, "actor_process": False, "imitation_weight": 0.0,
                  "imitation_margin": 0.8, "teacher_drive_start": 0.0, "teacher_drive_end": 0.0,
-                 "teacher_seen_only": False, "label_lanes": 0, "memory_sectors": 0, "memory_steps": MemoryConfig.steps}
+                 "teacher_seen_only": False, "label_lanes": 0, "memory_sectors": 0, "memory_steps": MemoryConfig.steps,
+                 "dueling": False}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -179,7 +181,8 @@ class Trainer:
         sensors = load_scenario(cfg.scenario).sensors
         self.net_cfg = NetConfig.for_sensors(sensors, head_units=cfg.head_units,
                                              prev_action=cfg.prev_action and cfg.algo == "uanoa",
-                                             memory_sectors=cfg.memory_sectors, memory_steps=cfg.memory_steps)
+                                             memory_sectors=cfg.memory_sectors, memory_steps=cfg.memory_steps,
+                                             dueling=cfg.dueling)
         self.online = build_net(cfg.algo, self.net_cfg)
         self.target = build_net(cfg.algo, self.net_cfg)
         self.target.load_state_dict(self.online.state_dict())
@@ -425,6 +428,8 @@ OPTION_HELP = {
     "memory_sectors": "add a memory of the laser's recent returns, as the nearest one in each of this many "
                       "sectors round the boat, to the observation (sim.memory; 0 = the paper's inputs) ",
     "memory_steps": "decisions (of 0.5 s) the memory of returns holds ",
+    "dueling": "split the net's last layer into a state value and advantages, Q = V + A - mean(A) "
+               "(Wang et al. 2016; the paper's net has one output layer) ",
 }
 """Help texts of the options whose name alone does not say enough (the rest show their default)."""
 

@@ -256,10 +256,12 @@ def test_systemd_analyze_accepts_the_unit(tmp_path, checkpoint):
 
 # --------------------------------------------------------------------------------------------- export
 @pytest.mark.filterwarnings("ignore:`torch.jit:DeprecationWarning")
-@pytest.mark.parametrize("algo,prev_action", [("uanoa", False), ("uanoa", True), ("dqn", False)])
-def test_torchscript_export_acts_like_the_checkpoint(tmp_path, algo, prev_action):
+@pytest.mark.parametrize("algo,prev_action,dueling", [("uanoa", False, False), ("uanoa", True, False),
+                                                      ("uanoa", True, True), ("dqn", False, False)])
+def test_torchscript_export_acts_like_the_checkpoint(tmp_path, algo, prev_action, dueling):
     torch.manual_seed(0)
-    net_cfg = NetConfig.for_sensors(SensorConfig(laser_range_m=25.0, laser_beam_width_deg=15.0), prev_action=prev_action)
+    net_cfg = NetConfig.for_sensors(SensorConfig(laser_range_m=25.0, laser_beam_width_deg=15.0),
+                                    prev_action=prev_action, dueling=dueling)
     net = build_net(algo, net_cfg)
     with torch.no_grad():  # untrained, but with weights large enough that the greedy action varies
         for p in net.parameters():

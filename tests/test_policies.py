@@ -337,6 +337,32 @@ def test_previous_action_input_sequence_equals_stepwise():
     assert torch.equal(state[0, :, net.hidden:].argmax(-1), q[:, 0].argmax(-1))
 
 
+@pytest.mark.parametrize("algo", ["uanoa", "dqn"])
+def test_dueling_head_splits_q_into_value_and_zero_mean_advantages_and_round_trips(tmp_path, algo):
+    torch.manual_seed(0)
+    cfg = NetConfig(prev_action=algo == "uanoa", dueling=True)
+    net = build_net(algo, cfg)
+    obs = torch.rand(4, 3, 16)
+    state = net.initial_hidden(4)
+    actions = torch.randint(0, 13, (4, 3))
+    out = net.head[-1]
+    features = {}
+
+    def keep_input(module, args, result) -> None:
+        features["x"] = args[0]
+
+    out.register_forward_hook(keep_input)
+    q, _ = net(obs, state, actions)
+    value = out.value(features["x"]).squeeze(-1)
+    assert torch.allclose(q.mean(dim=-1), value, atol=1e-5)  # advantages average to zero
+    assert not torch.allclose(q, value[..., None].expand_as(q))  # ... and still tell the actions apart
+    path = QPolicy(algo, net, cfg).save(tmp_path / "d.pt")
+    loaded = QPolicy.load(path)
+    assert loaded.net_config.dueling
+    q_loaded, _ = loaded.net(obs, state, actions)
+    assert torch.allclose(q, q_loaded)
+
+
 def test_train_cli_writes_tensorboard_scalars_matching_the_csv_log(tmp_path, monkeypatch):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
