@@ -45,6 +45,9 @@ from sitl_helpers import SitlFactory, command, free_port, recv, set_mode, start_
 
 NAN, INF = float("nan"), float("inf")
 SPEEDUP = 5.0
+SIGNALS_SPEEDUP = 2.0  # the signal tests' boat: slower, so a loaded CI machine does not starve it ...
+SIGNALS_STALE_S = 1.0  # ... past the companion's stale limits (vehicle s; 0.5 s wall at 2x)
+SIGNALS_COMPANION = ("--sensor-stale", str(SIGNALS_STALE_S), "--position-stale", str(SIGNALS_STALE_S))
 CRUISE_PWM = throttle_pct_to_pwm(27.67)
 LEAVE, RELEASE = 65535, 0
 
@@ -639,9 +642,9 @@ def boat(tmp_path_factory, long_run):
     """One simulator for the signal tests, a GCS on it, and a first companion steering it."""
     tmp = tmp_path_factory.mktemp("signals")
     factory = SitlFactory(tmp)
-    sim = factory(scenario=long_run, speedup=SPEEDUP)
+    sim = factory(scenario=long_run, speedup=SIGNALS_SPEEDUP)
     gcs = watch_gcs(sim)
-    comp = start_companion(sim.port, tmp / "comp1")
+    comp = start_companion(sim.port, tmp / "comp1", *SIGNALS_COMPANION)
     yield dict(sim=sim, gcs=gcs, comp=comp, tmp=tmp)
     for p in (comp,):
         if p.poll() is None:
@@ -659,7 +662,7 @@ def test_strays_on_a_real_link_change_nothing(boat):
     mav = stray.mav
     ranges = [100] * 13 + [65535] * 59  # an obstacle a metre off every ray
     seen, texts, nearest = [], [], []
-    end = time.monotonic() + 2.0  # 10 s of vehicle time
+    end = time.monotonic() + 10.0 / SIGNALS_SPEEDUP  # 10 s of vehicle time: 20 decisions
     while time.monotonic() < end:
         for src in ((2, 1), (1, 100), (255, 190)):  # another boat, another component, a ground station
             mav.srcSystem, mav.srcComponent = src
@@ -696,13 +699,14 @@ def test_a_pause_of_the_simulator_and_the_companion_together_is_not_an_outage(bo
     failsafes = log_text(tmp / "comp1").count("failsafe: ")
     for pid in (sim.proc.pid, comp.pid):
         os.kill(pid, signal.SIGSTOP)
-    time.sleep(0.4)  # 2 s of vehicle time at 5x: four times the companion's 0.5 s stale limits
+    pause_s = 4 * SIGNALS_STALE_S  # vehicle time: four times the companion's stale limits
+    time.sleep(pause_s / SIGNALS_SPEEDUP)
     for pid in (comp.pid, sim.proc.pid):  # the companion first, so it wakes before any new frame
         os.kill(pid, signal.SIGCONT)
     time.sleep(1.0)
     after = drain(gcs)
     text = log_text(tmp / "comp1")
-    figure("whole-machine pause of 0.4 s wall (2 s vehicle): failsafes",
+    figure(f"whole-machine pause of {pause_s / SIGNALS_SPEEDUP:.1f} s wall ({pause_s:.0f} s vehicle): failsafes",
            text.count("failsafe: ") - failsafes)
     assert text.count("failsafe: ") == failsafes, text[-2000:]
     assert after is not None and after.chan3_raw == CRUISE_PWM
@@ -733,7 +737,7 @@ def test_sigterm_releases_the_channels_and_completes_the_log(boat):
 
 def test_sigkill_leaves_the_boat_to_the_override_timeout_and_the_log_is_flushed(boat):
     sim, gcs, tmp = boat["sim"], boat["gcs"], boat["tmp"]
-    comp = start_companion(sim.port, tmp / "comp2", "--log-level", "DEBUG")
+    comp = start_companion(sim.port, tmp / "comp2", "--log-level", "DEBUG", *SIGNALS_COMPANION)
     try:
         assert wait_steering(gcs) is not None, log_text(tmp / "comp2")[-3000:]
         time.sleep(1.0)
@@ -753,7 +757,7 @@ def test_sigkill_leaves_the_boat_to_the_override_timeout_and_the_log_is_flushed(
     recovery = (reports[-1].time_boot_ms - before.time_boot_ms) / 1000.0
     held = [m for m in reports if m.time_boot_ms < before.time_boot_ms + 2700]
     figure("SIGKILL -> overrides gone on the vehicle (RC_OVERRIDE_TIME)", f"{recovery:.2f}",
-           f"s vehicle time ({recovery / SPEEDUP:.2f} s wall)")
+           f"s vehicle time ({recovery / SIGNALS_SPEEDUP:.2f} s wall)")
     assert held and all(m.chan3_raw == CRUISE_PWM for m in held)  # still overridden for most of the 3 s ...
     assert 2.7 <= recovery <= 3.8  # ... and back to the radio (trim) when RC_OVERRIDE_TIME ran out
     assert "expired (RC_OVERRIDE_TIME 3.0 s)" in sim.log()
@@ -762,4 +766,5 @@ def test_sigkill_leaves_the_boat_to_the_override_timeout_and_the_log_is_flushed(
     last = re.match(r"(\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3})", text.splitlines()[-1])
     lag = (t_kill_wall - datetime.strptime(last.group(1), "%Y-%m-%d %H:%M:%S,%f")).total_seconds()
     figure("SIGKILL: newest line in the log file before the kill", f"{lag:.2f}", "s (each line is flushed)")
-    assert lag < 0.6  # a decision is logged every 0.1 s wall here; a block buffer would hold seconds of them
+    # a decision is logged every 0.5 s vehicle (0.25 s wall here); a block buffer would hold seconds of them
+    assert lag < 3 * 0.5 / SIGNALS_SPEEDUP
