@@ -30,6 +30,13 @@ log = logging.getLogger("uanoa.eval")
 CHUNK = 250
 
 
+def contact_fields(env: USVNavBatch, boat: int) -> dict:
+    """The record fields of a collision of boat ``boat``: the obstacle kind touched and its bearing off
+    the bow (deg), as ``sim.contact.contact_of`` finds them."""
+    contact = contact_of(env.worlds.worlds[boat], env.state.eta[boat], env.params.length_m, env.params.beam_m)
+    return {"contact_obstacle": contact.kind, "contact_bearing_deg": round(contact.bearing_deg, 1)}
+
+
 def run_episodes(policy: Policy, scenario: str, seeds: list[int], world_cache: dict | None = None,
                  keep_tracks: int = 0, noise_salt: int | None = None) -> tuple[list[dict], list[np.ndarray], list]:
     """One episode per seed, all boats stepped together. Returns per-episode records, the first
@@ -58,36 +65,42 @@ def run_episodes(policy: Policy, scenario: str, seeds: list[int], world_cache: d
                 "shortest_path_m": float(info["shortest_path_m"][i]),
             }
             if info["outcome"][i] == "collision":
-                contact = contact_of(env.worlds.worlds[i], env.state.eta[i], env.params.length_m, env.params.beam_m)
-                records[i].update(contact_obstacle=contact.kind, contact_bearing_deg=round(contact.bearing_deg, 1))
+                records[i].update(contact_fields(env, i))
         done |= term | trunc
     return records, [np.array(t) for t in tracks], env.worlds.worlds[: len(tracks)]
 
 
-def summarise(records: list[dict]) -> dict:
-    """The metrics of a list of episode records (see module docstring)."""
+def outcome_rates(records: list[dict]) -> dict:
+    """Success, collision and timeout rates of episode records, and, where every collision names the
+    obstacle it touched (``uanoa-sitl``'s records do not), the collision rate per obstacle kind and
+    the share of collisions touched abaft the beam."""
     n = len(records)
     outcomes = [r["outcome"] for r in records]
-    succ = [r for r in records if r["outcome"] == "success"]
-    eff = [r["shortest_path_m"] / r["distance_sailed_m"] for r in succ
-           if np.isfinite(r["shortest_path_m"]) and r["distance_sailed_m"] > 0]
+    out = {f"{o}_rate": outcomes.count(o) / n for o in ("success", "collision", "timeout")}
     hits = [r for r in records if r["outcome"] == "collision"]
-    out = {
-        "success_rate": outcomes.count("success") / n,
-        "collision_rate": outcomes.count("collision") / n,
-        "timeout_rate": outcomes.count("timeout") / n,
-        "mean_distance_sailed_m": float(np.mean([r["distance_sailed_m"] for r in records])),
-        "mean_closest_distance_to_goal_m": float(np.mean([r["closest_distance_to_goal_m"] for r in records])),
-        "rudder_switch_rate": float(np.mean([r["rudder_switches"] / max(1, r["steps"]) for r in records])),
-        "path_efficiency": float(np.mean(eff)) if eff else float("nan"),
-        "n_episodes": n,
-    }
-    if all("contact_obstacle" in r for r in hits):  # uanoa-sitl's records name no contact
+    if all("contact_obstacle" in r for r in hits):
         out["collision_rate_by_obstacle"] = {k: sum(r["contact_obstacle"] == k for r in hits) / n
                                              for k in OBSTACLE_KINDS}
         out["collisions_abaft_beam"] = (float(np.mean([is_abaft_beam(r["contact_bearing_deg"]) for r in hits]))
                                         if hits else float("nan"))
     return out
+
+
+def summarise(records: list[dict]) -> dict:
+    """The metrics of a list of episode records (see module docstring)."""
+    succ = [r for r in records if r["outcome"] == "success"]
+    eff = [r["shortest_path_m"] / r["distance_sailed_m"] for r in succ
+           if np.isfinite(r["shortest_path_m"]) and r["distance_sailed_m"] > 0]
+    rates = outcome_rates(records)
+    return {
+        **{k: rates[k] for k in ("success_rate", "collision_rate", "timeout_rate")},
+        "mean_distance_sailed_m": float(np.mean([r["distance_sailed_m"] for r in records])),
+        "mean_closest_distance_to_goal_m": float(np.mean([r["closest_distance_to_goal_m"] for r in records])),
+        "rudder_switch_rate": float(np.mean([r["rudder_switches"] / max(1, r["steps"]) for r in records])),
+        "path_efficiency": float(np.mean(eff)) if eff else float("nan"),
+        "n_episodes": len(records),
+        **{k: v for k, v in rates.items() if k not in ("success_rate", "collision_rate", "timeout_rate")},
+    }
 
 
 def evaluate_policy(policy: Policy, scenario: str, episodes: int, seed: int = 0,

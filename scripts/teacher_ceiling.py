@@ -10,15 +10,22 @@ the same seed) and prints success / collision / timeout and the milliseconds per
 With ``--seen-only`` the teacher plans on the obstacles that the boat's fan has shown so far
 (``policies.teacher.SeenChart``), with the true pose and dynamics still: what a boat that remembered
 everything its sensors showed, and planned on it, could sail.
+
+``--json-dir DIR`` also writes ``DIR/<scenario>.json`` per scenario, shaped like ``uanoa-eval --json``
+(rates, ``collision_rate_by_obstacle`` and one record per episode: seed, outcome, obstacle touched), so
+``scripts/paired_outcomes.py`` can set the teacher's maps beside a policy's.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 
+from policies.evaluate import contact_fields, outcome_rates
 from policies.teacher import MPCTeacher, SeenChart
 from sim.vector_env import USVNavBatch
 
@@ -26,13 +33,14 @@ SCENARIOS = ("primary", "medium", "advanced", "train")
 
 
 def sail(scenario: str, seeds: list[int], teacher: MPCTeacher,
-         seen_only: bool = False) -> tuple[dict[str, float], float]:
-    """Outcome rates of the teacher on one episode per seed, and its milliseconds per decision."""
+         seen_only: bool = False) -> tuple[list[dict], float]:
+    """One record per seed (seed, outcome, and the obstacle touched in a collision, as ``uanoa-eval``) of the
+    teacher's episodes, and its milliseconds per decision."""
     env = USVNavBatch(scenario, len(seeds), seeds=seeds, autoreset=False)
     env.reset(seeds=seeds)
     chart = SeenChart(len(seeds)) if seen_only else None
     done = np.zeros(len(seeds), dtype=bool)
-    outcomes: list[str] = []
+    records: list[dict | None] = [None] * len(seeds)
     decisions, t0 = 0, time.perf_counter()
     while not done.all():
         boats = np.flatnonzero(~done)
@@ -42,10 +50,13 @@ def sail(scenario: str, seeds: list[int], teacher: MPCTeacher,
         actions[boats] = teacher.actions(env, boats, chart)
         decisions += len(boats)
         _, _, term, trunc, info = env.step(actions)
-        outcomes += [str(o) for o in info["outcome"][(term | trunc) & ~done]]
+        for i in np.flatnonzero((term | trunc) & ~done):
+            records[i] = {"seed": int(seeds[i]), "outcome": str(info["outcome"][i])}
+            if records[i]["outcome"] == "collision":
+                records[i].update(contact_fields(env, i))
         done |= term | trunc
     ms = 1e3 * (time.perf_counter() - t0) / decisions
-    return {o: outcomes.count(o) / len(seeds) for o in ("success", "collision", "timeout")}, ms
+    return records, ms
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -59,6 +70,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="decisions each plan holds its first command (default 2)")
     ap.add_argument("--then-hold", type=int, default=6,
                     help="decisions it then holds one of -30, 0, +30° (default 6)")
+    ap.add_argument("--json-dir", type=Path,
+                    help="also write DIR/<scenario>.json (rates and per-episode records, as uanoa-eval --json)")
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")
@@ -67,10 +80,14 @@ def main(argv: list[str] | None = None) -> int:
     teacher = MPCTeacher(args.first_hold, args.then_hold)
     print("| scenario | success | collision | timeout | ms per decision |\n|---|---|---|---|---|")
     for scenario in args.scenarios.split(","):
-        rates, ms = sail(scenario, list(range(args.seed, args.seed + args.episodes)), teacher,
-                         args.seen_only)
-        print(f"| {scenario} | {rates['success']:.1%} | {rates['collision']:.1%} | {rates['timeout']:.1%} | "
-              f"{ms:.2f} |", flush=True)
+        records, ms = sail(scenario, list(range(args.seed, args.seed + args.episodes)), teacher,
+                           args.seen_only)
+        summary = outcome_rates(records)
+        print(f"| {scenario} | {summary['success_rate']:.1%} | {summary['collision_rate']:.1%} | "
+              f"{summary['timeout_rate']:.1%} | {ms:.2f} |", flush=True)
+        if args.json_dir:
+            args.json_dir.mkdir(parents=True, exist_ok=True)
+            (args.json_dir / f"{scenario}.json").write_text(json.dumps({**summary, "episodes": records}, indent=1))
     return 0
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -181,3 +183,42 @@ def test_label_lanes_out_of_range_is_refused_with_the_fix():
     assert "--label-lanes" in config_problem(TrainConfig(label_lanes=65, lanes=64, imitation_weight=1.0))
     assert "--imitation-weight" in config_problem(TrainConfig(teacher_seen_only=True))  # no teacher asked for
     assert config_problem(TrainConfig(label_lanes=8, imitation_weight=1.0, teacher_seen_only=True)) is None
+
+
+def _script(name: str):
+    import importlib.util
+    spec = importlib.util.spec_from_file_location(name, f"scripts/{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_teacher_json_pairs_with_an_evaluation_on_the_same_maps(tmp_path, capsys):
+    """teacher_ceiling --json-dir writes uanoa-eval's shape; paired_outcomes sets the two side by side."""
+    from policies.evaluate import main as eval_main
+    assert _script("teacher_ceiling").main(["--episodes", "4", "--seed", "7", "--scenarios", "advanced",
+                                            "--json-dir", str(tmp_path / "teacher")]) == 0
+    teacher = json.loads((tmp_path / "teacher" / "advanced.json").read_text())
+    assert [e["seed"] for e in teacher["episodes"]] == [7, 8, 9, 10]
+    assert teacher["success_rate"] == sum(e["outcome"] == "success" for e in teacher["episodes"]) / 4
+    assert eval_main(["--policy", "random", "--scenario", "advanced", "--episodes", "4", "--seed", "7",
+                      "--json", str(tmp_path / "random.json")]) == 0
+    capsys.readouterr()
+    paired = _script("paired_outcomes")
+    assert paired.main([str(tmp_path / "teacher" / "advanced.json"), str(tmp_path / "random.json"),
+                        "--names", "teacher", "random"]) == 0
+    table = capsys.readouterr().out
+    random_run = json.loads((tmp_path / "random.json").read_text())["episodes"]
+    only_teacher = [e for e, r in zip(teacher["episodes"], random_run)
+                    if e["outcome"] == "success" and r["outcome"] != "success"]
+    assert f"| teacher arrives | {teacher['success_rate'] * 4 - len(only_teacher):.0f} | {len(only_teacher)} |" in table
+    row = next(line for line in table.splitlines() if "that only teacher sails" in line)
+    assert sum(int(c) for c in row.split("|")[2:-1]) == len(only_teacher)  # every such map's ending counted
+    # files on different seeds, or without records, are refused with the fix named
+    assert eval_main(["--policy", "random", "--scenario", "advanced", "--episodes", "3", "--seed", "7",
+                      "--json", str(tmp_path / "short.json")]) == 0
+    assert paired.main([str(tmp_path / "random.json"), str(tmp_path / "short.json")]) == 2
+    (tmp_path / "bare.json").write_text(json.dumps({"success_rate": 0.5}))
+    assert paired.main([str(tmp_path / "bare.json"), str(tmp_path / "random.json")]) == 2
+    err = capsys.readouterr().err
+    assert "same --episodes and --seed" in err and "uanoa-eval --json" in err
