@@ -92,14 +92,15 @@ def summarise(records: list[dict]) -> dict:
     eff = [r["shortest_path_m"] / r["distance_sailed_m"] for r in succ
            if np.isfinite(r["shortest_path_m"]) and r["distance_sailed_m"] > 0]
     rates = outcome_rates(records)
+    by_obstacle = {k: rates.pop(k) for k in ("collision_rate_by_obstacle", "collisions_abaft_beam") if k in rates}
     return {
-        **{k: rates[k] for k in ("success_rate", "collision_rate", "timeout_rate")},
+        **rates,
         "mean_distance_sailed_m": float(np.mean([r["distance_sailed_m"] for r in records])),
         "mean_closest_distance_to_goal_m": float(np.mean([r["closest_distance_to_goal_m"] for r in records])),
         "rudder_switch_rate": float(np.mean([r["rudder_switches"] / max(1, r["steps"]) for r in records])),
         "path_efficiency": float(np.mean(eff)) if eff else float("nan"),
         "n_episodes": len(records),
-        **{k: v for k, v in rates.items() if k not in ("success_rate", "collision_rate", "timeout_rate")},
+        **by_obstacle,
     }
 
 

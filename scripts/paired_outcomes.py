@@ -47,21 +47,20 @@ def paired_table(first: dict[int, dict], second: dict[int, dict], names: tuple[s
     if set(first) != set(second):
         raise ValueError(f"the two files hold different seeds ({len(set(first) ^ set(second))} differ); "
                          "evaluate both with the same --episodes and --seed")
-    seeds = sorted(first)
-    won = {name: {s for s in seeds if run[s]["outcome"] == "success"} for name, run in zip(names, (first, second))}
     a, b = names
-    n = len(seeds)
-    both, only_a, only_b = won[a] & won[b], won[a] - won[b], won[b] - won[a]
-    neither = n - len(both | only_a | only_b)
-    lines = [f"{n} maps: {a} arrives on {len(won[a]) / n:.1%}, {b} on {len(won[b]) / n:.1%}", "",
+    n = len(first)
+    won_a = {s for s, r in first.items() if r["outcome"] == "success"}
+    won_b = {s for s, r in second.items() if r["outcome"] == "success"}
+    only_a, only_b = won_a - won_b, won_b - won_a
+    lines = [f"{n} maps: {a} arrives on {len(won_a) / n:.1%}, {b} on {len(won_b) / n:.1%}", "",
              f"| | {b} arrives | {b} does not |", "|---|---|---|",
-             f"| {a} arrives | {len(both)} | {len(only_a)} |",
-             f"| {a} does not | {len(only_b)} | {neither} |", ""]
+             f"| {a} arrives | {len(won_a & won_b)} | {len(only_a)} |",
+             f"| {a} does not | {len(only_b)} | {n - len(won_a | won_b)} |", ""]
     kinds = [*OBSTACLE_KINDS, "timeout"]
     lines += ["| maps | " + " | ".join(kinds) + " |", "|---|" + "---|" * len(kinds)]
-    for maps, loser, run in ((only_a, b, second), (only_b, a, first)):
+    for maps, sailer, loser, run in ((only_a, a, b, second), (only_b, b, a, first)):
         counts = Counter(ending(run[s]) for s in maps)
-        lines.append(f"| {len(maps)} that only {b if loser == a else a} sails: {loser} ended on | "
+        lines.append(f"| {len(maps)} that only {sailer} sails: {loser} ended on | "
                      + " | ".join(str(counts.get(k, 0)) for k in kinds) + " |")
     return "\n".join(lines)
 
