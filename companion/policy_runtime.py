@@ -3,7 +3,8 @@
 Every policy offers ``act(observation, state) -> (action, state)`` (``policies.base``); the
 recurrent state (UANOA's GRU hidden state, the gap follower's side memory) is carried from one decision
 to the next and cleared when a new goal starts, as an episode starts in training. So is the memory of
-laser returns (``sim.memory``) of a policy trained with one: the runtime encodes the observation.
+laser returns (``sim.memory``) and the route hint (``sim.route``) of a policy trained with them: the
+runtime encodes the observation with the env's own ``sim.observation.ObservationEncoder``.
 """
 
 from __future__ import annotations
@@ -17,8 +18,7 @@ import numpy as np
 
 from companion.perception import FanConfig
 from policies.base import observation_memory
-from sim.memory import ObstacleMemory
-from sim.observation import encode_observation
+from sim.observation import ObservationEncoder
 from sim.sensors import BEAM_RESOLUTION_DEG
 from sim.vector_env import RUDDER_ACTIONS_DEG
 
@@ -85,10 +85,8 @@ class PolicyRuntime:
         self.fan = fan
         self.name = getattr(policy, "name", type(policy).__name__)
         self.state = policy.initial_state(1)
-        memory = observation_memory(policy)
-        self.returns = ObstacleMemory(1, memory, np.deg2rad(fan.bearings_deg), fan.max_range_m) \
-            if memory.sectors else None
-        if self.returns is not None:  # compile (or load) the memory's encoder now, not in the first decision,
+        self.encoder = ObservationEncoder(1, observation_memory(policy), np.deg2rad(fan.bearings_deg), fan.max_range_m)
+        if self.encoder.remembers:  # compile (or load) the memory's encoder now, not in the first decision,
             self.observe(np.full(fan.n_rays, np.inf), np.zeros(2), 0.0, np.zeros(2))  # which has 0.5 s
             self.reset()
         self.decisions = 0
@@ -96,16 +94,14 @@ class PolicyRuntime:
     def reset(self) -> None:
         """Fresh memory: a new goal (or a new engagement) starts."""
         self.state = self.policy.initial_state(1)
-        if self.returns is not None:
-            self.returns.reset(np.array([0]))
+        self.encoder.reset(np.array([0]))
 
     def observe(self, ranges_m: np.ndarray, position_ne_m: np.ndarray, heading_rad: float,
                 goal_ne_m: np.ndarray) -> np.ndarray:
         """This decision's fan (R,) m (inf = no return), estimated position (2,) m, heading (rad) and
         goal (2,) m → the observation (1, obs_size) the policy was trained on (``sim.observation``)."""
         pos, heading = np.asarray(position_ne_m, dtype=float)[None], np.array([heading_rad], dtype=float)
-        memory = None if self.returns is None else self.returns.update(np.array([0]), ranges_m[None], pos, heading)
-        return encode_observation(ranges_m[None], self.fan.max_range_m, pos, heading, goal_ne_m[None], memory)
+        return self.encoder.encode(np.array([0]), ranges_m[None], pos, heading, np.asarray(goal_ne_m, dtype=float)[None])
 
     def decide(self, observation: np.ndarray) -> int:
         """Observation (obs_size,) or (1, obs_size) → rudder index into ``RUDDER_ACTIONS_DEG``."""

@@ -27,6 +27,7 @@ class NetConfig:
     prev_action: bool = False  # UANOA only: previous rudder command into the GRU (R2D2)
     memory_sectors: int = 0  # sectors of remembered returns in the observation (sim.memory); 0 = paper's
     memory_steps: int = MemoryConfig.steps  # decisions the memory holds
+    route_hint: bool = False  # the route hint round what the fan showed (sim.route; observation v3)
     dueling: bool = False  # value and advantage streams in the last layer (policies.networks)
     # The laser fan the net was trained on (sim.sensors.SensorConfig, with n_rays); None in checkpoints
     # written before checkpoints recorded it.
@@ -50,11 +51,11 @@ class NetConfig:
     @property
     def memory(self) -> MemoryConfig:
         """The observation memory the net was trained with; environments must build the same."""
-        return MemoryConfig(self.memory_sectors, self.memory_steps)
+        return MemoryConfig(self.memory_sectors, self.memory_steps, self.route_hint)
 
     @property
     def obs_size(self) -> int:
-        return observation_size(self.n_rays, self.memory_sectors)
+        return observation_size(self.n_rays, self.memory_sectors, self.route_hint)
 
 
 def net_config_from(raw: object, path: str | Path) -> NetConfig:
@@ -74,9 +75,10 @@ def net_config_from(raw: object, path: str | Path) -> NetConfig:
 def build_net(algo: str, cfg: NetConfig) -> torch.nn.Module:
     if algo == "uanoa":
         return RecurrentQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units, cfg.prev_action, cfg.memory_sectors,
-                             cfg.dueling)
+                             cfg.dueling, cfg.route_hint)
     if algo == "dqn":
-        return FeedForwardQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units, cfg.memory_sectors, cfg.dueling)
+        return FeedForwardQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units, cfg.memory_sectors, cfg.dueling,
+                               cfg.route_hint)
     raise ValueError(f"unknown algo {algo!r}; choose one of {ALGOS}")
 
 

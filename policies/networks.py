@@ -21,7 +21,8 @@ DQN (the paper's comparison): the same layers with the GRU removed.
 
 With ``memory_sectors`` S > 0 (observation v2, ``sim.memory``), the S remembered-return sectors that
 follow the position input join the laser proximities at the input of the first layer, which then has
-R + S inputs; the rest is unchanged.
+R + S inputs; the rest is unchanged. With ``route_hint`` (observation v3, ``sim.route``) its 3 values,
+which come last, join the position input, which then has 6 values.
 """
 
 from __future__ import annotations
@@ -29,21 +30,26 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from sim.route import ROUTE_FEATURES
+
 
 def _embedding(n_inputs: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(n_inputs, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(),
                          nn.Linear(256, 128), nn.ReLU())
 
 
-def _split(obs: torch.Tensor, n_rays: int, memory_sectors: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Observation (…, R+3+S) → the first layer's input (…, R+S) and the position input (…, 3)."""
-    if obs.shape[-1] != n_rays + 3 + memory_sectors:
-        raise ValueError("the observation's width is not this network's rays + 3 + memory sectors: the fan "
-                         "or the memory differs from the one the network was trained on")
+def _split(obs: torch.Tensor, n_rays: int, memory_sectors: int, route: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+    """Observation (…, R+3+S+W) with ``route`` = W route-hint values (0 or 3) → the first layer's input
+    (…, R+S) and the position input (…, 3+W)."""
+    if obs.shape[-1] != n_rays + 3 + memory_sectors + route:
+        raise ValueError("the observation's width is not this network's rays + 3 + memory sectors (+ route hint): "
+                         "the fan or the memory differs from the one the network was trained on")
     position = obs[..., n_rays:n_rays + 3]
+    if route:
+        position = torch.cat([position, obs[..., obs.shape[-1] - route:]], dim=-1)
     if not memory_sectors:
         return obs[..., :n_rays], position
-    return torch.cat([obs[..., :n_rays], obs[..., n_rays + 3:]], dim=-1), position
+    return torch.cat([obs[..., :n_rays], obs[..., n_rays + 3:n_rays + 3 + memory_sectors]], dim=-1), position
 
 
 class DuelingOutput(nn.Module):
@@ -74,15 +80,17 @@ class RecurrentQNet(nn.Module):
     recurrent = True
 
     def __init__(self, n_rays: int = 13, n_actions: int = 13, hidden: int = 128, head_units: int = 64,
-                 prev_action: bool = False, memory_sectors: int = 0, dueling: bool = False) -> None:
+                 prev_action: bool = False, memory_sectors: int = 0, dueling: bool = False,
+                 route_hint: bool = False) -> None:
         super().__init__()
         self.n_rays = n_rays
         self.memory_sectors = memory_sectors
+        self.route = ROUTE_FEATURES if route_hint else 0
         self.n_actions = n_actions
         self.hidden = hidden
         self.prev_action = prev_action
         self.embed = _embedding(n_rays + memory_sectors)
-        self.gru = nn.GRU(128 + 3 + (n_actions if prev_action else 0), hidden, batch_first=True)
+        self.gru = nn.GRU(128 + 3 + self.route + (n_actions if prev_action else 0), hidden, batch_first=True)
         self.head = _head(hidden, head_units, n_actions, dueling)
 
     @property
@@ -94,7 +102,7 @@ class RecurrentQNet(nn.Module):
 
     def forward(self, obs: torch.Tensor, state: torch.Tensor,
                 actions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        laser, position = _split(obs, self.n_rays, self.memory_sectors)
+        laser, position = _split(obs, self.n_rays, self.memory_sectors, self.route)
         x = torch.cat([self.embed(laser), position], dim=-1)
         h = state[..., : self.hidden].contiguous()
         if not self.prev_action:
@@ -128,20 +136,21 @@ class FeedForwardQNet(nn.Module):
     recurrent = False
 
     def __init__(self, n_rays: int = 13, n_actions: int = 13, hidden: int = 128, head_units: int = 64,
-                 memory_sectors: int = 0, dueling: bool = False) -> None:
+                 memory_sectors: int = 0, dueling: bool = False, route_hint: bool = False) -> None:
         super().__init__()
         self.n_rays = n_rays
         self.memory_sectors = memory_sectors
+        self.route = ROUTE_FEATURES if route_hint else 0
         self.hidden = hidden
         self.embed = _embedding(n_rays + memory_sectors)
-        self.head = _head(128 + 3, head_units, n_actions, dueling)
+        self.head = _head(128 + 3 + self.route, head_units, n_actions, dueling)
 
     def initial_hidden(self, batch: int) -> torch.Tensor:
         return torch.zeros(1, batch, 1)
 
     def forward(self, obs: torch.Tensor, h: torch.Tensor,
                 actions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        laser, position = _split(obs, self.n_rays, self.memory_sectors)
+        laser, position = _split(obs, self.n_rays, self.memory_sectors, self.route)
         return self.head(torch.cat([self.embed(laser), position], dim=-1)), h
 
     def with_action(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:

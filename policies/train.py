@@ -99,6 +99,7 @@ class TrainConfig:
     memory_sectors: int = 0  # > 0: remembered laser returns in this many sectors round the boat join the
     #                          observation (sim.memory; observation v2)
     memory_steps: int = MemoryConfig.steps  # decisions the memory holds
+    route_hint: bool = False  # the way round what the fan has shown joins the observation (sim.route; v3)
     dueling: bool = False  # value and advantage streams in the net's last layer (policies.networks)
 
     @property
@@ -112,7 +113,7 @@ BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_star
                  "snapshot_every_steps": 0, "actor_process": False, "imitation_weight": 0.0,
                  "imitation_margin": 0.8, "teacher_drive_start": 0.0, "teacher_drive_end": 0.0,
                  "teacher_seen_only": False, "label_lanes": 0, "memory_sectors": 0, "memory_steps": MemoryConfig.steps,
-                 "dueling": False}
+                 "dueling": False, "route_hint": False}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -167,7 +168,8 @@ def training_rollout(cfg: TrainConfig, net: torch.nn.Module, rng: np.random.Gene
     return Rollout(cfg.scenario, cfg.lanes, cfg.seed, training_reward(cfg), net, cfg.explore_repeat_max, rng,
                    MPCTeacher() if uses_teacher(cfg) else None,
                    label_lanes=(cfg.label_lanes or cfg.lanes) if cfg.imitation_weight > 0 else 0,
-                   seen_only=cfg.teacher_seen_only, memory=MemoryConfig(cfg.memory_sectors, cfg.memory_steps))
+                   seen_only=cfg.teacher_seen_only,
+                   memory=MemoryConfig(cfg.memory_sectors, cfg.memory_steps, cfg.route_hint))
 
 
 class Trainer:
@@ -182,7 +184,7 @@ class Trainer:
         self.net_cfg = NetConfig.for_sensors(sensors, head_units=cfg.head_units,
                                              prev_action=cfg.prev_action and cfg.algo == "uanoa",
                                              memory_sectors=cfg.memory_sectors, memory_steps=cfg.memory_steps,
-                                             dueling=cfg.dueling)
+                                             route_hint=cfg.route_hint, dueling=cfg.dueling)
         self.online = build_net(cfg.algo, self.net_cfg)
         self.target = build_net(cfg.algo, self.net_cfg)
         self.target.load_state_dict(self.online.state_dict())
@@ -428,6 +430,8 @@ OPTION_HELP = {
     "memory_sectors": "add a memory of the laser's recent returns, as the nearest one in each of this many "
                       "sectors round the boat, to the observation (sim.memory; 0 = the paper's inputs) ",
     "memory_steps": "decisions (of 0.5 s) the memory of returns holds ",
+    "route_hint": "add the way to the goal round what the fan has shown this episode (A* on a grid of its "
+                  "returns: bearing and detour, sim.route) to the observation ",
     "dueling": "split the net's last layer into a state value and advantages, Q = V + A - mean(A) "
                "(Wang et al. 2016; the paper's net has one output layer) ",
 }

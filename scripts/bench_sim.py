@@ -9,10 +9,12 @@ Two modes, each for 1 and 64 boats, on the given scenarios:
   (``set_world``), so no map is generated inside the timed loop.
 
 One boat-step is one decision period (``DECISION_PERIOD_S`` = 0.5 s of simulated time, 5 physics
-sub-steps, 13 ray casts, collision and reward). Each figure is the median over ``--repeats`` timed
+sub-steps, 13 ray casts, collision and reward). ``--route-hint`` adds the route hint of
+``sim.route`` (A* on the grid of the fan's returns) to every boat's observation, as training with
+``uanoa-train --route-hint`` does. Each figure is the median over ``--repeats`` timed
 runs after a warm-up that also compiles the numba kernels.
 
-    .venv/bin/python scripts/bench_sim.py [--scenarios primary train] [--repeats 5]
+    .venv/bin/python scripts/bench_sim.py [--scenarios primary train] [--repeats 5] [--route-hint]
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import time
 
 import numpy as np
 
+from sim.memory import MemoryConfig
 from sim.vector_env import DECISION_PERIOD_S, RUDDER_ACTIONS_DEG, USVNavBatch
 
 
@@ -42,8 +45,10 @@ def run_once(batch: USVNavBatch, rng: np.random.Generator, steps: int, restart_s
     return time.perf_counter() - t0, ended
 
 
-def bench(scenario: str, n: int, mode: str, boat_steps: int, repeats: int, warmup_steps: int = 20) -> dict:
-    batch = USVNavBatch(scenario, n, seeds=list(range(n)), autoreset=(mode == "autoreset"))
+def bench(scenario: str, n: int, mode: str, boat_steps: int, repeats: int, warmup_steps: int = 20,
+          route_hint: bool = False) -> dict:
+    batch = USVNavBatch(scenario, n, seeds=list(range(n)), autoreset=(mode == "autoreset"),
+                        memory=MemoryConfig(route=route_hint))
     batch.reset()
     rng = np.random.default_rng(0)
     steps = max(1, boat_steps // n)
@@ -65,9 +70,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--boats", nargs="+", type=int, default=[1, 64])
     ap.add_argument("--boat-steps", type=int, default=3200, help="boat-steps per timed repeat")
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--route-hint", action="store_true", help="also build the route hint (sim.route)")
     args = ap.parse_args(argv)
 
-    rows = [bench(s, n, mode, args.boat_steps, args.repeats)
+    rows = [bench(s, n, mode, args.boat_steps, args.repeats, route_hint=args.route_hint)
             for s in args.scenarios for mode in ("autoreset", "step") for n in args.boats]
     sim_s = DECISION_PERIOD_S
     print(f"{'scenario':<10} {'mode':<10} {'boats':>5} {'boat-steps/s':>13} {'(min-max)':>17} "
@@ -77,7 +83,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{r['min']:>8,.0f}-{r['max']:<8,.0f} {r['boat_steps_per_s'] * sim_s:>11,.0f} "
               f"{r['mean_episode_steps']:>9.1f}")
     print(f"(random rudder; one boat-step = {sim_s} s simulated; median of {args.repeats} repeats of "
-          f"{args.boat_steps} boat-steps after warm-up; 'ep. steps' = mean episode length under random play)")
+          f"{args.boat_steps} boat-steps after warm-up; 'ep. steps' = mean episode length under random play"
+          f"{'; with the route hint' if args.route_hint else ''})")
     return 0
 
 

@@ -25,10 +25,12 @@ from numba import njit
 
 @dataclass(frozen=True)
 class MemoryConfig:
-    """``sectors`` = 0 switches the memory off (the paper's observation)."""
+    """``sectors`` = 0 switches the memory off (the paper's observation); ``route`` adds the route hint of
+    ``sim.route`` (observation v3), which remembers the whole episode."""
 
     sectors: int = 0
     steps: int = 40  # decisions remembered (× 0.5 s)
+    route: bool = False
 
     def __post_init__(self) -> None:
         if self.sectors < 0 or self.steps < 1:

@@ -19,8 +19,8 @@ from sim.boat import CRUISE_SPEED_MPS, PHYSICS_DT_S, BoatParams, BoatState, coef
     speed_over_ground_mps
 from sim.geometry import hull_touches
 from sim.noise import NoiseStreams, gauss_markov_step
-from sim.memory import MemoryConfig, ObstacleMemory
-from sim.observation import encode_observation, observation_size
+from sim.memory import MemoryConfig
+from sim.observation import ObservationEncoder
 from sim.planning import goal_distance_field
 from sim.sensors import gnss_compass, laser_ranges
 from sim.scenario import Scenario, draw_value as _draw, generate_world, load_scenario
@@ -125,9 +125,8 @@ class USVNavBatch:
         self.n_rays = self.sensors.laser_rays
         self.ray_offsets_rad = self.sensors.ray_offsets_rad
         self.max_range_m = float(self.sensors.laser_range_m)
-        self.memory = ObstacleMemory(num_boats, memory, self.ray_offsets_rad, self.max_range_m) \
-            if memory.sectors else None
-        self.obs_size = observation_size(self.n_rays, memory.sectors)
+        self.encoder = ObservationEncoder(num_boats, memory, self.ray_offsets_rad, self.max_range_m)
+        self.obs_size = self.encoder.size
         self.cruise_throttle = params.throttle_for_speed(CRUISE_SPEED_MPS)
         seeds = list(seeds) if seeds is not None else [None] * num_boats
         self.generators = [seed_generator(s) for s in seeds]
@@ -182,8 +181,7 @@ class USVNavBatch:
             self.generators[i] = self.noise.generators[i] = np.random.default_rng([seed, self.noise_salt])
             self.noise.invalidate(i)
         idx = np.array([i])
-        if self.memory is not None:
-            self.memory.reset(idx)
+        self.encoder.reset(idx)
         self.obs[i] = self._observe(idx, *self.noise.take(idx))[0]
 
     def set_world(self, i: int, world: World) -> None:
@@ -334,8 +332,7 @@ class USVNavBatch:
         ranges = laser_ranges(self.sensors, eta, self.worlds.circles[idx], self.worlds.segments[idx], normal, uniform)
         self.ranges_m[idx] = ranges
         pos, heading = gnss_compass(self.sensors, eta, normal[:, self.n_rays:self.n_rays + 3])
-        memory = None if self.memory is None else self.memory.update(idx, ranges, pos, heading)
-        return encode_observation(ranges, self.max_range_m, pos, heading, self.worlds.goal_ne_m[idx], memory)
+        return self.encoder.encode(idx, ranges, pos, heading, self.worlds.goal_ne_m[idx])
 
     def _info(self) -> dict:
         dist = np.hypot(self.worlds.goal_ne_m[:, 0] - self.state.eta[:, 0],

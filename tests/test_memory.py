@@ -127,7 +127,7 @@ def test_companion_runtime_encodes_a_voyage_as_the_env_does():
             break
     assert k >= 10 and seen > 0
     runtime.reset()
-    assert not runtime.returns.update(np.array([0]), np.full((1, 13), np.inf), eta[None, :2], eta[2:3]).any()
+    assert not runtime.encoder.returns.update(np.array([0]), np.full((1, 13), np.inf), eta[None, :2], eta[2:3]).any()
 
 
 def test_companion_feeds_a_memory_policy_its_wider_observation():

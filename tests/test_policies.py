@@ -294,7 +294,7 @@ def test_checkpoint_carries_config_and_encoding(tmp_path):
                                                      "train": {"lr": 1e-3}}, build_net("dqn", NetConfig()).state_dict())
     payload = load_checkpoint(path)
     assert payload["algo"] == "dqn" and payload["config"]["train"]["lr"] == 1e-3
-    assert payload["obs_encoding_version"] == 2  # v2: the paper's inputs, then optional memory sectors
+    assert payload["obs_encoding_version"] == 3  # v3: the paper's inputs, then optional memory sectors and route hint
     assert not (tmp_path / "c.pt.tmp").exists()
     json.dumps(payload["config"])  # the config is plain data
 

@@ -1,0 +1,146 @@
+"""The route hint (sim.route): A* round what the fan has shown, and the same hint in the env, the
+networks, checkpoints, the TorchScript export and the companion's runtime."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from companion.policy_runtime import PolicyRuntime
+from policies.agents import NetConfig, QPolicy, build_net
+from policies.evaluate import run_episodes
+from sim.memory import MemoryConfig
+from sim.route import ROUTE_GRID_CELLS, SeenRoute
+from sim.sensors import SensorConfig
+from sim.vector_env import USVNavBatch
+
+torch.set_num_threads(1)
+OFFSETS_RAD = SensorConfig().ray_offsets_rad  # 13 rays, −90…+90°
+NOTHING = np.full((1, 13), np.inf)
+GOAL = np.array([[100.0, 0.0]])  # 100 m north of the boat
+
+
+def _bearing_deg(hint: np.ndarray) -> float:
+    return float(np.degrees(np.arctan2(hint[0, 0], hint[0, 1])))
+
+
+def _wall(route: SeenRoute, north_m: float, east_from_m: float, east_to_m: float) -> None:
+    """Show boat 0's fan a wall along north = ``north_m``, as returns seen from points just south of it."""
+    for east in np.arange(east_from_m, east_to_m + 0.1, 1.0):
+        ranges = np.full((1, 13), np.inf)
+        ranges[0, 6] = 5.0  # dead ahead, heading north
+        route.update(np.array([0]), ranges, np.array([[north_m - 5.0, east]]), np.zeros(1), GOAL)
+
+
+def test_in_open_water_the_hint_is_the_straight_bearing_with_no_detour():
+    route = SeenRoute(1, OFFSETS_RAD, 30.0)
+    hint = route.update(np.array([0]), NOTHING, np.zeros((1, 2)), np.array([np.deg2rad(30.0)]), GOAL)
+    assert _bearing_deg(hint) == pytest.approx(-30.0, abs=1e-6)  # goal due north, heading 030°
+    assert hint[0, 2] == 0.0
+
+
+def test_a_wall_across_the_line_turns_the_hint_round_its_nearer_end_and_reset_forgets_it():
+    route = SeenRoute(1, OFFSETS_RAD, 30.0)
+    _wall(route, 30.0, -20.0, 60.0)  # reaches 20 m to port (west) and 60 m to starboard
+    hint = route.update(np.array([0]), NOTHING, np.zeros((1, 2)), np.zeros(1), GOAL)
+    assert -60.0 < _bearing_deg(hint) < -20.0  # round the western end
+    assert hint[0, 2] > 0.03  # longer than the straight line
+    route.reset(np.array([0]))
+    hint = route.update(np.array([0]), NOTHING, np.zeros((1, 2)), np.zeros(1), GOAL)
+    assert _bearing_deg(hint) == pytest.approx(0.0, abs=1e-6) and hint[0, 2] == 0.0
+
+
+def test_inside_a_seen_u_trap_the_hint_points_back_out_of_its_mouth():
+    route = SeenRoute(1, OFFSETS_RAD, 30.0)
+    _wall(route, 40.0, -12.0, 12.0)  # the back wall across the line
+    for north in np.arange(25.0, 41.0, 1.0):  # the two arms, running south from its ends
+        for east, ray in ((-12.0, 0), (12.0, 12)):  # seen abeam: ray 0 looks to port, ray 12 to starboard
+            ranges = np.full((1, 13), np.inf)
+            ranges[0, ray] = 5.0
+            route.update(np.array([0]), ranges, np.array([[north, east + (5.0 if ray == 0 else -5.0)]]),
+                         np.zeros(1), GOAL)
+    hint = route.update(np.array([0]), NOTHING, np.array([[33.0, 0.0]]), np.zeros(1), GOAL)
+    assert abs(_bearing_deg(hint)) > 90.0  # back towards the mouth, astern
+    assert hint[0, 2] > 0.3
+
+
+def test_off_the_grid_the_hint_falls_back_to_the_straight_bearing():
+    route = SeenRoute(1, OFFSETS_RAD, 30.0)
+    far = ROUTE_GRID_CELLS * 2.0  # farther from the goal than the grid reaches
+    hint = route.update(np.array([0]), NOTHING, np.array([[100.0, far]]), np.zeros(1), GOAL)
+    assert _bearing_deg(hint) == pytest.approx(-90.0, abs=1e-6) and hint[0, 2] == 0.0
+
+
+def test_the_route_hint_appends_to_the_observation_and_changes_nothing_before_it():
+    plain = USVNavBatch("advanced", 4, seeds=[1, 2, 3, 4])
+    hinted = USVNavBatch("advanced", 4, seeds=[1, 2, 3, 4], memory=MemoryConfig(route=True))
+    a, _ = plain.reset()
+    b, _ = hinted.reset()
+    assert b.shape == (4, 16 + 3)
+    rng = np.random.default_rng(0)
+    detour = 0.0
+    for _ in range(60):
+        np.testing.assert_array_equal(a, b[:, :16])
+        actions = rng.integers(0, 13, 4)
+        a, *_ = plain.step(actions)
+        b, *_ = hinted.step(actions)
+        detour = max(detour, float(b[:, -1].max()))
+    assert detour > 0  # somewhere the seen obstacles lengthened the way
+
+
+def test_networks_checkpoints_and_evaluation_carry_the_route_hint(tmp_path: Path):
+    torch.manual_seed(0)
+    for algo in ("uanoa", "dqn"):
+        net = build_net(algo, NetConfig(route_hint=True, memory_sectors=4))
+        obs = torch.zeros(2, 1, 16 + 4 + 3)
+        obs[:, :, 15] = obs[:, :, -2] = 1.0  # goal and route ahead
+        obs[1, :, -3:] = torch.tensor([1.0, 0.0, 0.5])  # the route turns to starboard
+        q, _ = net(obs, net.initial_hidden(2))
+        assert not torch.allclose(q[0], q[1])
+        with pytest.raises(ValueError, match="route hint"):
+            net(obs[..., :-3], net.initial_hidden(2))
+    cfg = NetConfig(route_hint=True)
+    QPolicy("uanoa", build_net("uanoa", cfg), cfg).save(tmp_path / "r.pt")
+    policy = QPolicy.load(tmp_path / "r.pt")
+    assert policy.memory == MemoryConfig(route=True)
+    records, _, _ = run_episodes(policy, "primary", [0, 1])  # would fail on a 16-wide observation
+    assert len(records) == 2
+
+
+def test_companion_runtime_builds_the_route_hint_as_the_env_does():
+    memory = MemoryConfig(sectors=8, route=True)
+    env = USVNavBatch("advanced", 1, seeds=[7], memory=memory)
+    env.sensors = SensorConfig()  # noise-free, so the env's measured position is the true one
+    obs, _ = env.reset()
+    cfg = NetConfig(memory_sectors=8, route_hint=True)
+    runtime = PolicyRuntime(QPolicy("uanoa", build_net("uanoa", cfg), cfg))
+    goal, detour = env.worlds.goal_ne_m[0], 0.0
+    for k, action in enumerate([6] * 20 + [12] * 10 + [0] * 10):
+        eta = env.state.eta[0]
+        ours = runtime.observe(env.ranges_m[0], eta[:2], float(eta[2]), goal)
+        np.testing.assert_allclose(ours[0], obs[0], atol=1e-5, err_msg=f"decision {k}")
+        detour = max(detour, float(ours[0, -1]))
+        obs, _, term, trunc, _ = env.step(np.array([action]))
+        if term[0] or trunc[0]:
+            break
+    assert k >= 10
+    runtime.reset()
+    assert not runtime.encoder.route.occupied.any()
+
+
+def test_an_exported_route_policy_keeps_its_hint_and_its_decisions(tmp_path: Path):
+    from companion.deploy.export import TorchScriptPolicy, export_torchscript
+
+    cfg = NetConfig(route_hint=True)
+    torch.manual_seed(1)
+    QPolicy("uanoa", build_net("uanoa", cfg), cfg).save(tmp_path / "r.pt")
+    original = QPolicy.load(tmp_path / "r.pt")
+    exported = TorchScriptPolicy.load(export_torchscript(tmp_path / "r.pt"))
+    assert exported.memory == MemoryConfig(route=True) and exported.obs_size == 16 + 3
+    obs = np.random.default_rng(0).random((5, 19)).astype(np.float32)
+    a, _ = original.act(obs, original.initial_state(5))
+    b, _ = exported.act(obs, exported.initial_state(5))
+    np.testing.assert_array_equal(a, b)
