@@ -502,6 +502,8 @@ def config_problem(cfg: TrainConfig) -> str | None:
     if cfg.memory_sectors < 0 or cfg.memory_steps < 1:
         return (f"--memory-sectors must be 0 (no memory) or above and --memory-steps at least 1, "
                 f"got {cfg.memory_sectors} and {cfg.memory_steps}")
+    if REWARD_PRESETS[cfg.reward].route and not cfg.route_hint:
+        return f"--reward {cfg.reward} measures progress along the route hint; give --route-hint as well"
     if cfg.env_steps < cfg.lanes:
         return f"--env-steps ({cfg.env_steps}) must be at least --lanes ({cfg.lanes})"
     return None

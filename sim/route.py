@@ -170,10 +170,14 @@ def _routes(occ, lanes, start_rc, goal_rc, lookahead_cells, cost_factor, max_exp
             length += _octile(a // n - b // n, a % n - b % n)
             if look == goal and length >= lookahead_cells:
                 look = b
+        after = path[k - 2] if k >= 2 else goal  # the cell the route leaves the boat's own for
         out[m, 0] = 1.0
         out[m, 1] = length
         out[m, 2] = look // n
         out[m, 3] = look % n
+        out[m, 4] = after // n
+        out[m, 5] = after % n
+        out[m, 6] = length - _octile(sr - after // n, sc - after % n)
 
 
 class SeenRoute:
@@ -185,6 +189,7 @@ class SeenRoute:
         cells = ROUTE_GRID_CELLS
         self.occupied = np.zeros((n, cells, cells), dtype=np.uint8)
         self.anchor_ne_m = np.full((n, 2), np.nan)  # the goal each grid is centred on
+        self.length_m = np.zeros(n)  # the last route's length (the straight distance where none was found)
         self._g = np.zeros(cells * cells)
         self._parent = np.zeros(cells * cells, dtype=np.int64)
         self._stamp = np.zeros(cells * cells + 1, dtype=np.int64)  # [0]: the last search's id
@@ -225,11 +230,15 @@ class SeenRoute:
         _mark(self.occupied, lanes, cells, hit)
         start = self._cells(idx, position_ne_m[:, None, :])[:, 0, :]
         centre = ROUTE_GRID_CELLS // 2
-        out = np.zeros((len(idx), 4))
+        out = np.zeros((len(idx), 7))
         _routes(self.occupied, lanes, np.ascontiguousarray(start), np.array([centre, centre]),
                 ROUTE_LOOKAHEAD_M / ROUTE_CELL_M, _COST_FACTOR, ROUTE_MAX_EXPANSIONS, self._g, self._parent,
                 self._stamp, self._closed, self._heap_f, self._heap_i, self._path, out)
         found = out[:, 0] > 0
+        # the route's length from the boat itself: straight to its second cell, then along the cells
+        after_ne_m = self.anchor_ne_m[idx] + (out[:, 4:6] - centre) * ROUTE_CELL_M
+        along_m = np.hypot(*(after_ne_m - position_ne_m).T) + out[:, 6] * ROUTE_CELL_M
+        self.length_m[idx] = np.where(found, along_m, np.hypot(*(goal_ne_m - position_ne_m).T))
         look_ne_m = self.anchor_ne_m[idx] + (out[:, 2:4] - centre) * ROUTE_CELL_M
         target = np.where(found[:, None], look_ne_m, goal_ne_m)
         delta = target - position_ne_m

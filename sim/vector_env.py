@@ -41,7 +41,9 @@ class RewardWeights:
 
     ``progress_per_m`` adds a potential-based term (Ng et al. 1999) proportional to the metres gained
     on the goal: in straight-line distance, or with ``geodesic`` in the distance still to sail round
-    the obstacles (``sim.planning.goal_distance_field``; known to the trainer only, never observed).
+    the obstacles (``sim.planning.goal_distance_field``; known to the trainer only, never observed),
+    or with ``route`` in the length of the route hint's way round what the boat's fan has shown
+    (``sim.route``; needs the hint in the observation, and grows when the fan shows a new obstacle).
     ``near`` (≤ 0) is charged in full at contact range and linearly less up to ``near_range_m``, on the
     nearest laser return after the step. Both are 0 in the paper's reward (see ``REWARD_PRESETS``).
     """
@@ -55,6 +57,7 @@ class RewardWeights:
     near: float = 0.0
     near_range_m: float = 10.0
     geodesic: bool = False
+    route: bool = False
 
 
 REWARD_PRESETS = {
@@ -74,6 +77,10 @@ REWARD_PRESETS = {
     # a U trap or at a breakwater beside its gap is not paid as progress.
     "geodesic_clearance": RewardWeights(closer=0.0, farther=0.0, progress_per_m=0.04,
                                         near=-0.1, near_range_m=10.0, geodesic=True),
+    # The same with progress along the way round what the fan has shown (the route hint's), which the
+    # boat itself knows: a trap it has seen stops paying as progress once the hint leads out of it.
+    "route_clearance": RewardWeights(closer=0.0, farther=0.0, progress_per_m=0.04,
+                                     near=-0.1, near_range_m=10.0, route=True),
 }
 
 
@@ -125,6 +132,9 @@ class USVNavBatch:
         self.n_rays = self.sensors.laser_rays
         self.ray_offsets_rad = self.sensors.ray_offsets_rad
         self.max_range_m = float(self.sensors.laser_range_m)
+        if reward.route and not memory.route:
+            raise ValueError("a reward on the route hint's progress needs the hint: memory=MemoryConfig(route=True) "
+                             "(uanoa-train --route-hint)")
         self.encoder = ObservationEncoder(num_boats, memory, self.ray_offsets_rad, self.max_range_m)
         self.obs_size = self.encoder.size
         self.cruise_throttle = params.throttle_for_speed(CRUISE_SPEED_MPS)
@@ -183,6 +193,8 @@ class USVNavBatch:
         idx = np.array([i])
         self.encoder.reset(idx)
         self.obs[i] = self._observe(idx, *self.noise.take(idx))[0]
+        if self.reward_weights.route:
+            self.prev_potential_m[i] = self.encoder.route.length_m[i]
 
     def set_world(self, i: int, world: World) -> None:
         """Place boat ``i`` at the start of ``world`` at cruise speed, rudder amidships."""
@@ -215,7 +227,9 @@ class USVNavBatch:
         collided, reached, dist = self._sail_decision_period()
         self.steps += 1
         w = self.reward_weights
-        potential = self._potential_m(self.all_boats) if w.geodesic else dist
+        self.obs = self._observe(self.all_boats, normal, uniform)
+        potential = self._potential_m(self.all_boats) if w.geodesic \
+            else self.encoder.route.length_m.copy() if w.route else dist
         reward = (w.step + np.where(dist < self.prev_dist, w.closer, w.farther)
                   + w.progress_per_m * (self.prev_potential_m - potential))
         reward = np.where(collided, w.collision, np.where(reached, w.goal, reward))
@@ -224,7 +238,6 @@ class USVNavBatch:
         truncated = (self.steps >= self.scenario.step_limit) & ~terminated
         outcome = np.full(self.n, None, dtype=object)
         outcome[reached], outcome[collided], outcome[truncated] = "success", "collision", "timeout"
-        self.obs = self._observe(self.all_boats, normal, uniform)
         if w.near:
             nearest_m = np.min(self.ranges_m, axis=1)  # inf when nothing is seen
             closeness = np.clip(1.0 - nearest_m / w.near_range_m, 0.0, 1.0)

@@ -3,6 +3,7 @@ networks, checkpoints, the TorchScript export and the companion's runtime."""
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -144,3 +145,34 @@ def test_an_exported_route_policy_keeps_its_hint_and_its_decisions(tmp_path: Pat
     a, _ = original.act(obs, original.initial_state(5))
     b, _ = exported.act(obs, exported.initial_state(5))
     np.testing.assert_array_equal(a, b)
+
+
+def test_the_route_length_runs_from_the_boat_and_grows_round_a_seen_wall():
+    route = SeenRoute(1, OFFSETS_RAD, 30.0)
+    boat = np.array([[0.7, -0.4]])  # off its cell's centre
+    route.update(np.array([0]), NOTHING, boat, np.zeros(1), GOAL)
+    assert route.length_m[0] == pytest.approx(np.hypot(*(GOAL - boat)[0]), abs=1.0)
+    _wall(route, 30.0, -20.0, 60.0)
+    route.update(np.array([0]), NOTHING, boat, np.zeros(1), GOAL)
+    assert route.length_m[0] > np.hypot(*(GOAL - boat)[0]) + 3.0
+
+
+def test_the_route_reward_pays_progress_along_the_hint_and_needs_the_hint():
+    from policies.train import TrainConfig, config_problem
+    from sim.vector_env import REWARD_PRESETS
+
+    with pytest.raises(ValueError, match="route=True"):
+        USVNavBatch("primary", 1, seeds=[0], reward=REWARD_PRESETS["route_clearance"])
+    assert "--route-hint" in config_problem(TrainConfig(reward="route_clearance"))
+    assert config_problem(TrainConfig(reward="route_clearance", route_hint=True)) is None
+    # From the start, straight at the goal in open water, both potentials pay the same progress.
+    straight = USVNavBatch("primary", 1, seeds=[3], reward=REWARD_PRESETS["potential"])
+    routed = USVNavBatch("primary", 1, seeds=[3], memory=MemoryConfig(route=True),
+                         reward=replace(REWARD_PRESETS["potential"], route=True))
+    for env in (straight, routed):
+        env.sensors = SensorConfig()  # noise-free
+        env.reset()
+    a = [straight.step(np.array([6]))[1][0] for _ in range(3)]
+    b = [routed.step(np.array([6]))[1][0] for _ in range(3)]
+    np.testing.assert_allclose(b, a, atol=0.04 * 1.5)  # within 1.5 m of progress a step
+    assert min(b) > 0
