@@ -21,12 +21,15 @@ class USVNavEnv(gym.Env):
     | space       | type                         | content                                           |
     |-------------|------------------------------|---------------------------------------------------|
     | action      | ``Discrete(13)``             | rudder command −30°, −25°, …, +30° (+ = starboard) |
-    | observation | ``Box(16,)`` float32         | ``sim.observation`` v2: 13 ray proximities in     |
+    | observation | ``Box(16,)`` float32         | ``sim.observation`` v3: 13 ray proximities in     |
     |             |                              | [0, 1] (1 − range/30 m, 0 = nothing seen), then   |
     |             |                              | distance to goal / 200 m (≤ 1), sin and cos of    |
     |             |                              | the goal bearing relative to the heading          |
     |             | ``Box(16 + S,)`` with        | then S sectors of remembered returns round the    |
     |             | ``memory`` (``sim.memory``)  | boat, each in [0, 1]                              |
+    |             | + 3 with ``memory.route``    | then the route hint (``sim.route``): sin and cos  |
+    |             |                              | of its bearing relative to the heading in [−1, 1],|
+    |             |                              | its detour in [0, 1]                              |
 
     Reward (paper §4.1, weights in ``RewardWeights``): −2 on collision, +2 at the goal, else −0.01 per
     step plus +0.1 when the distance to the goal shrank and −0.1 when it grew. ``terminated`` at the goal
@@ -44,8 +47,8 @@ class USVNavEnv(gym.Env):
         self.core = USVNavBatch(scenario, 1, reward=reward, autoreset=False, with_shortest_path=with_shortest_path,
                                 memory=memory)
         n = self.core.obs_size
-        low = np.concatenate([np.zeros(self.core.n_rays), [0.0, -1.0, -1.0],
-                              np.zeros(memory.sectors)]).astype(np.float32)
+        low = np.concatenate([np.zeros(self.core.n_rays), [0.0, -1.0, -1.0], np.zeros(memory.sectors),
+                              [-1.0, -1.0, 0.0] if memory.route else []]).astype(np.float32)
         self.observation_space = gym.spaces.Box(low=low, high=np.ones(n, dtype=np.float32), dtype=np.float32)
         self.action_space = gym.spaces.Discrete(len(RUDDER_ACTIONS_DEG))
         self.render_mode = render_mode

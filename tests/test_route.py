@@ -176,3 +176,19 @@ def test_the_route_reward_pays_progress_along_the_hint_and_needs_the_hint():
     b = [routed.step(np.array([6]))[1][0] for _ in range(3)]
     np.testing.assert_allclose(b, a, atol=0.04 * 1.5)  # within 1.5 m of progress a step
     assert min(b) > 0
+
+
+def test_gymnasium_env_with_the_route_hint_passes_the_checker():
+    import gymnasium as gym
+    from gymnasium.utils.env_checker import check_env
+
+    env = gym.make("uanoa/USVNav-v0", scenario="advanced", memory=MemoryConfig(route=True))
+    assert env.observation_space.shape == (19,)
+    assert env.observation_space.low[-3] == -1.0 and env.observation_space.low[-1] == 0.0
+    check_env(env.unwrapped, skip_render_check=True)
+    obs, _ = env.reset(seed=1)
+    for _ in range(40):
+        obs, _, terminated, truncated, _ = env.step(6)
+        assert env.observation_space.contains(obs)
+        if terminated or truncated:
+            break
