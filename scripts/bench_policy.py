@@ -1,7 +1,9 @@
 """Benchmark: one policy decision at batch 1 (the companion's case), median and p99 over many calls.
 
-A decision is the encoding of the observation (with the memory of returns, ``sim.memory``, for a
-policy trained with one) and the net's forward pass, both as the companion's ``PolicyRuntime`` runs them.
+A decision is the encoding of the observation (with the memory of returns, ``sim.memory``, and the
+route hint, ``sim.route``, for a policy trained with them) and the net's forward pass, both as the
+companion's ``PolicyRuntime`` runs them. The boat wanders near the origin among random returns with
+its goal 170 m away, so the route hint searches a cluttered grid.
 
 Usage: .venv/bin/python scripts/bench_policy.py [--checkpoint PATH] [--calls N]
 """
@@ -28,7 +30,7 @@ def main() -> None:
     ranges_m = np.where(rng.random((args.calls, 13)) < 0.3, rng.uniform(1.0, 30.0, (args.calls, 13)), np.inf)
     position_ne_m = np.cumsum(rng.normal(0.0, 2.5, (args.calls, 2)), axis=0)
     heading_rad = rng.uniform(-np.pi, np.pi, args.calls)
-    goal_ne_m = np.array([500.0, 500.0])
+    goal_ne_m = np.array([120.0, 120.0])
     rows = []
     for algo in ("uanoa", "dqn"):
         path = args.checkpoint or pretrained_path(algo)
@@ -50,12 +52,13 @@ def main() -> None:
             runtime.decide(obs)
             encode[i], act[i] = t1 - t0, time.perf_counter() - t1
         total = encode + act
-        rows.append((policy.algo, policy.memory.sectors, np.median(encode) * 1e3, np.median(act) * 1e3,
-                     np.median(total) * 1e3, np.percentile(total, 99) * 1e3))
-    print(f"{'policy':8s} {'memory':>6s} {'encode ms':>10s} {'net ms':>8s} {'median ms':>10s} {'p99 ms':>8s}"
-          f"   (batch 1, 1 torch thread, {args.calls} calls)")
-    for name, sectors, enc, net, med, p99 in rows:
-        print(f"{name:8s} {sectors:6d} {enc:10.3f} {net:8.3f} {med:10.3f} {p99:8.3f}")
+        rows.append((policy.algo, policy.memory.sectors, "yes" if policy.memory.route else "no",
+                     np.median(encode) * 1e3, np.median(act) * 1e3, np.median(total) * 1e3,
+                     np.percentile(total, 99) * 1e3))
+    print(f"{'policy':8s} {'memory':>6s} {'route':>5s} {'encode ms':>10s} {'net ms':>8s} {'median ms':>10s} "
+          f"{'p99 ms':>8s}   (batch 1, 1 torch thread, {args.calls} calls)")
+    for name, sectors, route, enc, net, med, p99 in rows:
+        print(f"{name:8s} {sectors:6d} {route:>5s} {enc:10.3f} {net:8.3f} {med:10.3f} {p99:8.3f}")
 
 
 if __name__ == "__main__":
