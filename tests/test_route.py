@@ -192,3 +192,33 @@ def test_gymnasium_env_with_the_route_hint_passes_the_checker():
         assert env.observation_space.contains(obs)
         if terminated or truncated:
             break
+
+
+def test_route_guidance_hands_the_policy_the_hints_bearing_as_its_goal_and_refuses_a_hinted_policy():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("route_guided", "scripts/route_guided.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+
+    class Recorder:
+        memory = MemoryConfig()
+
+        def initial_state(self, n):
+            return np.zeros((n, 1))
+
+        def act(self, obs, state):
+            self.seen = obs
+            return np.zeros(len(obs), dtype=int), state
+
+    inner = Recorder()
+    guided = module.RouteGuided(inner)
+    obs = np.zeros((1, 19), dtype=np.float32)
+    obs[0, 13:16] = [0.5, 0.0, 1.0]  # goal ahead, 100 m
+    obs[0, 16:] = [1.0, 0.0, 0.4]  # the route turns 90° to starboard
+    guided.act(obs, guided.initial_state(1))
+    np.testing.assert_array_equal(inner.seen[0, 13:], [0.5, 1.0, 0.0])
+    assert inner.seen.shape == (1, 16) and guided.memory == MemoryConfig(route=True)
+    inner.memory = MemoryConfig(route=True)
+    with pytest.raises(ValueError, match="paper's inputs"):
+        module.RouteGuided(inner)
