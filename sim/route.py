@@ -3,14 +3,14 @@
 Where the policy only knows the straight bearing to the goal, a U trap across the direct line or a
 breakwater beside its gap invites it on; a planner that remembers what its fan has shown sails past
 both (README: the seen-chart planner loses 7 points of the advanced maps to them, the learner 38).
-``SeenRoute`` gives the policy that planner's answer as an input. Every return of the fan marks its
+``SeenRoute`` gives the policy an answer of that kind as an input. Every return of the fan marks its
 2 m cell and the eight round it as blocked, and the ring of sixteen beyond as near, on a grid that is
-centred on the goal (the grid keeps the whole episode; nothing is forgotten until ``reset``). A* (Hart, Nilsson & Raphael 1968) then finds the
-shortest 8-connected way from the boat's cell to the goal's, treating unmapped water as free (the
-free-space assumption of D* Lite, Koenig & Likhachev 2002), a near cell at ``ROUTE_NEAR_COST`` times
-its length (so the route keeps room to turn where it can) and a blocked one at ``ROUTE_BLOCKED_COST``
-times, so that a boat pressed against a wall still gets a route out.
-The hint is three numbers:
+centred on the goal (the grid keeps the whole episode; nothing is forgotten until ``reset``). A*
+(Hart, Nilsson & Raphael 1968) then finds the shortest 8-connected way from the boat's cell to the
+goal's, treating unmapped water as free (the free-space assumption of D* Lite, Koenig & Likhachev
+2002), a near cell at ``ROUTE_NEAR_COST`` times its length (so the route keeps room to turn where it
+can) and a blocked one at ``ROUTE_BLOCKED_COST`` times, so that a boat pressed against a wall still
+gets a route out. The hint is three numbers:
 
 - sin and cos of the bearing of the route's point ``ROUTE_LOOKAHEAD_M`` ahead, relative to the heading;
 - the detour, 1 − (octile distance between the two cells) / (route length), in [0, 1]: 0 when the way
@@ -18,7 +18,8 @@ The hint is three numbers:
 
 Where the boat lies off the grid, or the search gives up after ``ROUTE_MAX_EXPANSIONS`` cells, the hint
 is the straight bearing with detour 0. Everything comes from the measured position and heading and the
-fan, so the companion builds the same hint from its EKF and OBSTACLE_DISTANCE.
+fan, so the companion builds the same hint from its EKF and OBSTACLE_DISTANCE. (Trained with, as
+``uanoa-train --route-hint``, it did not beat the paper's inputs on the held-out maps: README.)
 """
 
 from __future__ import annotations
