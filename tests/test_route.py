@@ -1,5 +1,6 @@
 """The route hint (sim.route): A* round what the fan has shown, and the same hint in the env, the
-networks, checkpoints, the TorchScript export and the companion's runtime."""
+networks, checkpoints, the TorchScript export and the companion's runtime; and the two scripts that
+probe what an onboard map could add (scripts/route_guided.py, scripts/shield_ceiling.py)."""
 
 from __future__ import annotations
 
@@ -222,3 +223,17 @@ def test_route_guidance_hands_the_policy_the_hints_bearing_as_its_goal_and_refus
     inner.memory = MemoryConfig(route=True)
     with pytest.raises(ValueError, match="paper's inputs"):
         module.RouteGuided(inner)
+
+
+def test_the_shield_takes_the_best_safe_command_and_the_greedy_one_when_none_is_safe():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("shield_ceiling", "scripts/shield_ceiling.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    q = np.array([[0.0, 3.0, 2.0, 1.0], [0.0, 3.0, 2.0, 1.0]])
+    touched = np.ones((2, 4 * 3), dtype=bool)  # 4 commands × 3 continuations
+    touched[0, 2 * 3 + 1] = False  # boat 0: only command 2 has a safe continuation; boat 1: none
+    np.testing.assert_array_equal(module.shielded_actions(q, touched), [2, 1])
+    touched[0, 1 * 3 + 2] = False  # now the greedy command 1 is safe too: it wins
+    np.testing.assert_array_equal(module.shielded_actions(q, touched), [1, 1])
