@@ -5,12 +5,12 @@ breakwater beside its gap invites it on; a planner that remembers what its fan h
 both (README: the seen-chart planner loses 7 points of the advanced maps to them, the learner 38).
 ``SeenRoute`` gives the policy an answer of that kind as an input. Every return of the fan marks its
 2 m cell and the eight round it as blocked, and the ring of sixteen beyond as near, on a grid that is
-centred on the goal (the grid keeps the whole episode; nothing is forgotten until ``reset``). A*
-(Hart, Nilsson & Raphael 1968) then finds the shortest 8-connected way from the boat's cell to the
-goal's, treating unmapped water as free (the free-space assumption of D* Lite, Koenig & Likhachev
-2002), a near cell at ``ROUTE_NEAR_COST`` times its length (so the route keeps room to turn where it
-can) and a blocked one at ``ROUTE_BLOCKED_COST`` times, so that a boat pressed against a wall still
-gets a route out. The hint is three numbers:
+centred on the goal (the grid keeps the whole episode: nothing is forgotten until ``reset`` or a new
+goal). A* (Hart, Nilsson & Raphael 1968) then finds the shortest 8-connected way from the boat's cell
+to the goal's, treating unmapped water as free (the free-space assumption of D* Lite, Koenig &
+Likhachev 2002), a near cell at ``ROUTE_NEAR_COST`` times its length (so the route keeps room to turn
+where it can) and a blocked one at ``ROUTE_BLOCKED_COST`` times, so that a boat pressed against a wall
+still gets a route out. The hint is three numbers:
 
 - sin and cos of the bearing of the route's point ``ROUTE_LOOKAHEAD_M`` ahead, relative to the heading;
 - the detour, 1 − (octile distance between the two cells) / (route length), in [0, 1]: 0 when the way
@@ -213,13 +213,18 @@ class SeenRoute:
     def update(self, idx: np.ndarray, ranges_m: np.ndarray, position_ne_m: np.ndarray, heading_rad: np.ndarray,
                goal_ne_m: np.ndarray) -> np.ndarray:
         """Mark this decision's returns (len(idx), R) m (inf = none) seen from the measured position
-        (len(idx), 2) m and heading (len(idx),) rad; return the hints (len(idx), 3) for goals (len(idx), 2) m."""
+        (len(idx), 2) m and heading (len(idx),) rad; return the hints (len(idx), 3) for goals (len(idx), 2) m.
+        A boat whose goal moved by more than a cell since its grid was centred starts a fresh grid."""
         idx = np.atleast_1d(idx)
         position_ne_m = np.atleast_2d(position_ne_m).astype(float)
         heading_rad = np.atleast_1d(heading_rad).astype(float)
         goal_ne_m = np.atleast_2d(goal_ne_m).astype(float)
-        fresh = np.isnan(self.anchor_ne_m[idx, 0])
-        self.anchor_ne_m[idx[fresh]] = goal_ne_m[fresh]
+        anchor = self.anchor_ne_m[idx]
+        moved = np.hypot(*(goal_ne_m - anchor).T) > ROUTE_CELL_M  # also true where not yet anchored (NaN)
+        moved |= np.isnan(anchor[:, 0])
+        if moved.any():  # a new goal: the grid is centred on it, so it starts afresh
+            self.reset(idx[moved])
+            self.anchor_ne_m[idx[moved]] = goal_ne_m[moved]
         ranges_m = np.atleast_2d(ranges_m)
         bearing = heading_rad[:, None] + self.ray_offsets_rad[None, :]
         hit = np.isfinite(ranges_m) & (ranges_m < self.max_range_m)

@@ -69,6 +69,17 @@ def test_inside_a_seen_u_trap_the_hint_points_back_out_of_its_mouth():
     assert hint[0, 2] > 0.3
 
 
+def test_a_new_goal_starts_a_fresh_grid_centred_on_it():
+    route = SeenRoute(1, OFFSETS_RAD, 30.0)
+    _wall(route, 30.0, -20.0, 60.0)
+    assert route.occupied.any()
+    east_goal = np.array([[0.0, 100.0]])
+    hint = route.update(np.array([0]), NOTHING, np.zeros((1, 2)), np.zeros(1), east_goal)
+    np.testing.assert_array_equal(route.anchor_ne_m[0], east_goal[0])
+    assert not route.occupied.any()
+    assert _bearing_deg(hint) == pytest.approx(90.0, abs=1e-6) and hint[0, 2] == 0.0
+
+
 def test_off_the_grid_the_hint_falls_back_to_the_straight_bearing():
     route = SeenRoute(1, OFFSETS_RAD, 30.0)
     far = ROUTE_GRID_CELLS * 2.0  # farther from the goal than the grid reaches
