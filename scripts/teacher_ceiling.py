@@ -11,6 +11,11 @@ With ``--seen-only`` the teacher plans on the obstacles that the boat's fan has 
 (``policies.teacher.SeenChart``), with the true pose and dynamics still: what a boat that remembered
 everything its sensors showed, and planned on it, could sail.
 
+With ``--onboard`` it plans on nothing the boat could not know: against the points where the fan's
+rays hit over the last 40 decisions (1 m circles each), scoring plan ends by their route to the goal on
+the grid of every return of the episode (``sim.route.SeenRoute.route_cost_m``), with the true pose
+and dynamics still: what a planner on the boat's own map, not on whole obstacles, could sail.
+
 ``--json-dir DIR`` also writes ``DIR/<scenario>.json`` per scenario, shaped like ``uanoa-eval --json``
 (rates, ``collision_rate_by_obstacle`` and one record per episode: seed, outcome, obstacle touched), so
 ``scripts/paired_outcomes.py`` can set the teacher's maps beside a policy's.
@@ -27,18 +32,54 @@ import numpy as np
 
 from policies.evaluate import contact_fields, outcome_rates
 from policies.teacher import MPCTeacher, SeenChart
+from sim.geometry import PAD_CIRCLE, PAD_SEGMENT
+from sim.memory import MemoryConfig, ObstacleMemory
+from sim.route import SeenRoute
 from sim.vector_env import USVNavBatch
 
 SCENARIOS = ("primary", "medium", "advanced", "train")
 
 
+class OnboardChart:
+    """What a boat's own fan has shown, in the shape ``MPCTeacher.actions`` plans on (as ``SeenChart``):
+    the returns of the last ``memory_steps`` decisions as circles, and route costs on the grid of all."""
+
+    def __init__(self, env: USVNavBatch, memory_steps: int = 40, point_radius_m: float = 1.0) -> None:
+        self.points = ObstacleMemory(env.n, MemoryConfig(sectors=1, steps=memory_steps), env.ray_offsets_rad,
+                                     env.max_range_m)
+        self.route = SeenRoute(env.n, env.ray_offsets_rad, env.max_range_m)
+        self.point_radius_m = point_radius_m
+
+    def update(self, env: USVNavBatch, boats: np.ndarray) -> None:
+        eta = env.state.eta[boats]
+        self.points.update(boats, env.ranges_m[boats], eta[:, :2], eta[:, 2])
+        self.route.update(boats, env.ranges_m[boats], eta[:, :2], eta[:, 2], env.worlds.goal_ne_m[boats])
+
+    def obstacles(self, env: USVNavBatch, boats: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        seen = self.points.points_ne_m[boats].reshape(len(boats), -1, 2)
+        circles = np.tile(PAD_CIRCLE, (len(boats), seen.shape[1], 1))
+        hit = ~np.isnan(seen[..., 0])
+        circles[hit, :2], circles[hit, 2] = seen[hit], self.point_radius_m
+        return circles, np.tile(PAD_SEGMENT, (len(boats), 1, 1))
+
+    def goal_field(self, env: USVNavBatch, i: int) -> "OnboardChart._Field":
+        return OnboardChart._Field(self.route, int(i))
+
+    class _Field:
+        def __init__(self, route: SeenRoute, i: int) -> None:
+            self.route, self.i = route, i
+
+        def at(self, points_ne_m: np.ndarray) -> np.ndarray:
+            return self.route.route_cost_m(self.i, points_ne_m)
+
+
 def sail(scenario: str, seeds: list[int], teacher: MPCTeacher,
-         seen_only: bool = False) -> tuple[list[dict], float]:
+         seen_only: bool = False, onboard: bool = False) -> tuple[list[dict], float]:
     """One record per seed (seed, outcome, and the obstacle touched in a collision, as ``uanoa-eval``) of the
     teacher's episodes, and its milliseconds per decision."""
     env = USVNavBatch(scenario, len(seeds), seeds=seeds, autoreset=False)
     env.reset(seeds=seeds)
-    chart = SeenChart(len(seeds)) if seen_only else None
+    chart = OnboardChart(env) if onboard else SeenChart(len(seeds)) if seen_only else None
     done = np.zeros(len(seeds), dtype=bool)
     records: list[dict | None] = [None] * len(seeds)
     decisions, t0 = 0, time.perf_counter()
@@ -66,6 +107,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenarios", default=",".join(SCENARIOS), help="comma-separated (default: all four)")
     ap.add_argument("--seen-only", action="store_true",
                     help="plan on the obstacles the fan has shown so far, not the whole chart")
+    ap.add_argument("--onboard", action="store_true",
+                    help="plan on the fan's remembered returns and a route on their grid, not on whole obstacles")
     ap.add_argument("--first-hold", type=int, default=2,
                     help="decisions each plan holds its first command (default 2)")
     ap.add_argument("--then-hold", type=int, default=6,
@@ -75,13 +118,15 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.episodes < 1:
         ap.error("--episodes must be at least 1")
+    if args.seen_only and args.onboard:
+        ap.error("choose one chart: --seen-only (whole obstacles once seen) or --onboard (the returns themselves)")
     if args.first_hold < 1 or args.then_hold < 0:
         ap.error("--first-hold must be at least 1 and --then-hold 0 or more")
     teacher = MPCTeacher(args.first_hold, args.then_hold)
     print("| scenario | success | collision | timeout | ms per decision |\n|---|---|---|---|---|")
     for scenario in args.scenarios.split(","):
         records, ms = sail(scenario, list(range(args.seed, args.seed + args.episodes)), teacher,
-                           args.seen_only)
+                           args.seen_only, args.onboard)
         summary = outcome_rates(records)
         print(f"| {scenario} | {summary['success_rate']:.1%} | {summary['collision_rate']:.1%} | "
               f"{summary['timeout_rate']:.1%} | {ms:.2f} |", flush=True)

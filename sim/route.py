@@ -179,6 +179,7 @@ def _routes(occ, lanes, start_rc, goal_rc, lookahead_cells, cost_factor, max_exp
         out[m, 4] = after // n
         out[m, 5] = after % n
         out[m, 6] = length - _octile(sr - after // n, sc - after % n)
+        out[m, 7] = g[goal]
 
 
 class SeenRoute:
@@ -210,6 +211,21 @@ class SeenRoute:
         rel = (points_ne_m - self.anchor_ne_m[idx].reshape((len(idx),) + (1,) * (points_ne_m.ndim - 2) + (2,)))
         return np.floor(rel / ROUTE_CELL_M + 0.5).astype(np.int64) + centre
 
+    def route_cost_m(self, i: int, points_ne_m: np.ndarray) -> np.ndarray:
+        """Cost (m, near and blocked cells weighted as the search weighs them) of the route from each of
+        points (P, 2) to boat ``i``'s goal on its present grid, for scoring a planner's end points; the
+        straight distance times ``ROUTE_BLOCKED_COST`` where the search finds none."""
+        points_ne_m = np.atleast_2d(points_ne_m).astype(float)
+        lanes = np.full(len(points_ne_m), i, dtype=np.int64)
+        start = self._cells(lanes, points_ne_m[:, None, :])[:, 0, :]
+        centre = ROUTE_GRID_CELLS // 2
+        out = np.zeros((len(points_ne_m), 8))
+        _routes(self.occupied, lanes, np.ascontiguousarray(start), np.array([centre, centre]),
+                ROUTE_LOOKAHEAD_M / ROUTE_CELL_M, _COST_FACTOR, ROUTE_MAX_EXPANSIONS, self._g, self._parent,
+                self._stamp, self._closed, self._heap_f, self._heap_i, self._path, out)
+        straight = np.hypot(*(self.anchor_ne_m[i] - points_ne_m).T)
+        return np.where(out[:, 0] > 0, out[:, 7] * ROUTE_CELL_M, straight * ROUTE_BLOCKED_COST)
+
     def update(self, idx: np.ndarray, ranges_m: np.ndarray, position_ne_m: np.ndarray, heading_rad: np.ndarray,
                goal_ne_m: np.ndarray) -> np.ndarray:
         """Mark this decision's returns (len(idx), R) m (inf = none) seen from the measured position
@@ -236,7 +252,7 @@ class SeenRoute:
         _mark(self.occupied, lanes, cells, hit)
         start = self._cells(idx, position_ne_m[:, None, :])[:, 0, :]
         centre = ROUTE_GRID_CELLS // 2
-        out = np.zeros((len(idx), 7))
+        out = np.zeros((len(idx), 8))
         _routes(self.occupied, lanes, np.ascontiguousarray(start), np.array([centre, centre]),
                 ROUTE_LOOKAHEAD_M / ROUTE_CELL_M, _COST_FACTOR, ROUTE_MAX_EXPANSIONS, self._g, self._parent,
                 self._stamp, self._closed, self._heap_f, self._heap_i, self._path, out)

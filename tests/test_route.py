@@ -80,6 +80,16 @@ def test_a_new_goal_starts_a_fresh_grid_centred_on_it():
     assert _bearing_deg(hint) == pytest.approx(90.0, abs=1e-6) and hint[0, 2] == 0.0
 
 
+def test_route_costs_from_a_planners_end_points_grow_behind_a_seen_wall():
+    route = SeenRoute(1, OFFSETS_RAD, 30.0)
+    route.update(np.array([0]), NOTHING, np.zeros((1, 2)), np.zeros(1), GOAL)
+    ends = np.array([[0.0, 0.0], [60.0, 0.0]])
+    np.testing.assert_allclose(route.route_cost_m(0, ends), [100.0, 40.0], atol=0.5)  # open water: lengths
+    _wall(route, 80.0, -40.0, 40.0)  # between the second end point and the goal
+    before_wall, behind_wall = route.route_cost_m(0, ends)
+    assert behind_wall > 40.0 + 10.0 and before_wall > 100.0
+
+
 def test_off_the_grid_the_hint_falls_back_to_the_straight_bearing():
     route = SeenRoute(1, OFFSETS_RAD, 30.0)
     far = ROUTE_GRID_CELLS * 2.0  # farther from the goal than the grid reaches
