@@ -222,3 +222,22 @@ def test_teacher_json_pairs_with_an_evaluation_on_the_same_maps(tmp_path, capsys
     assert paired.main([str(tmp_path / "bare.json"), str(tmp_path / "random.json")]) == 2
     err = capsys.readouterr().err
     assert "same --episodes and --seed" in err and "uanoa-eval --json" in err
+
+
+def test_the_onboard_chart_plans_on_the_returns_alone_and_one_chart_is_asked_for():
+    """--onboard's chart holds circles only where the fan returned, and its plans' scores rise behind them."""
+    module = _script("teacher_ceiling")
+    env = USVNavBatch("advanced", 2, seeds=[3, 4], autoreset=False)
+    env.reset(seeds=[3, 4])
+    chart = module.OnboardChart(env, memory_steps=5)
+    for _ in range(6):
+        chart.update(env, np.arange(2))
+        env.step(np.full(2, 6))
+    circles, segments = chart.obstacles(env, np.arange(2))
+    real = circles[..., 2] > 0
+    assert circles.shape == (2, 5 * 13, 3) and segments.shape == (2, 1, 4)
+    assert real.sum() == np.isfinite(chart.points.points_ne_m[..., 0]).sum()  # one circle per remembered return
+    ends = env.worlds.goal_ne_m[:1] + np.array([[-30.0, -30.0]])
+    assert chart.goal_field(env, 0).at(ends)[0] >= np.hypot(30.0, 30.0) - 3.0
+    with pytest.raises(SystemExit):
+        module.main(["--episodes", "1", "--seen-only", "--onboard"])
