@@ -211,18 +211,23 @@ class SeenRoute:
         rel = (points_ne_m - self.anchor_ne_m[idx].reshape((len(idx),) + (1,) * (points_ne_m.ndim - 2) + (2,)))
         return np.floor(rel / ROUTE_CELL_M + 0.5).astype(np.int64) + centre
 
+    def _search(self, lanes: np.ndarray, start_ne_m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """A* from points (M, 2) m to the goals of boats ``lanes`` (M,): the points' cells (M, 2) and
+        ``_routes``' rows (M, 8)."""
+        start = self._cells(lanes, start_ne_m[:, None, :])[:, 0, :]
+        centre = ROUTE_GRID_CELLS // 2
+        out = np.zeros((len(lanes), 8))
+        _routes(self.occupied, lanes, np.ascontiguousarray(start), np.array([centre, centre]),
+                ROUTE_LOOKAHEAD_M / ROUTE_CELL_M, _COST_FACTOR, ROUTE_MAX_EXPANSIONS, self._g, self._parent,
+                self._stamp, self._closed, self._heap_f, self._heap_i, self._path, out)
+        return start, out
+
     def route_cost_m(self, i: int, points_ne_m: np.ndarray) -> np.ndarray:
         """Cost (m, near and blocked cells weighted as the search weighs them) of the route from each of
         points (P, 2) to boat ``i``'s goal on its present grid, for scoring a planner's end points; the
         straight distance times ``ROUTE_BLOCKED_COST`` where the search finds none."""
         points_ne_m = np.atleast_2d(points_ne_m).astype(float)
-        lanes = np.full(len(points_ne_m), i, dtype=np.int64)
-        start = self._cells(lanes, points_ne_m[:, None, :])[:, 0, :]
-        centre = ROUTE_GRID_CELLS // 2
-        out = np.zeros((len(points_ne_m), 8))
-        _routes(self.occupied, lanes, np.ascontiguousarray(start), np.array([centre, centre]),
-                ROUTE_LOOKAHEAD_M / ROUTE_CELL_M, _COST_FACTOR, ROUTE_MAX_EXPANSIONS, self._g, self._parent,
-                self._stamp, self._closed, self._heap_f, self._heap_i, self._path, out)
+        _, out = self._search(np.full(len(points_ne_m), i, dtype=np.int64), points_ne_m)
         straight = np.hypot(*(self.anchor_ne_m[i] - points_ne_m).T)
         return np.where(out[:, 0] > 0, out[:, 7] * ROUTE_CELL_M, straight * ROUTE_BLOCKED_COST)
 
@@ -236,8 +241,8 @@ class SeenRoute:
         heading_rad = np.atleast_1d(heading_rad).astype(float)
         goal_ne_m = np.atleast_2d(goal_ne_m).astype(float)
         anchor = self.anchor_ne_m[idx]
-        moved = np.hypot(*(goal_ne_m - anchor).T) > ROUTE_CELL_M  # also true where not yet anchored (NaN)
-        moved |= np.isnan(anchor[:, 0])
+        moved = np.hypot(*(goal_ne_m - anchor).T) > ROUTE_CELL_M
+        moved |= np.isnan(anchor[:, 0])  # not yet anchored
         if moved.any():  # a new goal: the grid is centred on it, so it starts afresh
             self.reset(idx[moved])
             self.anchor_ne_m[idx[moved]] = goal_ne_m[moved]
@@ -250,12 +255,8 @@ class SeenRoute:
         cells = self._cells(idx, points)  # (M, R, 2)
         lanes = idx.astype(np.int64)
         _mark(self.occupied, lanes, cells, hit)
-        start = self._cells(idx, position_ne_m[:, None, :])[:, 0, :]
+        start, out = self._search(lanes, position_ne_m)
         centre = ROUTE_GRID_CELLS // 2
-        out = np.zeros((len(idx), 8))
-        _routes(self.occupied, lanes, np.ascontiguousarray(start), np.array([centre, centre]),
-                ROUTE_LOOKAHEAD_M / ROUTE_CELL_M, _COST_FACTOR, ROUTE_MAX_EXPANSIONS, self._g, self._parent,
-                self._stamp, self._closed, self._heap_f, self._heap_i, self._path, out)
         found = out[:, 0] > 0
         # the route's length from the boat itself: straight to its second cell, then along the cells
         after_ne_m = self.anchor_ne_m[idx] + (out[:, 4:6] - centre) * ROUTE_CELL_M
