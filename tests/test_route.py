@@ -200,6 +200,28 @@ def test_the_route_reward_pays_progress_along_the_hint_and_needs_the_hint():
     assert min(b) > 0
 
 
+def test_a_wall_that_lengthens_the_route_costs_the_route_reward_and_not_the_straight_one():
+    from sim.vector_env import REWARD_PRESETS
+
+    straight = USVNavBatch("primary", 1, seeds=[3], memory=MemoryConfig(route=True), reward=REWARD_PRESETS["potential"])
+    routed = USVNavBatch("primary", 1, seeds=[3], memory=MemoryConfig(route=True),
+                         reward=replace(REWARD_PRESETS["potential"], route=True))
+    for env in (straight, routed):
+        env.sensors = SensorConfig()
+        env.reset()
+        route = env.encoder.route
+        boat, goal = env.state.eta[0, :2], env.worlds.goal_ne_m[0]
+        along = (goal - boat) / np.linalg.norm(goal - boat)
+        across = np.array([-along[1], along[0]])
+        wall = (boat + 40.0 * along) + np.linspace(-30.0, 30.0, 61)[:, None] * across  # 60 m wide, 40 m ahead
+        cells = route._cells(np.zeros(len(wall), dtype=int), wall[:, None, :])[:, 0, :]
+        for dr in (-1, 0, 1):  # blocked three cells thick, as the fan's returns mark it
+            for dc in (-1, 0, 1):
+                route.occupied[0, cells[:, 0] + dr, cells[:, 1] + dc] = 2
+    assert straight.step(np.array([6]))[1][0] > 0  # still metres gained on the goal
+    assert routed.step(np.array([6]))[1][0] < -0.2  # the way round the wall is far longer
+
+
 def test_gymnasium_env_with_the_route_hint_passes_the_checker():
     import gymnasium as gym
     from gymnasium.utils.env_checker import check_env
