@@ -46,7 +46,8 @@ from sitl_helpers import SitlFactory, command, free_port, recv, set_mode, start_
 NAN, INF = float("nan"), float("inf")
 SPEEDUP = 5.0
 SIGNALS_SPEEDUP = 2.0  # the signal tests' boat: slower, so a loaded CI machine does not starve it ...
-SIGNALS_STALE_S = 1.0  # ... past the companion's stale limits (vehicle s; 0.5 s wall at 2x)
+SIGNALS_STALE_S = 2.0  # ... past the companion's stale limits (vehicle s; 1 s wall at 2x: a host slowed to
+#                        half speed once took longer than 0.5 s wall to resume the simulator after a pause)
 SIGNALS_COMPANION = ("--sensor-stale", str(SIGNALS_STALE_S), "--position-stale", str(SIGNALS_STALE_S))
 CRUISE_PWM = throttle_pct_to_pwm(27.67)
 LEAVE, RELEASE = 65535, 0
