@@ -58,7 +58,7 @@ def margin_loss(q: torch.Tensor, teacher_actions: torch.Tensor, margin: float) -
 
 def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: SequenceBatch, gamma: float,
                   double: bool, n_step: int = 1, imitation_weight: float = 0.0,
-                  imitation_margin: float = 0.8) -> tuple[torch.Tensor, dict]:
+                  imitation_margin: float = 0.8, aux_weight: float = 0.0) -> tuple[torch.Tensor, dict]:
     """Huber TD loss over the trained steps of a batch of sequences, with ``n_step`` returns.
 
     Both nets start from the stored actor state and run over the whole sequence (burn-in included, as
@@ -68,12 +68,17 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
     R2D2's new priority per sequence, 0.9·max + 0.1·mean of |TD error| over its trained steps.
     With ``imitation_weight`` λ > 0, λ times the mean ``margin_loss`` over the trained steps that carry a
     teacher's label is added (DQfD, Hester et al. 2018, who use λ = 1 and a margin of 0.8).
+    With ``aux_weight`` > 0 (a net with an auxiliary head), that weight times the mean squared error of
+    the head's predictions of ``batch.aux_targets`` over every stored step of the sequences is added.
     """
     n = n_step
     obs = torch.as_tensor(batch.obs)
     h0 = torch.as_tensor(batch.hidden0)[None]
     actions = torch.as_tensor(batch.actions)
-    q_online, _ = online(obs, h0, actions)
+    if aux_weight > 0:
+        q_online, aux_pred, _ = online.q_and_aux(obs, h0, actions)
+    else:
+        q_online, _ = online(obs, h0, actions)
     with torch.no_grad():
         q_target, _ = target(obs, h0, actions)
     rewards = torch.as_tensor(batch.rewards)
@@ -101,5 +106,11 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
         stats["imitation_loss"] = float(imitation.detach())
         agree = (q_online[:, :T].detach().argmax(dim=-1) == teacher).float()
         stats["teacher_agreement"] = float((agree * labelled).sum() / labelled.sum().clamp(min=1.0))
+    if aux_weight > 0:
+        mask_all = torch.as_tensor(batch.mask)
+        aux_error = ((aux_pred - torch.as_tensor(batch.aux_targets)) ** 2).mean(dim=-1)
+        aux_loss = (aux_error * mask_all).sum() / mask_all.sum().clamp(min=1.0)
+        loss = loss + aux_weight * aux_loss
+        stats["aux_loss"] = float(aux_loss.detach())
     stats["loss"] = float(loss.detach())
     return loss, stats

@@ -23,6 +23,12 @@ With ``memory_sectors`` S > 0 (observation v2, ``sim.memory``), the S remembered
 follow the position input join the laser proximities at the input of the first layer, which then has
 R + S inputs; the rest is unchanged. With ``route_hint`` (observation v3, ``sim.route``) its 3 values,
 which come last, join the position input, which then has 6 values.
+
+With ``aux_outputs`` K > 0 a linear head reads the GRU's outputs and predicts K auxiliary targets
+(``uanoa-train --aux-seen-rays``: the proximities all round the boat of the obstacles its fan has shown,
+``policies.seen_chart``), trained beside the Q-loss so that the GRU learns to hold a map of what it has
+seen, as the auxiliary depth prediction of Mirowski et al. 2017 shapes a navigating agent's memory.
+It takes no part in acting: ``forward`` and the exported network never call it.
 """
 
 from __future__ import annotations
@@ -81,7 +87,7 @@ class RecurrentQNet(nn.Module):
 
     def __init__(self, n_rays: int = 13, n_actions: int = 13, hidden: int = 128, head_units: int = 64,
                  prev_action: bool = False, memory_sectors: int = 0, dueling: bool = False,
-                 route_hint: bool = False) -> None:
+                 route_hint: bool = False, aux_outputs: int = 0) -> None:
         super().__init__()
         self.n_rays = n_rays
         self.memory_sectors = memory_sectors
@@ -92,6 +98,8 @@ class RecurrentQNet(nn.Module):
         self.embed = _embedding(n_rays + memory_sectors)
         self.gru = nn.GRU(128 + 3 + self.route + (n_actions if prev_action else 0), hidden, batch_first=True)
         self.head = _head(hidden, head_units, n_actions, dueling)
+        if aux_outputs:
+            self.aux_head = nn.Linear(hidden, aux_outputs)
 
     @property
     def state_size(self) -> int:
@@ -102,12 +110,26 @@ class RecurrentQNet(nn.Module):
 
     def forward(self, obs: torch.Tensor, state: torch.Tensor,
                 actions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+        out, h = self._recur(obs, state, actions)
+        q = self.head(out)
+        return q, self._next_state(q, h)
+
+    def q_and_aux(self, obs: torch.Tensor, state: torch.Tensor,
+                  actions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``forward``'s Q and state, with the auxiliary head's predictions (B, T, K) from the same GRU
+        outputs between them (``aux_outputs`` > 0; training only, the policy never reads them)."""
+        out, h = self._recur(obs, state, actions)
+        q = self.head(out)
+        return q, self.aux_head(out), self._next_state(q, h)
+
+    def _recur(self, obs: torch.Tensor, state: torch.Tensor,
+               actions: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+        """GRU outputs (B, T, hidden) and its last state (1, B, hidden)."""
         laser, position = _split(obs, self.n_rays, self.memory_sectors, self.route)
         x = torch.cat([self.embed(laser), position], dim=-1)
         h = state[..., : self.hidden].contiguous()
         if not self.prev_action:
-            out, h = self.gru(x, h)
-            return self.head(out), h
+            return self.gru(x, h)
         prev0 = state[0, :, self.hidden:].unsqueeze(1)  # (B, 1, A)
         steps = obs.shape[1]
         if steps > 1:
@@ -117,10 +139,14 @@ class RecurrentQNet(nn.Module):
             prev = torch.cat([prev0, later], dim=1)
         else:
             prev = prev0
-        out, h = self.gru(torch.cat([x, prev], dim=-1), h)
-        q = self.head(out)
-        greedy = nn.functional.one_hot(q[:, -1].argmax(dim=-1), self.n_actions).to(obs.dtype)
-        return q, torch.cat([h, greedy.unsqueeze(0)], dim=-1)
+        return self.gru(torch.cat([x, prev], dim=-1), h)
+
+    def _next_state(self, q: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+        """The recurrent state after the last step: the GRU's, then the greedy command's one-hot."""
+        if not self.prev_action:
+            return h
+        greedy = nn.functional.one_hot(q[:, -1].argmax(dim=-1), self.n_actions).to(q.dtype)
+        return torch.cat([h, greedy.unsqueeze(0)], dim=-1)
 
     def with_action(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """``state`` (1, B, S) with its previous-action part set to ``actions`` (B,) (no-op without it)."""

@@ -39,13 +39,14 @@ class SequenceBatch:
     weight: np.ndarray  # (B,) float32: importance-sampling weight (1 when sampling uniformly)
     start: np.ndarray  # (B, 2) int64: (absolute time, lane) of the first trained step, for priorities
     teacher_actions: np.ndarray  # (B, T) int64: the teacher's command per step, −1 where there is none
+    aux_targets: np.ndarray  # (B, T, K) float32: auxiliary targets per step (K = 0 without them)
 
 
 class SequenceReplay:
     """Circular time × lane storage of transitions with recurrent states."""
 
     def __init__(self, capacity_steps: int, lanes: int, obs_size: int, hidden_size: int,
-                 priority_exponent: float = 0.0) -> None:
+                 priority_exponent: float = 0.0, aux_size: int = 0) -> None:
         self.capacity = capacity_steps
         self.alpha = priority_exponent
         self.scaled_priority = np.zeros((capacity_steps, lanes))  # priority^α, 0 where nothing is stored
@@ -60,6 +61,7 @@ class SequenceReplay:
         self.episode_id = np.full((capacity_steps, lanes), -1, dtype=np.int64)
         self.episode_step = np.zeros((capacity_steps, lanes), dtype=np.int64)
         self.teacher_actions = np.full((capacity_steps, lanes), -1, dtype=np.int64)
+        self.aux_targets = np.zeros((capacity_steps, lanes, aux_size), dtype=np.float32)
         self.written = 0  # total time steps written
 
     def __len__(self) -> int:
@@ -67,14 +69,16 @@ class SequenceReplay:
 
     def add(self, obs: np.ndarray, hidden: np.ndarray, actions: np.ndarray, rewards: np.ndarray,
             terminated: np.ndarray, episode_id: np.ndarray, episode_step: np.ndarray,
-            teacher_actions: np.ndarray | None = None) -> None:
+            teacher_actions: np.ndarray | None = None, aux_targets: np.ndarray | None = None) -> None:
         """One time step for every lane: obs and the recurrent state *before* acting; the teacher's
-        commands (−1 = none) if the steps were labelled."""
+        commands (−1 = none) if the steps were labelled; the auxiliary targets (L, K) if stored."""
         t = self.written % self.capacity
         self.obs[t], self.hidden[t], self.actions[t] = obs, hidden, actions
         self.rewards[t], self.terminated[t] = rewards, terminated
         self.episode_id[t], self.episode_step[t] = episode_id, episode_step
         self.teacher_actions[t] = -1 if teacher_actions is None else teacher_actions
+        if self.aux_targets.shape[-1]:
+            self.aux_targets[t] = aux_targets
         self.scaled_priority[t] = self.max_priority ** self.alpha
         self.row_priority[t] = self.scaled_priority[t].sum()
         self.written += 1
@@ -143,4 +147,5 @@ class SequenceReplay:
             weight=weight,
             start=np.stack([s, lane], axis=1),
             teacher_actions=np.where(mask, self.teacher_actions[idx, lane[:, None]], -1),
+            aux_targets=self.aux_targets[idx, lane[:, None]] * mask[..., None],
         )

@@ -14,6 +14,10 @@ give there, for the imitation term of DQfD (Hester et al. 2018); the others carr
 the teacher steers. With ``seen_only`` the teacher plans on the obstacles each boat's fan has shown
 in its present episode (``policies.teacher.SeenChart``), so that its labels rest on what the net can
 have seen.
+
+With ``aux_rays`` K > 0 every step also carries the auxiliary target of ``uanoa-train --aux-seen-rays``:
+the proximities of that seen chart along K rays all round the boat (``SeenChart.depth``), for the
+learner to predict from the GRU's state (``policies.learner``).
 """
 
 from __future__ import annotations
@@ -25,7 +29,8 @@ import torch
 
 from policies.base import N_ACTIONS
 from policies.exploration import EpsilonZGreedy
-from policies.teacher import MPCTeacher, SeenChart
+from policies.seen_chart import SeenChart
+from policies.teacher import MPCTeacher
 from sim.memory import MemoryConfig
 from sim.vector_env import RewardWeights, USVNavBatch
 
@@ -42,6 +47,7 @@ class Transitions:
     episode_id: np.ndarray  # (L,)
     episode_step: np.ndarray  # (L,) step index inside the episode
     teacher_actions: np.ndarray  # (L,) the teacher's command in this state, −1 without a teacher
+    aux_targets: np.ndarray  # (L, K) the seen chart's all-round proximities in this state (K = 0: none)
 
 
 @dataclass(frozen=True)
@@ -67,12 +73,15 @@ class Rollout:
 
     def __init__(self, scenario: str, lanes: int, seed: int, reward: RewardWeights, net: torch.nn.Module,
                  explore_repeat_max: int, rng: np.random.Generator, teacher: MPCTeacher | None = None,
-                 label_lanes: int = 0, seen_only: bool = False, memory: MemoryConfig = MemoryConfig()) -> None:
+                 label_lanes: int = 0, seen_only: bool = False, memory: MemoryConfig = MemoryConfig(),
+                 aux_rays: int = 0) -> None:
         self.net = net
         self.rng = rng
         self.teacher = teacher
         self.labelled = np.arange(lanes) < label_lanes  # lanes whose every step the teacher labels
-        self.chart = SeenChart(lanes) if seen_only else None
+        self.chart = SeenChart(lanes) if seen_only or aux_rays else None
+        self.teacher_chart = self.chart if seen_only else None
+        self.aux_rays = aux_rays
         self.driven = np.zeros(lanes, dtype=bool)  # lanes whose present episode the teacher steers
         self.env = USVNavBatch(scenario, lanes, seeds=lane_seeds(seed, lanes), reward=reward, memory=memory)
         self.explorer = EpsilonZGreedy(lanes, N_ACTIONS, explore_repeat_max)
@@ -96,17 +105,22 @@ class Rollout:
             q, h_next = self.net(torch.as_tensor(self.obs)[:, None, :], self.hidden)
         actions = self.explorer.select(self.rng, q[:, 0].argmax(dim=1).numpy(), epsilon)
         labels = np.full(self.lanes, -1, dtype=np.int64)
+        aux = np.zeros((self.lanes, self.aux_rays), dtype=np.float32)
+        if self.aux_rays:
+            everyone = np.arange(self.lanes)
+            self.chart.update(self.env, everyone)
+            aux = self.chart.depth(self.env, everyone, self.aux_rays, self.env.max_range_m)
         if self.teacher is not None:
             asked = np.flatnonzero(self.labelled | self.driven)
             if len(asked):
-                if self.chart is not None:
-                    self.chart.update(self.env, asked)
-                labels[asked] = self.teacher.actions(self.env, asked, self.chart)
+                if self.teacher_chart is not None and not self.aux_rays:
+                    self.teacher_chart.update(self.env, asked)
+                labels[asked] = self.teacher.actions(self.env, asked, self.teacher_chart)
             actions = np.where(self.driven, labels, actions)
         h_next = self.net.with_action(h_next, torch.as_tensor(actions))
         next_obs, reward, term, trunc, info = self.env.step(actions)
         taken = Transitions(self.obs.copy(), self.hidden[0].numpy().copy(), actions.copy(), reward.copy(),
-                            term.astype(np.float32), self.episode_id.copy(), self.episode_step.copy(), labels)
+                            term.astype(np.float32), self.episode_id.copy(), self.episode_step.copy(), labels, aux)
         self.returns += reward
         done = term | trunc
         self.episode_step += 1

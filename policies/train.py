@@ -101,6 +101,9 @@ class TrainConfig:
     memory_steps: int = MemoryConfig.steps  # decisions the memory holds
     route_hint: bool = False  # the way round what the fan has shown joins the observation (sim.route; v3)
     dueling: bool = False  # value and advantage streams in the net's last layer (policies.networks)
+    aux_seen_rays: int = 0  # > 0: UANOA also learns to predict the seen chart's proximities on this many
+    #                         rays all round the boat (policies.seen_chart, policies.learner)
+    aux_weight: float = 1.0  # weight of that auxiliary loss beside the TD loss
 
     @property
     def double(self) -> bool:
@@ -113,7 +116,7 @@ BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_star
                  "snapshot_every_steps": 0, "actor_process": False, "imitation_weight": 0.0,
                  "imitation_margin": 0.8, "teacher_drive_start": 0.0, "teacher_drive_end": 0.0,
                  "teacher_seen_only": False, "label_lanes": 0, "memory_sectors": 0, "memory_steps": MemoryConfig.steps,
-                 "dueling": False, "route_hint": False}
+                 "dueling": False, "route_hint": False, "aux_seen_rays": 0, "aux_weight": 1.0}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -169,7 +172,8 @@ def training_rollout(cfg: TrainConfig, net: torch.nn.Module, rng: np.random.Gene
                    MPCTeacher() if uses_teacher(cfg) else None,
                    label_lanes=(cfg.label_lanes or cfg.lanes) if cfg.imitation_weight > 0 else 0,
                    seen_only=cfg.teacher_seen_only,
-                   memory=MemoryConfig(cfg.memory_sectors, cfg.memory_steps, cfg.route_hint))
+                   memory=MemoryConfig(cfg.memory_sectors, cfg.memory_steps, cfg.route_hint),
+                   aux_rays=cfg.aux_seen_rays)
 
 
 class Trainer:
@@ -184,7 +188,8 @@ class Trainer:
         self.net_cfg = NetConfig.for_sensors(sensors, head_units=cfg.head_units,
                                              prev_action=cfg.prev_action and cfg.algo == "uanoa",
                                              memory_sectors=cfg.memory_sectors, memory_steps=cfg.memory_steps,
-                                             route_hint=cfg.route_hint, dueling=cfg.dueling)
+                                             route_hint=cfg.route_hint, dueling=cfg.dueling,
+                                             aux_outputs=cfg.aux_seen_rays)
         self.online = build_net(cfg.algo, self.net_cfg)
         self.target = build_net(cfg.algo, self.net_cfg)
         self.target.load_state_dict(self.online.state_dict())
@@ -196,7 +201,7 @@ class Trainer:
                     if cfg.ema_decay > 0 else None)
         hidden = self.online.initial_hidden(1).shape[-1]
         self.replay = SequenceReplay(cfg.replay_steps, cfg.lanes, self.net_cfg.obs_size, hidden,
-                                     cfg.priority_exponent)
+                                     cfg.priority_exponent, cfg.aux_seen_rays)
         self.env_steps = 0
         self.updates = 0
         self.episodes = 0
@@ -292,7 +297,8 @@ class Trainer:
                     steps = []
                 for taken, finished, eps in steps:
                     self.replay.add(taken.obs, taken.hidden, taken.actions, taken.rewards, taken.terminated,
-                                    taken.episode_id, taken.episode_step, taken.teacher_actions)
+                                    taken.episode_id, taken.episode_step, taken.teacher_actions,
+                                    taken.aux_targets)
                     for episode in finished:
                         self.episodes += 1
                         if not episode.teacher_driven:  # the running success rate is the net's own
@@ -327,8 +333,9 @@ class Trainer:
                         self.best_score = succ
                         self.save("best.pt")
                     last_ckpt = time.time()
-                    log.info("%d steps, %d episodes, %d updates, success(last %d) %.3f, eps %.2f, %.0f s",
-                             self.env_steps, self.episodes, self.updates, len(recent), succ, eps, self.wall_s)
+                    log.info("%d steps, %d episodes, %d updates, success(last %d) %.3f, eps %.2f, %.0f s%s",
+                             self.env_steps, self.episodes, self.updates, len(recent), succ, eps, self.wall_s,
+                             f", aux loss {stats['aux_loss']:.4f}" if "aux_loss" in stats else "")
         finally:
             if actor is not None:
                 actor.close()
@@ -377,6 +384,8 @@ class Trainer:
                            ("train/learning_rate", self.learning_rate()),
                            ("train/success_last_500", success_rate(recent))):
             self.tb.add_scalar(tag, float(value), self.env_steps)
+        if "aux_loss" in stats:
+            self.tb.add_scalar("train/aux_loss", stats["aux_loss"], self.env_steps)
 
     def learning_rate(self) -> float:
         c = self.cfg
@@ -391,7 +400,8 @@ class Trainer:
         beta = c.priority_is_start + frac * (1.0 - c.priority_is_start)
         batch = self.replay.sample(self.rng, c.batch, burn, learn, c.n_step, beta, c.align_windows)
         loss, stats = sequence_loss(self.online, self.target, batch, c.gamma, c.double, c.n_step,
-                                    c.imitation_weight, c.imitation_margin)
+                                    c.imitation_weight, c.imitation_margin,
+                                    c.aux_weight if c.aux_seen_rays else 0.0)
         if c.priority_exponent > 0:
             self.replay.update_priorities(batch.start, stats["priority"])
         self.opt.zero_grad()
@@ -430,6 +440,10 @@ OPTION_HELP = {
     "memory_sectors": "add a memory of the laser's recent returns, as the nearest one in each of this many "
                       "sectors round the boat, to the observation (sim.memory; 0 = the paper's inputs) ",
     "memory_steps": "decisions (of 0.5 s) the memory of returns holds ",
+    "aux_seen_rays": "also train a head on the GRU to predict the proximities, on this many rays all round the "
+                     "boat, of every obstacle its fan has shown this episode (privileged targets, training "
+                     "only; 0 = none) ",
+    "aux_weight": "weight of that auxiliary loss beside the TD loss ",
     "route_hint": "add the way to the goal round what the fan has shown this episode (A* on a grid of its "
                   "returns: bearing and detour, sim.route) to the observation ",
     "dueling": "split the net's last layer into a state value and advantages, Q = V + A - mean(A) "
@@ -504,6 +518,11 @@ def config_problem(cfg: TrainConfig) -> str | None:
                 f"got {cfg.memory_sectors} and {cfg.memory_steps}")
     if REWARD_PRESETS[cfg.reward].route and not cfg.route_hint:
         return f"--reward {cfg.reward} measures progress along the route hint; give --route-hint as well"
+    if cfg.aux_seen_rays < 0 or cfg.aux_weight < 0:
+        return (f"--aux-seen-rays must be 0 (none) or above and --aux-weight 0 or above, "
+                f"got {cfg.aux_seen_rays} and {cfg.aux_weight}")
+    if cfg.aux_seen_rays and cfg.algo != "uanoa":
+        return "--aux-seen-rays trains the GRU's memory; it needs --algo uanoa (the DQN has no memory to shape)"
     if cfg.env_steps < cfg.lanes:
         return f"--env-steps ({cfg.env_steps}) must be at least --lanes ({cfg.lanes})"
     return None

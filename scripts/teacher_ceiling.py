@@ -8,7 +8,7 @@ the same seed) and prints success / collision / timeout and the milliseconds per
     python scripts/teacher_ceiling.py --episodes 300 --seed 5000
 
 With ``--seen-only`` the teacher plans on the obstacles that the boat's fan has shown so far
-(``policies.teacher.SeenChart``), with the true pose and dynamics still: what a boat that remembered
+(``policies.seen_chart.SeenChart``), with the true pose and dynamics still: what a boat that remembered
 everything its sensors showed, and planned on it, could sail.
 
 With ``--onboard`` it plans on nothing the boat could not know: against the points where the fan's
@@ -31,7 +31,8 @@ from pathlib import Path
 import numpy as np
 
 from policies.evaluate import contact_fields, outcome_rates
-from policies.teacher import MPCTeacher, SeenChart
+from policies.seen_chart import SeenChart
+from policies.teacher import MPCTeacher
 from sim.geometry import PAD_CIRCLE, PAD_SEGMENT
 from sim.memory import MemoryConfig, ObstacleMemory
 from sim.route import SeenRoute

@@ -27,16 +27,24 @@ def cast_rays(origin_ne_m: np.ndarray, ray_heading_rad: np.ndarray, circles: np.
     circles (N, K, 3) as north, east, radius; segments (N, S, 4) as n0, e0, n1, e1.
     A ray starting inside a circle reads 0.
     """
+    return cast_rays_indexed(origin_ne_m, ray_heading_rad, circles, segments, max_range_m)[0]
+
+
+def cast_rays_indexed(origin_ne_m: np.ndarray, ray_heading_rad: np.ndarray, circles: np.ndarray,
+                      segments: np.ndarray, max_range_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """``cast_rays``'s distances (N, R) and what each ray hit (N, R): circle k as k, segment k as K + k
+    (K = circles.shape[1]), −1 where nothing lies within ``max_range_m``."""
     out = np.empty(ray_heading_rad.shape)
+    which = np.empty(ray_heading_rad.shape, dtype=np.int64)
     _cast_rays(np.ascontiguousarray(origin_ne_m, dtype=np.float64),
                np.ascontiguousarray(ray_heading_rad, dtype=np.float64),
                np.ascontiguousarray(circles, dtype=np.float64), np.ascontiguousarray(segments, dtype=np.float64),
-               float(max_range_m), out)
-    return out
+               float(max_range_m), out, which)
+    return out, which
 
 
 @njit(cache=True)
-def _cast_rays(origin, headings, circles, segments, max_range, out):  # pragma: no cover - compiled
+def _cast_rays(origin, headings, circles, segments, max_range, out, which):  # pragma: no cover - compiled
     n_boats, n_rays = headings.shape
     near_c = np.empty(circles.shape[1], dtype=np.int64)
     near_s = np.empty(segments.shape[1], dtype=np.int64)
@@ -59,6 +67,7 @@ def _cast_rays(origin, headings, circles, segments, max_range, out):  # pragma: 
         for j in range(n_rays):
             dn, de = math.cos(headings[i, j]), math.sin(headings[i, j])
             best = math.inf
+            hit = -1
             for q in range(nc):
                 k = near_c[q]
                 ocn, oce, rad = pn - circles[i, k, 0], pe - circles[i, k, 1], circles[i, k, 2]
@@ -72,6 +81,7 @@ def _cast_rays(origin, headings, circles, segments, max_range, out):  # pragma: 
                     t = 0.0 if -b + root >= 0.0 else math.inf
                 if t < best:
                     best = t
+                    hit = k
             for q in range(ns):
                 k = near_s[q]
                 an, ae = segments[i, k, 0], segments[i, k, 1]
@@ -84,7 +94,9 @@ def _cast_rays(origin, headings, circles, segments, max_range, out):  # pragma: 
                 s = (apn * de - ape * dn) / denom
                 if t >= 0.0 and 0.0 <= s <= 1.0 and t < best:
                     best = t
+                    hit = circles.shape[1] + k
             out[i, j] = best if best <= max_range else math.inf
+            which[i, j] = hit if best <= max_range else -1
 
 
 def hull_collides(eta: np.ndarray, length_m: float, beam_m: float, circles: np.ndarray,

@@ -12,7 +12,8 @@ from policies.agents import NetConfig, build_net
 from policies.learner import margin_loss, sequence_loss
 from policies.replay import SequenceReplay
 from policies.rollout import Rollout
-from policies.teacher import MPCTeacher, SeenChart
+from policies.seen_chart import SeenChart
+from policies.teacher import MPCTeacher
 from sim.vector_env import RUDDER_ACTIONS_DEG, RewardWeights, USVNavBatch
 from sim.world import World
 from sitl_helpers import OPEN_WATER
@@ -90,6 +91,38 @@ def test_seen_chart_holds_only_what_the_fan_has_shown():
     assert chart.goal_field(batch, 0).at(before_buoy)[0] > empty_field.at(before_buoy)[0] + 1.0
     chart.reset(np.array([0]))
     assert chart.circles[0] == set() and chart.polygons[0] == set()
+
+
+def test_seen_chart_depth_rings_the_boat_with_what_it_has_seen_and_the_chart_edges():
+    world = _world([[40.0, 75.0, 3.0], [5.0, 75.0, 3.0]], (130.0, 75.0))  # 17 m ahead, 12 m astern
+    batch = USVNavBatch(OPEN_WATER, 1, seeds=[0], autoreset=False)
+    batch.reset(seeds=[0])
+    batch.set_world(0, world)
+    chart = SeenChart(1)
+    ahead, astern = 0, 12  # rays 15° apart from the bow
+    before = chart.depth(batch, np.array([0]), 24, 30.0)[0]
+    assert before[ahead] == 0.0  # nothing seen yet, and the chart's north edge lies 130 m ahead
+    np.testing.assert_allclose(before[astern], 1.0 - 20.0 / 30.0, atol=1e-5)  # the south edge, 20 m astern
+    chart.update(batch, np.array([0]))
+    after = chart.depth(batch, np.array([0]), 24, 30.0)[0]
+    np.testing.assert_allclose(after[ahead], 1.0 - 17.0 / 30.0, atol=1e-5)  # the buoy the fan has shown
+    np.testing.assert_allclose(after[astern], before[astern])  # the buoy astern is outside the fan: unknown
+
+
+def test_seen_chart_takes_in_a_polygon_whole_once_one_edge_returns():
+    wall = np.array([[39.0, 60.0], [39.0, 90.0], [41.0, 90.0], [41.0, 60.0]])  # across the bow, 19 m ahead
+    world = _world([], (130.0, 75.0))
+    world.polygons = [wall]
+    batch = USVNavBatch(OPEN_WATER, 1, seeds=[0], autoreset=False)
+    batch.reset(seeds=[0])
+    batch.set_world(0, world)
+    chart = SeenChart(1)
+    chart.update(batch, np.array([0]))
+    assert chart.polygons[0] == {0}
+    _, segments = chart.obstacles(batch, np.array([0]))
+    known = segments[0][segments[0, :, 0] < 1e6]
+    assert len(known) == len(wall) + 4  # all four edges, the far one too, and the chart's edges
+    assert any(np.allclose(seg, [41.0, 90.0, 41.0, 60.0]) for seg in known)  # the far side no ray reached
 
 
 def _sail(batch: USVNavBatch, choose) -> str:

@@ -1,0 +1,83 @@
+"""The auxiliary seen-chart target of ``uanoa-train --aux-seen-rays``: stored per step, learned beside
+the TD loss, and absent from acting and export."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from companion.deploy.export import export_torchscript
+from policies.agents import NetConfig, QPolicy, build_net
+from policies.learner import sequence_loss
+from policies.replay import SequenceReplay
+from policies.train import TrainConfig, Trainer
+
+torch.set_num_threads(1)
+
+
+def _replay_with_targets(net: torch.nn.Module, rng: np.random.Generator, aux: int) -> SequenceReplay:
+    lanes, steps = 4, 60
+    hidden = net.initial_hidden(1).shape[-1]
+    replay = SequenceReplay(steps, lanes, 16, hidden, aux_size=aux)
+    for t in range(steps):
+        replay.add(rng.random((lanes, 16), dtype=np.float32), np.zeros((lanes, hidden), np.float32),
+                   rng.integers(0, 13, lanes), rng.random(lanes, dtype=np.float32), np.zeros(lanes, np.float32),
+                   np.arange(lanes) + lanes * (t // 30), np.full(lanes, t % 30),
+                   aux_targets=np.full((lanes, aux), t / steps, np.float32))
+    return replay
+
+
+def test_replayed_aux_targets_belong_to_the_steps_they_were_stored_with():
+    rng = np.random.default_rng(0)
+    net = build_net("uanoa", NetConfig(prev_action=True, aux_outputs=3))
+    replay = _replay_with_targets(net, rng, 3)
+    batch = replay.sample(rng, 16, 5, 10, 5)
+    stored_at = np.round(batch.aux_targets[..., 0] * 60)  # the target written at step t is t / 60
+    assert (batch.aux_targets[batch.mask == 0] == 0).all()
+    for b in range(16):
+        steps = np.flatnonzero(batch.mask[b])
+        np.testing.assert_array_equal(np.diff(stored_at[b, steps]), 1)  # consecutive steps, in order
+
+
+def test_aux_loss_adds_its_weighted_prediction_error_and_reaches_the_gru():
+    torch.manual_seed(0)
+    rng = np.random.default_rng(1)
+    net = build_net("uanoa", NetConfig(prev_action=True, aux_outputs=3))
+    target = build_net("uanoa", NetConfig(prev_action=True, aux_outputs=3))
+    batch = _replay_with_targets(net, rng, 3).sample(rng, 8, 5, 10, 5)
+    plain, _ = sequence_loss(net, target, batch, 0.99, True, 5)
+    plain.backward()
+    assert net.aux_head.weight.grad is None  # without a weight the head is not trained
+    net.zero_grad()
+    with_aux, stats = sequence_loss(net, target, batch, 0.99, True, 5, aux_weight=2.0)
+    obs, h0, actions = (torch.as_tensor(x) for x in (batch.obs, batch.hidden0[None], batch.actions))
+    q, predicted, _ = net.q_and_aux(obs, h0, actions)
+    mask = torch.as_tensor(batch.mask)
+    by_hand = (((predicted.detach() - torch.as_tensor(batch.aux_targets)) ** 2).mean(-1) * mask).sum() / mask.sum()
+    assert abs(stats["aux_loss"] - float(by_hand)) < 1e-6 and stats["aux_loss"] > 0
+    assert abs(float((with_aux - plain).detach()) - 2.0 * float(by_hand)) < 1e-5
+    with_aux.backward()
+    assert net.aux_head.weight.grad.abs().sum() > 0 and net.gru.weight_hh_l0.grad.abs().sum() > 0
+    q_forward, _ = net(obs, h0, actions)
+    assert torch.equal(q, q_forward)  # the head reads the GRU; it does not change the Q-values
+
+
+def test_training_with_aux_targets_stores_the_seen_charts_ring_and_ships_a_net_that_acts_and_exports(tmp_path):
+    cfg = TrainConfig(env_steps=1280, lanes=8, replay_steps=200, warmup_steps=320, batch=8, target_sync_updates=10,
+                      checkpoint_every_s=1e9, aux_seen_rays=12)
+    trainer = Trainer(cfg, tmp_path)
+    trainer.run()
+    r = trainer.replay
+    n = min(r.written, r.capacity)
+    targets, step = r.aux_targets[:n], r.episode_step[:n]
+    assert targets.shape[-1] == 12 and ((targets >= 0) & (targets <= 1)).all()
+    # the ring fills as the fan shows more: later steps know of more than an episode's first
+    assert (targets[step >= 20] > 0).mean() > (targets[step == 0] > 0).mean()
+    policy = QPolicy.load(tmp_path / "final.pt")
+    assert policy.net_config.aux_outputs == 12
+    obs = torch.rand(2, 1, policy.net_config.obs_size)
+    state = policy.net.initial_hidden(2)
+    with torch.no_grad():
+        assert torch.allclose(policy.net(obs, state)[0], trainer.online(obs, state)[0])
+    assert export_torchscript(tmp_path / "final.pt", tmp_path / "final.ts").exists()
+    assert trainer.update(cfg.burn_in, cfg.learn_len)["aux_loss"] >= 0.0
