@@ -43,7 +43,7 @@ def laser_mismatch(policy: Policy, sensors: SensorConfig) -> str | None:
     """Why ``policy``'s scores on a fan like ``sensors`` may not be its own, or None where nothing is amiss.
 
     A learned policy sees only the fan it was trained on: the same weights lose about 9 points on the
-    medium maps when ideal rays turn into 15° beams (README). Classical policies read any fan. Raises
+    medium maps when ideal rays turn into 15° beams (docs/EXPERIMENTS.md). Classical policies read any fan. Raises
     ValueError where the policy cannot read the fan at all (another number of rays).
     """
     if not hasattr(policy, "trained_laser"):

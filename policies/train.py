@@ -17,7 +17,7 @@ bit-for-bit repeatable (without the option, the same command gives the same weig
 ``--teacher-drive-start``/``--teacher-drive-end`` and ``--imitation-weight`` bring in the privileged MPC
 teacher of ``policies.teacher``: it steers a share of the episodes (demonstrations in the replay), and
 with an imitation weight every step also carries its command for DQfD's margin loss. Neither is in the
-shipped recipe (README: what they scored).
+shipped recipe (docs/EXPERIMENTS.md: what they scored).
 """
 
 from __future__ import annotations

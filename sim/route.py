@@ -2,7 +2,7 @@
 
 Where the policy only knows the straight bearing to the goal, a U trap across the direct line or a
 breakwater beside its gap invites it on; a planner that remembers what its fan has shown sails past
-both (README: the seen-chart planner loses 7 points of the advanced maps to them, the learner 38).
+both (docs/EXPERIMENTS.md: the seen-chart planner loses 7 points of the advanced maps to them, the learner 38).
 ``SeenRoute`` gives the policy an answer of that kind as an input. Every return of the fan marks its
 2 m cell and the eight round it as blocked, and the ring of sixteen beyond as near, on a grid that is
 centred on the goal (the grid keeps the whole episode: nothing is forgotten until ``reset`` or a new
@@ -19,7 +19,7 @@ still gets a route out. The hint is three numbers:
 Where the boat lies off the grid, or the search gives up after ``ROUTE_MAX_EXPANSIONS`` cells, the hint
 is the straight bearing with detour 0. Everything comes from the measured position and heading and the
 fan, so the companion builds the same hint from its EKF and OBSTACLE_DISTANCE. (Trained with, as
-``uanoa-train --route-hint``, it did not beat the paper's inputs on the held-out maps: README.)
+``uanoa-train --route-hint``, it did not beat the paper's inputs on the held-out maps: docs/EXPERIMENTS.md.)
 """
 
 from __future__ import annotations

@@ -1,5 +1,5 @@
 """A learned policy records the laser fan it was trained on, and every command that runs it on another
-fan says so: the same weights on ideal rays and on 15° beams are different policies (README)."""
+fan says so: the same weights on ideal rays and on 15° beams are different policies (docs/EXPERIMENTS.md)."""
 
 from __future__ import annotations
 
