@@ -12,7 +12,7 @@ demonstrations beside the net's own episodes (R2D3, Paine et al. 2019; DAgger's 
 2011). The first ``label_lanes`` boats have every step labelled with the command the teacher would
 give there, for the imitation term of DQfD (Hester et al. 2018); the others carry a label only where
 the teacher steers. With ``seen_only`` the teacher plans on the obstacles each boat's fan has shown
-in its present episode (``policies.teacher.SeenChart``), so that its labels rest on what the net can
+in its present episode (``policies.seen_chart.SeenChart``), so that its labels rest on what the net can
 have seen.
 
 With ``aux_rays`` K > 0 every step also carries the auxiliary target of ``uanoa-train --aux-seen-rays``:

@@ -435,7 +435,7 @@ OPTION_HELP = {
                            "of the run: demonstrations in the replay, learned from by TD (R2D3) ",
     "teacher_drive_end": "the same chance once epsilon has decayed (linear in between) ",
     "teacher_seen_only": "the teacher plans on the obstacles the boat's fan has shown so far, not the whole "
-                         "chart (policies.teacher.SeenChart; about 3 ms per boat-step it serves) ",
+                         "chart (policies.seen_chart.SeenChart; about 3 ms per boat-step it serves) ",
     "label_lanes": "with --imitation-weight: the teacher labels the steps of this many of the boats (0 = all) ",
     "memory_sectors": "add a memory of the laser's recent returns, as the nearest one in each of this many "
                       "sectors round the boat, to the observation (sim.memory; 0 = the paper's inputs) ",

@@ -1,8 +1,8 @@
-"""Write a copy of a scenario with other laser settings: the sensor studies of the README.
+"""Write a copy of a scenario with other laser settings: the sensor studies of docs/EXPERIMENTS.md.
 
 The copy keeps every line of the source file and sets the named ``[sensors]`` keys (the schema of
 ``sim.scenario``; see docs/scenarios.md); its ``name`` gets a suffix. For example the 50 m laser and
-the full-circle fan of the README::
+the full-circle fan of docs/EXPERIMENTS.md::
 
     python scripts/scenario_variant.py advanced --set laser_range_m=50.0 --suffix r50 --out runs/exp/advanced_r50.toml
     python scripts/scenario_variant.py train --set laser_rays=25 --set laser_span_deg=360 --suffix 360 \\
