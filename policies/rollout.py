@@ -16,8 +16,9 @@ in its present episode (``policies.seen_chart.SeenChart``), so that its labels r
 have seen.
 
 With ``aux_rays`` K > 0 every step also carries the auxiliary target of ``uanoa-train --aux-seen-rays``:
-the proximities of that seen chart along K rays all round the boat (``SeenChart.depth``), for the
-learner to predict from the GRU's state (``policies.learner``).
+the proximities of that seen chart along K rays all round the boat (``SeenChart.depth``), out to
+``aux_range_m`` (the laser's range by default), for the learner to predict from the GRU's state
+(``policies.learner``); with ``aux_true_chart`` the proximities of the whole true chart instead.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ import torch
 
 from policies.base import N_ACTIONS
 from policies.exploration import EpsilonZGreedy
-from policies.seen_chart import SeenChart
+from policies.seen_chart import SeenChart, ring_depth
 from policies.teacher import MPCTeacher
 from sim.memory import MemoryConfig
 from sim.vector_env import RewardWeights, USVNavBatch
@@ -74,7 +75,7 @@ class Rollout:
     def __init__(self, scenario: str, lanes: int, seed: int, reward: RewardWeights, net: torch.nn.Module,
                  explore_repeat_max: int, rng: np.random.Generator, teacher: MPCTeacher | None = None,
                  label_lanes: int = 0, seen_only: bool = False, memory: MemoryConfig = MemoryConfig(),
-                 aux_rays: int = 0) -> None:
+                 aux_rays: int = 0, aux_range_m: float = 0.0, aux_true_chart: bool = False) -> None:
         self.net = net
         self.rng = rng
         self.teacher = teacher
@@ -82,8 +83,10 @@ class Rollout:
         self.chart = SeenChart(lanes) if seen_only or aux_rays else None
         self.teacher_chart = self.chart if seen_only else None
         self.aux_rays = aux_rays
+        self.aux_true_chart = aux_true_chart
         self.driven = np.zeros(lanes, dtype=bool)  # lanes whose present episode the teacher steers
         self.env = USVNavBatch(scenario, lanes, seeds=lane_seeds(seed, lanes), reward=reward, memory=memory)
+        self.aux_range_m = aux_range_m or self.env.max_range_m
         self.explorer = EpsilonZGreedy(lanes, N_ACTIONS, explore_repeat_max)
         self.obs, _ = self.env.reset()
         self.hidden = net.initial_hidden(lanes)
@@ -109,7 +112,11 @@ class Rollout:
         if self.aux_rays:
             everyone = np.arange(self.lanes)
             self.chart.update(self.env, everyone)
-            aux = self.chart.depth(self.env, everyone, self.aux_rays, self.env.max_range_m)
+            if self.aux_true_chart:
+                aux = ring_depth(self.env, everyone, self.aux_rays, self.aux_range_m,
+                                 (self.env.worlds.circles, self.env.worlds.segments))
+            else:
+                aux = self.chart.depth(self.env, everyone, self.aux_rays, self.aux_range_m)
         if self.teacher is not None:
             asked = np.flatnonzero(self.labelled | self.driven)
             if len(asked):

@@ -80,13 +80,9 @@ class SeenChart:
         return circles, np.where(known[..., None], env.worlds.segments[boats], PAD_SEGMENT)
 
     def depth(self, env: USVNavBatch, boats: np.ndarray, n_rays: int, range_m: float) -> np.ndarray:
-        """Proximity 1 − d/range (0 where nothing known lies within ``range_m``) of the known chart along
-        ``n_rays`` rays all round each boat, the first along its bow, then clockwise: (M, n_rays)."""
+        """``ring_depth`` of the known charts of ``boats``: (M, n_rays)."""
         boats = np.asarray(boats, dtype=int)
-        eta = env.state.eta[boats]
-        bearings = eta[:, 2:3] + np.arange(n_rays)[None, :] * (2.0 * np.pi / n_rays)
-        ranges = cast_rays(eta[:, :2], bearings, *self.obstacles(env, boats), range_m)
-        return np.where(np.isfinite(ranges), 1.0 - ranges / range_m, 0.0).astype(np.float32)
+        return ring_depth(env, boats, n_rays, range_m, self.obstacles(env, boats))
 
     def known_world(self, env: USVNavBatch, i: int) -> World:
         w = env.worlds.worlds[i]
@@ -121,6 +117,17 @@ class SeenChart:
                                         np.full(len(world.bound_segments()), BOUND)])
                 self._segment_polygon[i] = PADDING
                 self._segment_polygon[i, :len(owner)] = owner
+
+
+def ring_depth(env: USVNavBatch, boats: np.ndarray, n_rays: int, range_m: float,
+               obstacles: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """Proximity 1 − d/range (0 where nothing lies within ``range_m``) of ``obstacles`` (circles (M, K, 3),
+    segments (M, S, 4)) along ``n_rays`` rays all round each boat, the first along its bow, then
+    clockwise: (M, n_rays)."""
+    eta = env.state.eta[boats]
+    bearings = eta[:, 2:3] + np.arange(n_rays)[None, :] * (2.0 * np.pi / n_rays)
+    ranges = cast_rays(eta[:, :2], bearings, *obstacles, range_m)
+    return np.where(np.isfinite(ranges), 1.0 - ranges / range_m, 0.0).astype(np.float32)
 
 
 def _widen(flags: np.ndarray, width: int, fill) -> np.ndarray:

@@ -104,6 +104,8 @@ class TrainConfig:
     aux_seen_rays: int = 0  # > 0: UANOA also learns to predict the seen chart's proximities on this many
     #                         rays all round the boat (policies.seen_chart, policies.learner)
     aux_weight: float = 1.0  # weight of that auxiliary loss beside the TD loss
+    aux_range_m: float = 0.0  # reach of those rays (0 = the laser's range)
+    aux_true_chart: bool = False  # the rays see the whole true chart, not only what the fan has shown
 
     @property
     def double(self) -> bool:
@@ -116,7 +118,8 @@ BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_star
                  "snapshot_every_steps": 0, "actor_process": False, "imitation_weight": 0.0,
                  "imitation_margin": 0.8, "teacher_drive_start": 0.0, "teacher_drive_end": 0.0,
                  "teacher_seen_only": False, "label_lanes": 0, "memory_sectors": 0, "memory_steps": MemoryConfig.steps,
-                 "dueling": False, "route_hint": False, "aux_seen_rays": 0, "aux_weight": 1.0}
+                 "dueling": False, "route_hint": False, "aux_seen_rays": 0, "aux_weight": 1.0,
+                 "aux_range_m": 0.0, "aux_true_chart": False}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -173,7 +176,7 @@ def training_rollout(cfg: TrainConfig, net: torch.nn.Module, rng: np.random.Gene
                    label_lanes=(cfg.label_lanes or cfg.lanes) if cfg.imitation_weight > 0 else 0,
                    seen_only=cfg.teacher_seen_only,
                    memory=MemoryConfig(cfg.memory_sectors, cfg.memory_steps, cfg.route_hint),
-                   aux_rays=cfg.aux_seen_rays)
+                   aux_rays=cfg.aux_seen_rays, aux_range_m=cfg.aux_range_m, aux_true_chart=cfg.aux_true_chart)
 
 
 class Trainer:
@@ -444,6 +447,8 @@ OPTION_HELP = {
                      "boat, of every obstacle its fan has shown this episode (privileged targets, training "
                      "only; 0 = none) ",
     "aux_weight": "weight of that auxiliary loss beside the TD loss ",
+    "aux_range_m": "reach of the auxiliary rays in metres (0 = the laser's range) ",
+    "aux_true_chart": "the auxiliary rays see the whole true chart instead of what the fan has shown ",
     "route_hint": "add the way to the goal round what the fan has shown this episode (A* on a grid of its "
                   "returns: bearing and detour, sim.route) to the observation ",
     "dueling": "split the net's last layer into a state value and advantages, Q = V + A - mean(A) "
@@ -521,6 +526,8 @@ def config_problem(cfg: TrainConfig) -> str | None:
     if cfg.aux_seen_rays < 0 or cfg.aux_weight < 0:
         return (f"--aux-seen-rays must be 0 (none) or above and --aux-weight 0 or above, "
                 f"got {cfg.aux_seen_rays} and {cfg.aux_weight}")
+    if cfg.aux_range_m < 0 or ((cfg.aux_range_m or cfg.aux_true_chart) and not cfg.aux_seen_rays):
+        return "--aux-range-m (0 or above) and --aux-true-chart shape the auxiliary rays; give --aux-seen-rays K too"
     if cfg.aux_seen_rays and cfg.algo != "uanoa":
         return "--aux-seen-rays trains the GRU's memory; it needs --algo uanoa (the DQN has no memory to shape)"
     if cfg.env_steps < cfg.lanes:

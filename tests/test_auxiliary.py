@@ -81,3 +81,18 @@ def test_training_with_aux_targets_stores_the_seen_charts_ring_and_ships_a_net_t
         assert torch.allclose(policy.net(obs, state)[0], trainer.online(obs, state)[0])
     assert export_torchscript(tmp_path / "final.pt", tmp_path / "final.ts").exists()
     assert trainer.update(cfg.burn_in, cfg.learn_len)["aux_loss"] >= 0.0
+
+
+def test_true_chart_ring_sees_at_least_what_the_seen_ring_sees_and_more():
+    from policies.rollout import Rollout
+    from sim.vector_env import RewardWeights
+
+    net = build_net("uanoa", NetConfig(prev_action=True))
+    rings = []
+    for true_chart in (False, True):
+        rollout = Rollout("train", 16, 3, RewardWeights(), net, 1, np.random.default_rng(0), aux_rays=24,
+                          aux_true_chart=true_chart)
+        rings.append(np.concatenate([rollout.step(0.0)[0].aux_targets for _ in range(5)]))
+    seen, whole = rings
+    assert (whole >= seen - 1e-6).all()  # whatever the fan has shown lies on the true chart
+    assert (whole > seen + 0.05).any()  # and the true chart holds what it has not shown

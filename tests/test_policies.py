@@ -467,6 +467,7 @@ def test_epsilon_z_greedy_holds_random_commands_and_plain_mode_is_epsilon_greedy
                                           "probability in [0, 1]"),
                                          (["--teacher-drive-end", "-0.1"], "probability in [0, 1]"),
                                          (["--aux-seen-rays", "-1"], "0 (none) or above"),
+                                         (["--aux-true-chart"], "give --aux-seen-rays K too"),
                                          (["--algo", "dqn", "--aux-seen-rays", "8"], "needs --algo uanoa")])
 def test_train_cli_rejects_bad_options_before_creating_the_run(tmp_path, capsys, option, fix):
     from policies.train import main

@@ -12,7 +12,7 @@ from policies.agents import NetConfig, build_net
 from policies.learner import margin_loss, sequence_loss
 from policies.replay import SequenceReplay
 from policies.rollout import Rollout
-from policies.seen_chart import SeenChart
+from policies.seen_chart import SeenChart, ring_depth
 from policies.teacher import MPCTeacher
 from sim.vector_env import RUDDER_ACTIONS_DEG, RewardWeights, USVNavBatch
 from sim.world import World
@@ -107,6 +107,8 @@ def test_seen_chart_depth_rings_the_boat_with_what_it_has_seen_and_the_chart_edg
     after = chart.depth(batch, np.array([0]), 24, 30.0)[0]
     np.testing.assert_allclose(after[ahead], 1.0 - 17.0 / 30.0, atol=1e-5)  # the buoy the fan has shown
     np.testing.assert_allclose(after[astern], before[astern])  # the buoy astern is outside the fan: unknown
+    whole = ring_depth(batch, np.array([0]), 24, 30.0, (batch.worlds.circles, batch.worlds.segments))[0]
+    np.testing.assert_allclose(whole[[ahead, astern]], [1.0 - 17.0 / 30.0, 1.0 - 12.0 / 30.0], atol=1e-5)
 
 
 def test_seen_chart_takes_in_a_polygon_whole_once_one_edge_returns():
