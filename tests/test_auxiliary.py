@@ -3,7 +3,10 @@ the TD loss, and absent from acting and export."""
 
 from __future__ import annotations
 
+import importlib.util
+
 import numpy as np
+import pytest
 import torch
 
 from companion.deploy.export import export_torchscript
@@ -13,6 +16,13 @@ from policies.replay import SequenceReplay
 from policies.train import TrainConfig, Trainer
 
 torch.set_num_threads(1)
+
+
+def _script(name: str):
+    spec = importlib.util.spec_from_file_location(name, f"scripts/{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def _replay_with_targets(net: torch.nn.Module, rng: np.random.Generator, aux: int) -> SequenceReplay:
@@ -81,6 +91,13 @@ def test_training_with_aux_targets_stores_the_seen_charts_ring_and_ships_a_net_t
         assert torch.allclose(policy.net(obs, state)[0], trainer.online(obs, state)[0])
     assert export_torchscript(tmp_path / "final.pt", tmp_path / "final.ts").exists()
     assert trainer.update(cfg.burn_in, cfg.learn_len)["aux_loss"] >= 0.0
+    probe = _script("aux_probe")
+    errors = probe.probe(policy, {}, "primary", [5000, 5001])
+    assert errors["steps"] > 10 and all(np.isfinite(errors[k]) and errors[k] >= 0 for k in
+                                        ("head", "constant", "present fan"))
+    QPolicy(policy.algo, build_net("uanoa", NetConfig()), NetConfig()).save(tmp_path / "plain.pt")
+    with pytest.raises(SystemExit, match="no auxiliary head"):
+        probe.main([str(tmp_path / "plain.pt")])
 
 
 def test_true_chart_ring_sees_at_least_what_the_seen_ring_sees_and_more():
