@@ -30,7 +30,7 @@ import torch
 
 from policies.base import N_ACTIONS
 from policies.exploration import EpsilonZGreedy
-from policies.seen_chart import SeenChart, ring_depth
+from policies.seen_chart import SeenChart, auxiliary_ring
 from policies.teacher import MPCTeacher
 from sim.memory import MemoryConfig
 from sim.vector_env import RewardWeights, USVNavBatch
@@ -80,10 +80,11 @@ class Rollout:
         self.rng = rng
         self.teacher = teacher
         self.labelled = np.arange(lanes) < label_lanes  # lanes whose every step the teacher labels
-        self.chart = SeenChart(lanes) if seen_only or aux_rays else None
-        self.teacher_chart = self.chart if seen_only else None
         self.aux_rays = aux_rays
         self.aux_true_chart = aux_true_chart
+        self.chart_follows_all = bool(aux_rays) and not aux_true_chart  # the aux target updates every lane
+        self.chart = SeenChart(lanes) if seen_only or self.chart_follows_all else None
+        self.teacher_chart = self.chart if seen_only else None
         self.driven = np.zeros(lanes, dtype=bool)  # lanes whose present episode the teacher steers
         self.env = USVNavBatch(scenario, lanes, seeds=lane_seeds(seed, lanes), reward=reward, memory=memory)
         self.aux_range_m = aux_range_m or self.env.max_range_m
@@ -110,17 +111,12 @@ class Rollout:
         labels = np.full(self.lanes, -1, dtype=np.int64)
         aux = np.zeros((self.lanes, self.aux_rays), dtype=np.float32)
         if self.aux_rays:
-            everyone = np.arange(self.lanes)
-            self.chart.update(self.env, everyone)
-            if self.aux_true_chart:
-                aux = ring_depth(self.env, everyone, self.aux_rays, self.aux_range_m,
-                                 (self.env.worlds.circles, self.env.worlds.segments))
-            else:
-                aux = self.chart.depth(self.env, everyone, self.aux_rays, self.aux_range_m)
+            aux = auxiliary_ring(self.env, self.chart, np.arange(self.lanes), self.aux_rays, self.aux_range_m,
+                                 self.aux_true_chart)
         if self.teacher is not None:
             asked = np.flatnonzero(self.labelled | self.driven)
             if len(asked):
-                if self.teacher_chart is not None and not self.aux_rays:
+                if self.teacher_chart is not None and not self.chart_follows_all:
                     self.teacher_chart.update(self.env, asked)
                 labels[asked] = self.teacher.actions(self.env, asked, self.teacher_chart)
             actions = np.where(self.driven, labels, actions)

@@ -130,6 +130,18 @@ def ring_depth(env: USVNavBatch, boats: np.ndarray, n_rays: int, range_m: float,
     return np.where(np.isfinite(ranges), 1.0 - ranges / range_m, 0.0).astype(np.float32)
 
 
+def auxiliary_ring(env: USVNavBatch, chart: "SeenChart | None", boats: np.ndarray, n_rays: int, range_m: float,
+                   true_chart: bool) -> np.ndarray:
+    """The target of ``uanoa-train --aux-seen-rays`` for ``boats`` in their present state: the
+    ``ring_depth`` of the whole true chart (``true_chart``), or of ``chart`` once it has taken in what
+    their fans show now (M, n_rays)."""
+    boats = np.asarray(boats, dtype=int)
+    if true_chart:
+        return ring_depth(env, boats, n_rays, range_m, (env.worlds.circles[boats], env.worlds.segments[boats]))
+    chart.update(env, boats)
+    return chart.depth(env, boats, n_rays, range_m)
+
+
 def _widen(flags: np.ndarray, width: int, fill) -> np.ndarray:
     """``flags`` (n, w) with columns of ``fill`` added up to ``width``."""
     if flags.shape[1] >= width:

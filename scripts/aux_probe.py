@@ -20,7 +20,7 @@ import torch
 
 from policies.agents import QPolicy
 from policies.checkpoint import load_checkpoint
-from policies.seen_chart import SeenChart, ring_depth
+from policies.seen_chart import SeenChart, auxiliary_ring
 from sim.vector_env import USVNavBatch
 
 
@@ -30,7 +30,8 @@ def probe(policy: QPolicy, train: dict, scenario: str, seeds: list[int]) -> dict
     env = USVNavBatch(scenario, len(seeds), seeds=seeds, autoreset=False, memory=policy.memory)
     obs, _ = env.reset(seeds=seeds)
     range_m = train.get("aux_range_m") or env.max_range_m
-    chart = SeenChart(env.n)
+    true_chart = bool(train.get("aux_true_chart"))
+    chart = None if true_chart else SeenChart(env.n)
     everyone = np.arange(env.n)
     state = policy.net.initial_hidden(env.n)
     active = np.ones(env.n, dtype=bool)
@@ -39,11 +40,7 @@ def probe(policy: QPolicy, train: dict, scenario: str, seeds: list[int]) -> dict
     in_fan = np.abs(np.angle(np.exp(1j * (bearings - env.ray_offsets_rad[fan])))) < 1e-6
     predicted, targets, present = [], [], []
     while active.any():
-        chart.update(env, everyone)
-        if train.get("aux_true_chart"):
-            target = ring_depth(env, everyone, k, range_m, (env.worlds.circles, env.worlds.segments))
-        else:
-            target = chart.depth(env, everyone, k, range_m)
+        target = auxiliary_ring(env, chart, everyone, k, range_m, true_chart)
         with torch.no_grad():
             q, aux, state = policy.net.q_and_aux(torch.as_tensor(obs)[:, None, :], state)
         ranges = env.ranges_m[:, fan]
