@@ -30,7 +30,6 @@ from companion.perception import BODY_FRAMES, FanConfig, Perception
 from companion.policy_runtime import PolicyRuntime
 from sim.geodesy import GeoOrigin
 from sim.mavlink.rc import ChannelCal, rudder_deg_to_pwm, throttle_pct_to_pwm
-from sim.vector_env import DECISION_PERIOD_S
 
 log = logging.getLogger(__name__)
 
@@ -91,7 +90,7 @@ class CompanionConfig:
     arm: bool = False
     sysid: int | None = None  # None: send as the vehicle's SYSID_MYGCS
     wp_radius_m: float = 10.0  # the goal radius of the training scenarios (sim/scenarios/*.toml)
-    decision_period_s: float = DECISION_PERIOD_S
+    decision_period_s: float | None = None  # None: the policy's (PolicyRuntime.decision_period_s)
     override_period_s: float = 0.05  # 20 Hz, twice the 10 Hz minimum
     sensor_stale_s: float = 0.5
     position_stale_s: float = 0.5
@@ -118,6 +117,7 @@ class Companion:
         self.link = link
         self.clock = clock
         self.runtime = runtime
+        self.decision_period_s = cfg.decision_period_s or runtime.decision_period_s  # s between two decisions
         self.build = P.MessageBuilder()
         self.perception = Perception(cfg.fan, cfg.sensor_stale_s)
         self.ekf = BoatEKF(cfg.estimator)
@@ -576,9 +576,9 @@ class Companion:
         self._send(self.build.named_value_float(t_ms, "rudder", self.rudder_deg))
         self._send(self.build.named_value_float(t_ms, "near_rng",
                                                 float(finite.min()) if len(finite) else self.cfg.fan.max_range_m))
-        self.decision_due_s += self.cfg.decision_period_s
+        self.decision_due_s += self.decision_period_s
         if self.decision_due_s <= now:
-            self.decision_due_s = now + self.cfg.decision_period_s
+            self.decision_due_s = now + self.decision_period_s
 
     def _send_override(self, now: float) -> None:
         self._send(self.build.rc_override(*self.vehicle, safe_pwm(self.steer_pwm), safe_pwm(self.throttle_pwm)))

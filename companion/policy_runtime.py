@@ -17,10 +17,10 @@ from typing import Any
 import numpy as np
 
 from companion.perception import FanConfig
-from policies.base import observation_memory
+from policies.base import decision_periods, observation_memory
 from sim.observation import ObservationEncoder
 from sim.sensors import BEAM_RESOLUTION_DEG
-from sim.vector_env import RUDDER_ACTIONS_DEG
+from sim.vector_env import DECISION_PERIOD_S, RUDDER_ACTIONS_DEG
 
 POLICY_NAMES = ("uanoa", "dqn", "apf", "gap", "random")
 log = logging.getLogger("companion")
@@ -90,6 +90,8 @@ class PolicyRuntime:
             self.observe(np.full(fan.n_rays, np.inf), np.zeros(2), 0.0, np.zeros(2))  # which has 0.5 s
             self.reset()
         self.decisions = 0
+        # A policy trained to hold each command k periods (uanoa-train --decision-periods) decides every k.
+        self.decision_period_s = DECISION_PERIOD_S * decision_periods(policy)
 
     def reset(self) -> None:
         """Fresh memory: a new goal (or a new engagement) starts."""

@@ -30,6 +30,7 @@ class NetConfig:
     route_hint: bool = False  # the route hint round what the fan showed (sim.route; observation v3)
     dueling: bool = False  # value and advantage streams in the last layer (policies.networks)
     aux_outputs: int = 0  # UANOA only: auxiliary head for training (uanoa-train --aux-seen-rays); unused to act
+    decision_periods: int = 1  # decision periods (0.5 s) each command is held: the net decides this seldom
     # The laser fan the net was trained on (sim.sensors.SensorConfig, with n_rays); None in checkpoints
     # written before checkpoints recorded it.
     laser_span_deg: float | None = None
@@ -97,6 +98,7 @@ class QPolicy:
         self.memory = net_config.memory
         self.trained_laser = net_config.trained_laser
         self.n_rays = net_config.n_rays
+        self.decision_periods = net_config.decision_periods
 
     def initial_state(self, n: int) -> np.ndarray:
         return self.net.initial_hidden(n)[0].numpy()

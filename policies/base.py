@@ -39,6 +39,12 @@ def observation_memory(policy: Policy) -> MemoryConfig:
     return getattr(policy, "memory", MemoryConfig())
 
 
+def decision_periods(policy: Policy) -> int:
+    """How many decision periods (``sim.vector_env.DECISION_PERIOD_S`` each) ``policy`` holds a command:
+    its ``decision_periods`` attribute (a learned policy trained with ``uanoa-train --decision-periods``), else 1."""
+    return int(getattr(policy, "decision_periods", 1))
+
+
 def laser_mismatch(policy: Policy, sensors: SensorConfig) -> str | None:
     """Why ``policy``'s scores on a fan like ``sensors`` may not be its own, or None where nothing is amiss.
 

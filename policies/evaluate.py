@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from policies.base import Policy, laser_mismatch, observation_memory
+from policies.base import Policy, decision_periods, laser_mismatch, observation_memory
 from policies.checkpoint import CheckpointError
 from policies.registry import POLICY_NAMES, make_policy
 from sim.contact import OBSTACLE_KINDS, contact_of, is_abaft_beam
@@ -43,7 +43,8 @@ def run_episodes(policy: Policy, scenario: str, seeds: list[int], world_cache: d
     ``keep_tracks`` trajectories (T, 3) and their worlds. ``noise_salt``: ``USVNavBatch``'s (the same
     maps with the noise drawn anew)."""
     env = USVNavBatch(scenario, len(seeds), seeds=seeds, autoreset=False, with_shortest_path=True,
-                      world_cache=world_cache, memory=observation_memory(policy), noise_salt=noise_salt)
+                      world_cache=world_cache, memory=observation_memory(policy), noise_salt=noise_salt,
+                      decision_periods=decision_periods(policy))
     obs, _ = env.reset(seeds=seeds)
     state = policy.initial_state(len(seeds))
     done = np.zeros(len(seeds), dtype=bool)

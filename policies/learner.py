@@ -58,7 +58,8 @@ def margin_loss(q: torch.Tensor, teacher_actions: torch.Tensor, margin: float) -
 
 def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: SequenceBatch, gamma: float,
                   double: bool, n_step: int = 1, imitation_weight: float = 0.0,
-                  imitation_margin: float = 0.8, aux_weight: float = 0.0) -> tuple[torch.Tensor, dict]:
+                  imitation_margin: float = 0.8, aux_weight: float = 0.0,
+                  teacher_aux_weight: float = 0.0) -> tuple[torch.Tensor, dict]:
     """Huber TD loss over the trained steps of a batch of sequences, with ``n_step`` returns.
 
     Both nets start from the stored actor state and run over the whole sequence (burn-in included, as
@@ -70,12 +71,15 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
     teacher's label is added (DQfD, Hester et al. 2018, who use λ = 1 and a margin of 0.8).
     With ``aux_weight`` > 0 (a net with an auxiliary head), that weight times the mean squared error of
     the head's predictions of ``batch.aux_targets`` over every stored step of the sequences is added.
+    With ``teacher_aux_weight`` > 0 the auxiliary head's outputs are instead logits of the teacher's
+    command: that weight times their cross-entropy over every stored step with a label is added. The
+    Q-values are left to the TD loss, unlike the margin term (policy distillation as an auxiliary task).
     """
     n = n_step
     obs = torch.as_tensor(batch.obs)
     h0 = torch.as_tensor(batch.hidden0)[None]
     actions = torch.as_tensor(batch.actions)
-    if aux_weight > 0:
+    if aux_weight > 0 or teacher_aux_weight > 0:
         q_online, aux_pred, _ = online.q_and_aux(obs, h0, actions)
     else:
         q_online, _ = online(obs, h0, actions)
@@ -112,5 +116,14 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
         aux_loss = (aux_error * mask_all).sum() / mask_all.sum().clamp(min=1.0)
         loss = loss + aux_weight * aux_loss
         stats["aux_loss"] = float(aux_loss.detach())
+    if teacher_aux_weight > 0:
+        teacher = torch.as_tensor(batch.teacher_actions)
+        labelled = torch.as_tensor(batch.mask) * (teacher >= 0)
+        ce = F.cross_entropy(aux_pred.flatten(0, 1), teacher.clamp(min=0).flatten(), reduction="none")
+        teacher_loss = (ce.view_as(labelled) * labelled).sum() / labelled.sum().clamp(min=1.0)
+        loss = loss + teacher_aux_weight * teacher_loss
+        stats["teacher_aux_loss"] = float(teacher_loss.detach())
+        agree = (aux_pred.detach().argmax(dim=-1) == teacher).float()
+        stats["teacher_agreement"] = float((agree * labelled).sum() / labelled.sum().clamp(min=1.0))
     stats["loss"] = float(loss.detach())
     return loss, stats

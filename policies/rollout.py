@@ -75,7 +75,8 @@ class Rollout:
     def __init__(self, scenario: str, lanes: int, seed: int, reward: RewardWeights, net: torch.nn.Module,
                  explore_repeat_max: int, rng: np.random.Generator, teacher: MPCTeacher | None = None,
                  label_lanes: int = 0, seen_only: bool = False, memory: MemoryConfig = MemoryConfig(),
-                 aux_rays: int = 0, aux_range_m: float = 0.0, aux_true_chart: bool = False) -> None:
+                 aux_rays: int = 0, aux_range_m: float = 0.0, aux_true_chart: bool = False,
+                 decision_periods: int = 1) -> None:
         self.net = net
         self.rng = rng
         self.teacher = teacher
@@ -86,7 +87,8 @@ class Rollout:
         self.chart = SeenChart(lanes) if seen_only or self.chart_follows_all else None
         self.teacher_chart = self.chart if seen_only else None
         self.driven = np.zeros(lanes, dtype=bool)  # lanes whose present episode the teacher steers
-        self.env = USVNavBatch(scenario, lanes, seeds=lane_seeds(seed, lanes), reward=reward, memory=memory)
+        self.env = USVNavBatch(scenario, lanes, seeds=lane_seeds(seed, lanes), reward=reward, memory=memory,
+                              decision_periods=decision_periods)
         self.aux_range_m = aux_range_m or self.env.max_range_m
         self.explorer = EpsilonZGreedy(lanes, N_ACTIONS, explore_repeat_max)
         self.obs, _ = self.env.reset()

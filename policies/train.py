@@ -37,6 +37,7 @@ import torch
 from tqdm import tqdm
 
 from policies.agents import ALGOS, NetConfig, QPolicy, build_net, net_config_from
+from policies.base import N_ACTIONS
 from policies.actor import WEIGHT_SYNC_UPDATES, ActorProcess
 from policies.learner import sequence_loss
 from policies.replay import SequenceReplay
@@ -106,6 +107,9 @@ class TrainConfig:
     aux_weight: float = 1.0  # weight of that auxiliary loss beside the TD loss
     aux_range_m: float = 0.0  # reach of those rays (0 = the laser's range)
     aux_true_chart: bool = False  # the rays see the whole true chart, not only what the fan has shown
+    decision_periods: int = 1  # each decision holds its command this many 0.5 s periods (action repeat)
+    teacher_aux_weight: float = 0.0  # > 0: an auxiliary head on the GRU learns the MPC teacher's command
+    #                                  (cross-entropy, this weight beside the TD loss; policies.learner)
 
     @property
     def double(self) -> bool:
@@ -119,7 +123,7 @@ BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_star
                  "imitation_margin": 0.8, "teacher_drive_start": 0.0, "teacher_drive_end": 0.0,
                  "teacher_seen_only": False, "label_lanes": 0, "memory_sectors": 0, "memory_steps": MemoryConfig.steps,
                  "dueling": False, "route_hint": False, "aux_seen_rays": 0, "aux_weight": 1.0,
-                 "aux_range_m": 0.0, "aux_true_chart": False}
+                 "aux_range_m": 0.0, "aux_true_chart": False, "decision_periods": 1, "teacher_aux_weight": 0.0}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -166,17 +170,24 @@ def training_reward(cfg: TrainConfig) -> RewardWeights:
 
 def uses_teacher(cfg: TrainConfig) -> bool:
     """Whether the run asks the MPC teacher for labels or demonstrations."""
-    return cfg.imitation_weight > 0 or cfg.teacher_drive_start > 0 or cfg.teacher_drive_end > 0
+    return cfg.imitation_weight > 0 or cfg.teacher_drive_start > 0 or cfg.teacher_drive_end > 0 \
+        or cfg.teacher_aux_weight > 0
+
+
+def labels_every_step(cfg: TrainConfig) -> bool:
+    """Whether the teacher labels every step of ``--label-lanes`` boats (imitation terms need labels)."""
+    return cfg.imitation_weight > 0 or cfg.teacher_aux_weight > 0
 
 
 def training_rollout(cfg: TrainConfig, net: torch.nn.Module, rng: np.random.Generator) -> Rollout:
     """The boats of a run, acting with ``net`` and exploring with ``rng``."""
     return Rollout(cfg.scenario, cfg.lanes, cfg.seed, training_reward(cfg), net, cfg.explore_repeat_max, rng,
                    MPCTeacher() if uses_teacher(cfg) else None,
-                   label_lanes=(cfg.label_lanes or cfg.lanes) if cfg.imitation_weight > 0 else 0,
+                   label_lanes=(cfg.label_lanes or cfg.lanes) if labels_every_step(cfg) else 0,
                    seen_only=cfg.teacher_seen_only,
                    memory=MemoryConfig(cfg.memory_sectors, cfg.memory_steps, cfg.route_hint),
-                   aux_rays=cfg.aux_seen_rays, aux_range_m=cfg.aux_range_m, aux_true_chart=cfg.aux_true_chart)
+                   aux_rays=cfg.aux_seen_rays, aux_range_m=cfg.aux_range_m, aux_true_chart=cfg.aux_true_chart,
+                   decision_periods=cfg.decision_periods)
 
 
 class Trainer:
@@ -192,7 +203,8 @@ class Trainer:
                                              prev_action=cfg.prev_action and cfg.algo == "uanoa",
                                              memory_sectors=cfg.memory_sectors, memory_steps=cfg.memory_steps,
                                              route_hint=cfg.route_hint, dueling=cfg.dueling,
-                                             aux_outputs=cfg.aux_seen_rays)
+                                             aux_outputs=N_ACTIONS if cfg.teacher_aux_weight > 0 else cfg.aux_seen_rays,
+                                             decision_periods=cfg.decision_periods)
         self.online = build_net(cfg.algo, self.net_cfg)
         self.target = build_net(cfg.algo, self.net_cfg)
         self.target.load_state_dict(self.online.state_dict())
@@ -404,7 +416,7 @@ class Trainer:
         batch = self.replay.sample(self.rng, c.batch, burn, learn, c.n_step, beta, c.align_windows)
         loss, stats = sequence_loss(self.online, self.target, batch, c.gamma, c.double, c.n_step,
                                     c.imitation_weight, c.imitation_margin,
-                                    c.aux_weight if c.aux_seen_rays else 0.0)
+                                    c.aux_weight if c.aux_seen_rays else 0.0, c.teacher_aux_weight)
         if c.priority_exponent > 0:
             self.replay.update_priorities(batch.start, stats["priority"])
         self.opt.zero_grad()
@@ -449,6 +461,12 @@ OPTION_HELP = {
     "aux_weight": "weight of that auxiliary loss beside the TD loss ",
     "aux_range_m": "reach of the auxiliary rays in metres (0 = the laser's range) ",
     "aux_true_chart": "the auxiliary rays see the whole true chart instead of what the fan has shown ",
+    "teacher_aux_weight": "train an auxiliary head on the GRU to predict the MPC teacher's command in every "
+                          "labelled step (cross-entropy, this weight beside the TD loss; the Q-values are left "
+                          "to TD; training only, 0 = none); --label-lanes and --teacher-seen-only shape the teacher ",
+    "decision_periods": "each decision holds its rudder command for this many 0.5 s periods (action repeat; "
+                        "the checkpoint records it, and evaluation and the companion decide as often). "
+                        "--gamma, --n-step, --burn-in, --learn-len and --explore-repeat-max count decisions ",
     "route_hint": "add the way to the goal round what the fan has shown this episode (A* on a grid of its "
                   "returns: bearing and detour, sim.route) to the observation ",
     "dueling": "split the net's last layer into a state value and advantages, Q = V + A - mean(A) "
@@ -511,8 +529,8 @@ def config_problem(cfg: TrainConfig) -> str | None:
         return (f"--imitation-weight and --imitation-margin must be 0 or above (DQfD uses 1 and 0.8), "
                 f"got {cfg.imitation_weight} and {cfg.imitation_margin}")
     if (cfg.teacher_seen_only or cfg.label_lanes) and not uses_teacher(cfg):
-        return ("--teacher-seen-only and --label-lanes shape the MPC teacher; give --imitation-weight or "
-                "--teacher-drive-start/--teacher-drive-end as well")
+        return ("--teacher-seen-only and --label-lanes shape the MPC teacher; give --imitation-weight, "
+                "--teacher-aux-weight or --teacher-drive-start/--teacher-drive-end as well")
     if not 0 <= cfg.label_lanes <= cfg.lanes:
         return f"--label-lanes must lie in 0 (all) … --lanes ({cfg.lanes}), got {cfg.label_lanes}"
     for name in ("teacher_drive_start", "teacher_drive_end"):
@@ -530,6 +548,11 @@ def config_problem(cfg: TrainConfig) -> str | None:
         return "--aux-range-m (0 or above) and --aux-true-chart shape the auxiliary rays; give --aux-seen-rays K too"
     if cfg.aux_seen_rays and cfg.algo != "uanoa":
         return "--aux-seen-rays trains the GRU's memory; it needs --algo uanoa (the DQN has no memory to shape)"
+    if cfg.teacher_aux_weight < 0 or (cfg.teacher_aux_weight > 0 and (cfg.aux_seen_rays or cfg.algo != "uanoa")):
+        return ("--teacher-aux-weight must be 0 or above, and it trains the GRU's auxiliary head: it needs --algo "
+                "uanoa and no --aux-seen-rays")
+    if cfg.decision_periods < 1:
+        return f"--decision-periods must be at least 1 (1 = a decision every 0.5 s), got {cfg.decision_periods}"
     if cfg.env_steps < cfg.lanes:
         return f"--env-steps ({cfg.env_steps}) must be at least --lanes ({cfg.lanes})"
     return None

@@ -16,7 +16,8 @@ class USVNavEnv(gym.Env):
     """Navigate a boat from start to goal among obstacles with 13 rudder commands (Yan et al. 2021).
 
     The boat sails at the fixed cruise throttle (5 m/s in calm water); each step holds one rudder
-    command for ``DECISION_PERIOD_S`` = 0.5 s.
+    command for ``DECISION_PERIOD_S`` = 0.5 s (``decision_periods`` times that with action repeat; the
+    step limit still counts 0.5 s periods).
 
     | space       | type                         | content                                           |
     |-------------|------------------------------|---------------------------------------------------|
@@ -43,9 +44,9 @@ class USVNavEnv(gym.Env):
 
     def __init__(self, scenario: str | Scenario = "primary", reward: RewardWeights = RewardWeights(),
                  with_shortest_path: bool = False, render_mode: str | None = None,
-                 memory: MemoryConfig = MemoryConfig()) -> None:
+                 memory: MemoryConfig = MemoryConfig(), decision_periods: int = 1) -> None:
         self.core = USVNavBatch(scenario, 1, reward=reward, autoreset=False, with_shortest_path=with_shortest_path,
-                                memory=memory)
+                                memory=memory, decision_periods=decision_periods)
         n = self.core.obs_size
         low = np.concatenate([np.zeros(self.core.n_rays), [0.0, -1.0, -1.0], np.zeros(memory.sectors),
                               [-1.0, -1.0, 0.0] if memory.route else []]).astype(np.float32)

@@ -117,8 +117,13 @@ class USVNavBatch:
                  reward: RewardWeights = RewardWeights(), autoreset: bool = True,
                  with_shortest_path: bool = False, params: BoatParams = BoatParams(),
                  world_cache: dict | None = None, memory: MemoryConfig = MemoryConfig(),
-                 noise_salt: int | None = None) -> None:
+                 noise_salt: int | None = None, decision_periods: int = 1) -> None:
         self.scenario = load_scenario(scenario)
+        if int(decision_periods) != decision_periods or decision_periods < 1:
+            raise ValueError(f"decision_periods must be a whole number ≥ 1, got {decision_periods!r}")
+        # Each step holds the command for this many decision periods (action repeat, Mnih et al. 2015);
+        # ``steps`` and the step limit still count periods, so episodes last as long in seconds.
+        self.decision_periods = int(decision_periods)
         # With a salt, a seeded episode keeps its map, current mean and wave strengths, and draws everything
         # after them (sensor noise, current variation, waves) from a generator of (seed, salt) instead.
         self.noise_salt = noise_salt
@@ -222,15 +227,20 @@ class USVNavBatch:
         self.switches += (self.last_action >= 0) & (actions != self.last_action)
         self.last_action = actions.copy()
         self.rudder_cmd_rad = np.deg2rad(RUDDER_ACTIONS_DEG[actions])
-        normal, uniform = self.noise.take(self.all_boats)
-        self._advance_environment(normal[:, self.n_rays + 3:])
-        collided, reached, dist = self._sail_decision_period()
-        self.steps += 1
-        w = self.reward_weights
+        collided, reached = np.zeros(self.n, dtype=bool), np.zeros(self.n, dtype=bool)
+        dist = self.prev_dist.copy()
+        for _ in range(self.decision_periods):
+            normal, uniform = self.noise.take(self.all_boats)
+            self._advance_environment(normal[:, self.n_rays + 3:])
+            sailing = np.flatnonzero(~(collided | reached) & (self.steps < self.scenario.step_limit))
+            c, r, d = self._sail_decision_period(sailing)
+            collided[sailing], reached[sailing], dist[sailing] = c, r, d
+            self.steps[sailing] += 1
+        w, k = self.reward_weights, self.decision_periods
         self.obs = self._observe(self.all_boats, normal, uniform)
         potential = self._potential_m(self.all_boats) if w.geodesic \
             else self.encoder.route.length_m.copy() if w.route else dist
-        reward = (w.step + np.where(dist < self.prev_dist, w.closer, w.farther)
+        reward = (k * w.step + np.where(dist < self.prev_dist, w.closer, w.farther)
                   + w.progress_per_m * (self.prev_potential_m - potential))
         reward = np.where(collided, w.collision, np.where(reached, w.goal, reward))
         self.prev_dist, self.prev_potential_m = dist, potential
@@ -241,7 +251,7 @@ class USVNavBatch:
         if w.near:
             nearest_m = np.min(self.ranges_m, axis=1)  # inf when nothing is seen
             closeness = np.clip(1.0 - nearest_m / w.near_range_m, 0.0, 1.0)
-            reward = np.where(terminated, reward, reward + w.near * closeness)
+            reward = np.where(terminated, reward, reward + k * w.near * closeness)
         info = self._info()
         info["outcome"] = outcome
         done = terminated | truncated
@@ -256,14 +266,24 @@ class USVNavBatch:
             info.update({k: v for k, v in self._info().items() if k not in info["final"]})
         return self.obs.copy(), reward.astype(np.float32), terminated, truncated, info
 
-    def _sail_decision_period(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Integrate one decision period, checking hull contact and the goal after every physics step
-        (as the MAVLink simulator does), so a contact in mid-period is not missed; a boat stops at the
-        physics step where it touched or arrived. Returns collided, reached and the goal distance (m)."""
-        w = self.worlds
-        return self._sail_arrays(self.state.eta, self.state.nu, self.state.rudder_rad, self.rudder_cmd_rad,
-                                 self.current_mean + self.current_var, self.tau_env, w.circles, w.segments,
-                                 w.goal_ne_m, w.goal_radius_m, self.sailed_m, self.closest_m)
+    def _sail_decision_period(self, boats: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Integrate one decision period for ``boats`` (indices), checking hull contact and the goal after
+        every physics step (as the MAVLink simulator does), so a contact in mid-period is not missed; a
+        boat stops at the physics step where it touched or arrived. Returns collided, reached and the goal
+        distance (m) of those boats."""
+        w, s = self.worlds, self.state
+        if len(boats) == self.n:
+            return self._sail_arrays(s.eta, s.nu, s.rudder_rad, self.rudder_cmd_rad, self.current_mean + self.current_var,
+                                     self.tau_env, w.circles, w.segments, w.goal_ne_m, w.goal_radius_m, self.sailed_m,
+                                     self.closest_m)
+        eta, nu, rudder = s.eta[boats], s.nu[boats], s.rudder_rad[boats]
+        sailed, closest = self.sailed_m[boats], self.closest_m[boats]
+        out = self._sail_arrays(eta, nu, rudder, self.rudder_cmd_rad[boats],
+                                (self.current_mean + self.current_var)[boats], self.tau_env[boats], w.circles[boats],
+                                w.segments[boats], w.goal_ne_m[boats], w.goal_radius_m[boats], sailed, closest)
+        s.eta[boats], s.nu[boats], s.rudder_rad[boats] = eta, nu, rudder
+        self.sailed_m[boats], self.closest_m[boats] = sailed, closest
+        return out
 
     def _sail_arrays(self, eta: np.ndarray, nu: np.ndarray, rudder_rad: np.ndarray, command_rad: np.ndarray,
                      current: np.ndarray, tau_env: np.ndarray, circles: np.ndarray, segments: np.ndarray,

@@ -4,6 +4,7 @@ the TD loss, and absent from acting and export."""
 from __future__ import annotations
 
 import importlib.util
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -113,3 +114,45 @@ def test_true_chart_ring_sees_at_least_what_the_seen_ring_sees_and_more():
     seen, whole = rings
     assert (whole >= seen - 1e-6).all()  # whatever the fan has shown lies on the true chart
     assert (whole > seen + 0.05).any()  # and the true chart holds what it has not shown
+
+
+def test_teacher_aux_loss_is_the_weighted_cross_entropy_of_the_labelled_steps_and_leaves_q_to_td():
+    """--teacher-aux-weight: the head's 13 logits learn the teacher's command where a step has a label;
+    unlabelled steps add nothing, and the Q-values are not pushed towards the label."""
+    torch.manual_seed(0)
+    rng = np.random.default_rng(2)
+    cfg = NetConfig(prev_action=True, aux_outputs=13)
+    net, target = build_net("uanoa", cfg), build_net("uanoa", cfg)
+    batch = _replay_with_targets(net, rng, 0).sample(rng, 8, 5, 10, 5)
+    labels = np.where(rng.random(batch.actions.shape) < 0.5, rng.integers(0, 13, batch.actions.shape), -1)
+    batch = replace(batch, teacher_actions=np.where(batch.mask > 0, labels, -1))
+    plain, _ = sequence_loss(net, target, batch, 0.99, True, 5)
+    with_teacher, stats = sequence_loss(net, target, batch, 0.99, True, 5, teacher_aux_weight=0.5)
+    obs, h0, actions = (torch.as_tensor(x) for x in (batch.obs, batch.hidden0[None], batch.actions))
+    _, logits, _ = net.q_and_aux(obs, h0, actions)
+    labelled = batch.teacher_actions >= 0
+    by_hand = torch.nn.functional.cross_entropy(logits.detach()[torch.as_tensor(labelled)],
+                                                torch.as_tensor(batch.teacher_actions[labelled]))
+    assert labelled.sum() > 10 and abs(stats["teacher_aux_loss"] - float(by_hand)) < 1e-5
+    assert abs(float((with_teacher - plain).detach()) - 0.5 * float(by_hand)) < 1e-5
+    # The term's gradient reaches the GRU through the head, never the Q-head's last layer.
+    net.zero_grad()
+    (with_teacher - plain).backward()
+    assert net.gru.weight_hh_l0.grad.abs().sum() > 0 and net.aux_head.weight.grad.abs().sum() > 0
+    last_q_layer = [m for m in net.head.modules() if isinstance(m, torch.nn.Linear)][-1]
+    assert last_q_layer.weight.grad is None or last_q_layer.weight.grad.abs().sum() == 0
+
+
+def test_training_with_the_teacher_aux_head_labels_the_chosen_lanes_and_gives_a_plain_acting_net(tmp_path):
+    cfg = TrainConfig(env_steps=960, lanes=8, replay_steps=200, warmup_steps=320, batch=8, target_sync_updates=10,
+                      checkpoint_every_s=1e9, teacher_aux_weight=1.0, teacher_seen_only=True, label_lanes=2)
+    trainer = Trainer(cfg, tmp_path)
+    trainer.run()
+    r = trainer.replay
+    n = min(r.written, r.capacity)
+    labelled = r.teacher_actions[:n] >= 0
+    assert labelled[:, :2].all() and not labelled[:, 2:].any()  # only the first two boats are labelled
+    assert trainer.update(cfg.burn_in, cfg.learn_len)["teacher_aux_loss"] > 0
+    policy = QPolicy.load(tmp_path / "final.pt")
+    assert policy.net_config.aux_outputs == 13
+    assert export_torchscript(tmp_path / "final.pt", tmp_path / "final.ts").exists()

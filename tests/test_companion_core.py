@@ -455,3 +455,17 @@ def test_position_staleness_has_its_own_limit():
     assert h.companion.engaged
     h.run(1.0)
     assert not h.companion.engaged and h.companion.failsafes == 1
+
+
+@pytest.mark.parametrize("periods", [1, 2])
+def test_the_companion_decides_as_often_as_its_policy_was_trained_to(periods):
+    """A policy trained with uanoa-train --decision-periods k holds each command k × 0.5 s: the companion
+    asks it once per k periods, and keeps the override stream going in between."""
+    policy = FixedPolicy()
+    policy.decision_periods = periods
+    h = _engaged_harness(policy=policy)
+    first = h.companion.runtime.decisions
+    h.run(10.0)
+    assert h.companion.decision_period_s == pytest.approx(0.5 * periods)
+    assert abs((h.companion.runtime.decisions - first) - 20 / periods) <= 1
+    assert len(_steering(h.vehicle.overrides)) >= 150  # 20 Hz whatever the decision rate

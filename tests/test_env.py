@@ -357,3 +357,50 @@ def test_a_noise_salt_keeps_the_maps_and_draws_the_noise_anew():
         for _ in range(5):
             env.step(np.full(3, 6))
     assert not np.allclose(salted.tau_env, plain.tau_env) and not np.allclose(salted.current_var, plain.current_var)
+
+
+# ------------------------------------------------------------------------------ held decisions
+def test_a_held_decision_sails_as_the_same_command_given_period_by_period():
+    """decision_periods=k: one step is k periods of one command, rewards summed (progress and the
+    per-period terms); the same seeds give the same voyage as k steps of k=1."""
+    seeds = [3, 4, 5]
+    single = USVNavBatch("medium", 3, seeds=seeds, autoreset=False, reward=REWARD_PRESETS["potential_clearance"])
+    held = USVNavBatch("medium", 3, seeds=seeds, autoreset=False, reward=REWARD_PRESETS["potential_clearance"],
+                       decision_periods=2)
+    single.reset(seeds=seeds), held.reset(seeds=seeds)
+    plan = [4, 4, 8, 8, 6, 6]
+    summed = np.zeros(3)
+    for a in plan:
+        _, r, *_ = single.step(np.full(3, a))
+        summed += r
+    total = np.zeros(3)
+    for a in plan[::2]:
+        obs, r, _, _, info = held.step(np.full(3, a))
+        total += r
+    np.testing.assert_allclose(held.state.eta, single.state.eta)
+    np.testing.assert_allclose(obs, single.obs)
+    assert (info["steps"] == 6).all() and (info["rudder_switches"] == 2).all()
+    # Progress and the step cost add up exactly; the clearance cost is charged on the last fan only.
+    np.testing.assert_allclose(total, summed, atol=0.05)
+
+
+def test_a_held_decision_stops_at_contact_and_at_the_step_limit(calm_path, tmp_path):
+    batch = USVNavBatch(calm_path, 1, seeds=[0], autoreset=False, decision_periods=2)
+    batch.reset()
+    batch.set_world(0, hand_world(circles=[(40.0, 20.0, 5.0)]))
+    rewards, terminated, _, info = run_until_done(batch, AMIDSHIPS)
+    # Contact in period 5 (test_collision_outcome_and_reward): in the third held decision, stopped there.
+    assert len(rewards) == 3 and terminated and info["steps"][0] == 5 and rewards[-1] == pytest.approx(-2.0)
+    assert batch.state.eta[0, 0] == pytest.approx(40.0 - 5.0 - 0.5 * P.length_m, abs=0.6)
+    short = tmp_path / "short.toml"
+    short.write_text(CALM.format(step_limit=5))
+    batch = USVNavBatch(short, 1, seeds=[0], autoreset=False, decision_periods=2)
+    batch.reset()
+    rewards, terminated, truncated, info = run_until_done(batch, AMIDSHIPS)
+    assert len(rewards) == 3 and truncated and not terminated and info["steps"][0] == 5
+    assert info["distance_sailed_m"][0] == pytest.approx(5 * STEP_M, rel=0.02)
+    env = USVNavEnv(short, decision_periods=2)
+    env.reset(seed=0)
+    assert [env.step(AMIDSHIPS)[3] for _ in range(3)] == [False, False, True]
+    with pytest.raises(ValueError, match="whole number"):
+        USVNavBatch(calm_path, 1, decision_periods=0)

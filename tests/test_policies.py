@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 import torch
 
-from policies.agents import NetConfig, QPolicy, build_net
+from policies.agents import NetConfig, QPolicy, build_net, pretrained_path
 from policies.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from policies.learner import sequence_loss, td_targets
 from policies.networks import FeedForwardQNet, RecurrentQNet
 from policies.replay import SequenceReplay
-from policies.train import TrainConfig, Trainer
+from policies.train import TrainConfig, Trainer, training_rollout
 
 torch.set_num_threads(1)
 
@@ -468,7 +468,10 @@ def test_epsilon_z_greedy_holds_random_commands_and_plain_mode_is_epsilon_greedy
                                          (["--teacher-drive-end", "-0.1"], "probability in [0, 1]"),
                                          (["--aux-seen-rays", "-1"], "0 (none) or above"),
                                          (["--aux-true-chart"], "give --aux-seen-rays K too"),
-                                         (["--algo", "dqn", "--aux-seen-rays", "8"], "needs --algo uanoa")])
+                                         (["--algo", "dqn", "--aux-seen-rays", "8"], "needs --algo uanoa"),
+                                         (["--decision-periods", "0"], "at least 1"),
+                                         (["--teacher-aux-weight", "1", "--aux-seen-rays", "8"],
+                                          "no --aux-seen-rays")])
 def test_train_cli_rejects_bad_options_before_creating_the_run(tmp_path, capsys, option, fix):
     from policies.train import main
 
@@ -660,3 +663,37 @@ def test_training_figure_and_table_tell_the_teachers_part(tmp_path):
     assert teacher_text({}) == "none"
     assert teacher_text({"imitation_weight": 1.0, "label_lanes": 8, "teacher_seen_only": True}) == \
         "MPC labels of 8 boats, DQfD margin 0.8 × 1; plans on the obstacles seen so far"
+
+
+def test_a_net_trained_on_held_decisions_records_them_and_is_evaluated_deciding_as_seldom(tmp_path):
+    """uanoa-train --decision-periods 2: the training boats hold each command two periods, the checkpoint
+    says so, and uanoa-eval asks the policy once per two periods, so an episode is as long in seconds."""
+    from policies.evaluate import run_episodes
+
+    cfg = TrainConfig(env_steps=320, lanes=16, replay_steps=100, warmup_steps=160, batch=4,
+                      checkpoint_every_s=1e9, decision_periods=2)
+    trainer = Trainer(cfg, tmp_path)
+    assert training_rollout(cfg, trainer.online, np.random.default_rng(0)).env.decision_periods == 2
+    trainer.run()
+    policy = QPolicy.load(tmp_path / "final.pt")
+    assert policy.decision_periods == 2
+    assert QPolicy.load(pretrained_path("uanoa")).decision_periods == 1  # checkpoints from before the option
+
+    calls = []
+
+    class Counting:
+        name, decision_periods = "counting", 2
+
+        def initial_state(self, n):
+            return None
+
+        def reset_state(self, state, mask):
+            return None
+
+        def act(self, observation, state):
+            calls.append(len(observation))
+            return np.full(len(observation), 6), None
+
+    records, _, _ = run_episodes(Counting(), "primary", [0, 1])
+    longest = max(r["steps"] for r in records)  # periods of 0.5 s
+    assert len(calls) == -(-longest // 2)
