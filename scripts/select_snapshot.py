@@ -6,6 +6,11 @@ episodes per scenario from ``--seed``. Keep these seeds apart from the ones you 
 0…999), or the choice leaks into the figures. Prints one row per checkpoint, best mean success first::
 
     python scripts/select_snapshot.py runs/uanoa --episodes 300 --seed 5000 --json runs/uanoa/select.json
+
+With ``--ensemble`` the checkpoints given (files, not run folders) are scored together as one policy that
+takes the command of their mean Q-value (``policies.ensemble.QEnsemble``)::
+
+    python scripts/select_snapshot.py --ensemble runs/a/final_ema.pt runs/b/final_ema.pt --seed 6000
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import torch
 
 from policies.agents import QPolicy
 from policies.checkpoint import CheckpointError
+from policies.ensemble import QEnsemble
 from policies.evaluate import evaluate_policy
 from policies.results import SCENARIOS
 
@@ -42,6 +48,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=5000, help="first seed (default 5000, apart from RESULTS.md's 0…999)")
     ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
     ap.add_argument("--json", type=Path, help="also write every checkpoint's success rates here")
+    ap.add_argument("--ensemble", action="store_true",
+                    help="score the checkpoints together, as one policy voting by mean Q-value")
     args = ap.parse_args(argv)
     torch.set_num_threads(1)
     try:
@@ -49,13 +57,21 @@ def main(argv: list[str] | None = None) -> int:
     except FileNotFoundError as exc:
         print(f"select_snapshot: {exc}", file=sys.stderr)
         return 2
-    rows = []
-    for path in paths:
+    if args.ensemble:
         try:
-            policy = QPolicy.load(path)
-        except CheckpointError as exc:
-            print(f"select_snapshot: skipping {path}: {exc}", file=sys.stderr)
-            continue
+            candidates = [(" + ".join(map(str, paths)), QEnsemble.load(paths))]
+        except (CheckpointError, ValueError) as exc:
+            print(f"select_snapshot: {exc}", file=sys.stderr)
+            return 2
+    else:
+        candidates = []
+        for path in paths:
+            try:
+                candidates.append((path, QPolicy.load(path)))
+            except CheckpointError as exc:
+                print(f"select_snapshot: skipping {path}: {exc}", file=sys.stderr)
+    rows = []
+    for path, policy in candidates:
         success = {s: evaluate_policy(policy, s, args.episodes, args.seed)["success_rate"] for s in args.scenarios}
         rows.append({"checkpoint": str(path), "success": success, "mean": sum(success.values()) / len(success)})
         print(f"{path}: " + " ".join(f"{s} {v:.1%}" for s, v in success.items()), file=sys.stderr, flush=True)

@@ -514,6 +514,9 @@ def test_snapshots_every_n_steps_and_selection_script_ranks_them(tmp_path, capsy
     table = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| ")]
     assert len(table) == 9 and table[0].startswith("| checkpoint | primary | mean")  # header, one row per checkpoint
     assert script.main([str(tmp_path / "nothing")]) == 2
+    pair = [str(tmp_path / "final.pt"), str(tmp_path / "final_ema.pt")]
+    assert script.main(["--ensemble", *pair, "--episodes", "2", "--scenarios", "primary", "--json", str(out_json)]) == 0
+    assert [r["checkpoint"] for r in json.loads(out_json.read_text())["rows"]] == [" + ".join(pair)]
 
 
 def test_ship_takes_the_ema_weights_by_default_or_a_named_snapshot(tmp_path):

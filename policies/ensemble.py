@@ -1,0 +1,64 @@
+"""Several trained Q-networks acting as one policy: the command with the highest mean Q-value.
+
+Each member keeps its own recurrent state; the policy's state is the members' states side by side
+(N, Σ S_i), so ``reset_state`` clears a boat's row as for one net. After the vote every member's state
+is given the command actually taken (``with_action``), as when one net is overruled by exploration.
+Averaging the Q-values of independently trained nets lowers the variance of the estimate that the
+greedy command rests on (as Bootstrapped DQN's heads vote at test time, Osband et al. 2016; here the
+members are whole runs). The members must read the same observation: the same fan, memory, route hint
+and decision period.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from policies.agents import QPolicy
+
+
+class QEnsemble:
+    """``act(observation, state)`` with the greedy command of the members' mean Q-values."""
+
+    name = "ensemble"
+
+    def __init__(self, members: list[QPolicy]) -> None:
+        if not members:
+            raise ValueError("an ensemble needs at least one checkpoint")
+        first = members[0]
+        for m in members[1:]:
+            if (m.memory, m.trained_laser, m.decision_periods, m.net_config.obs_size) != \
+                    (first.memory, first.trained_laser, first.decision_periods, first.net_config.obs_size):
+                raise ValueError("the ensemble's checkpoints were trained on different observations (fan, memory, "
+                                 "route hint or decision period): give checkpoints of one recipe")
+        self.members = members
+        self.memory, self.trained_laser, self.n_rays = first.memory, first.trained_laser, first.n_rays
+        self.decision_periods = first.decision_periods
+        self.state_sizes = [m.initial_state(1).shape[1] for m in members]
+
+    @classmethod
+    def load(cls, paths: list[str | Path]) -> "QEnsemble":
+        return cls([QPolicy.load(p) for p in paths])
+
+    def initial_state(self, n: int) -> np.ndarray:
+        return np.concatenate([m.initial_state(n) for m in self.members], axis=1)
+
+    def reset_state(self, state: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        state = state.copy()
+        state[np.asarray(mask, dtype=bool)] = 0.0
+        return state
+
+    def q_values(self, observation: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        """Mean Q-values (N, A) and each member's next state, before the command is chosen."""
+        parts = np.split(state, np.cumsum(self.state_sizes)[:-1], axis=1)
+        qs, states = zip(*(m.q_values(observation, s) for m, s in zip(self.members, parts)))
+        return np.mean(qs, axis=0), list(states)
+
+    def act(self, observation: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        q, states = self.q_values(observation, state)
+        actions = q.argmax(axis=1)
+        taken = torch.as_tensor(actions)
+        states = [m.net.with_action(torch.as_tensor(s)[None], taken)[0].numpy() for m, s in zip(self.members, states)]
+        return actions, np.concatenate(states, axis=1)
