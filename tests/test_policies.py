@@ -680,6 +680,8 @@ def test_a_net_trained_on_held_decisions_records_them_and_is_evaluated_deciding_
     trainer.run()
     policy = QPolicy.load(tmp_path / "final.pt")
     assert policy.decision_periods == 2
+    from companion.deploy.export import TorchScriptPolicy, export_torchscript
+    assert TorchScriptPolicy.load(export_torchscript(tmp_path / "final.pt")).decision_periods == 2  # the field file too
     assert QPolicy.load(pretrained_path("uanoa")).decision_periods == 1  # checkpoints from before the option
 
     calls = []

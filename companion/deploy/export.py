@@ -194,6 +194,7 @@ class TorchScriptPolicy:
         self.memory = net.memory
         self.trained_laser = net.trained_laser
         self.n_rays = net.n_rays
+        self.decision_periods = net.decision_periods  # held decisions (uanoa-train --decision-periods)
 
     @classmethod
     def load(cls, path: str | Path) -> "TorchScriptPolicy":
