@@ -17,6 +17,8 @@ from sim.sensors import LASER_GEOMETRY_KEYS, SensorConfig
 
 ALGOS = ("uanoa", "dqn")
 PRETRAINED_DIR = Path(__file__).parent / "pretrained"
+ENSEMBLE_KEY = "ensemble"
+"""Key of a checkpoint's config that lists the configs of an ensemble's members (policies.ensemble)."""
 
 
 @dataclass(frozen=True)
@@ -129,10 +131,17 @@ class QPolicy:
 
     @classmethod
     def load(cls, path: str | Path, epsilon: float = 0.0) -> "QPolicy":
-        payload = load_checkpoint(path)
+        return cls.from_payload(load_checkpoint(path), path, epsilon)
+
+    @classmethod
+    def from_payload(cls, payload: dict, path: str | Path, epsilon: float = 0.0) -> "QPolicy":
+        """The policy of a checkpoint's contents (``load_checkpoint``); ``path`` names it in errors."""
         algo = payload["algo"]
         if algo not in ALGOS:
             raise CheckpointError(f"{path} holds algo {algo!r}; this version knows {ALGOS}")
+        if isinstance(payload["config"], dict) and ENSEMBLE_KEY in payload["config"]:
+            raise CheckpointError(f"{path} holds an ensemble of {len(payload['config'][ENSEMBLE_KEY])} nets, not one: "
+                                  "load it with policies.ensemble.load_q_policy (uanoa-eval and the companion do)")
         net_cfg = net_config_from(payload["config"].get("net") if isinstance(payload["config"], dict) else None,
                                   path)
         net = build_net(algo, net_cfg)

@@ -7,22 +7,26 @@ Averaging the Q-values of independently trained nets lowers the variance of the 
 greedy command rests on (as Bootstrapped DQN's heads vote at test time, Osband et al. 2016; here the
 members are whole runs). The members must read the same observation: the same fan, memory, route hint
 and decision period.
+
+An ensemble checkpoint (``save_ensemble``, ``uanoa-ship RUN RUN …``) is one checkpoint file whose
+config lists the members' configs under ``policies.agents.ENSEMBLE_KEY`` and whose model is the list
+of their weights; ``load_q_policy`` reads either kind.
 """
 
 from __future__ import annotations
 
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 import torch
 
-from policies.agents import QPolicy
+from policies.agents import ENSEMBLE_KEY, QPolicy
+from policies.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
 
 class QEnsemble:
     """``act(observation, state)`` with the greedy command of the members' mean Q-values."""
-
-    name = "ensemble"
 
     def __init__(self, members: list[QPolicy]) -> None:
         if not members:
@@ -33,14 +37,25 @@ class QEnsemble:
                     (first.memory, first.trained_laser, first.decision_periods, first.net_config.obs_size):
                 raise ValueError("the ensemble's checkpoints were trained on different observations (fan, memory, "
                                  "route hint or decision period): give checkpoints of one recipe")
+        if len({m.algo for m in members}) > 1:
+            raise ValueError("the ensemble's checkpoints hold different algorithms: give uanoa or dqn ones only")
         self.members = members
+        self.algo = self.name = first.algo
+        self.net_config = first.net_config
         self.memory, self.trained_laser, self.n_rays = first.memory, first.trained_laser, first.n_rays
         self.decision_periods = first.decision_periods
         self.state_sizes = [m.initial_state(1).shape[1] for m in members]
 
     @classmethod
     def load(cls, paths: list[str | Path]) -> "QEnsemble":
+        """The ensemble of these single-net checkpoints."""
         return cls([QPolicy.load(p) for p in paths])
+
+    def save(self, path: str | Path, train_configs: list[dict]) -> Path:
+        """One checkpoint file holding every member (with its training config, in member order)."""
+        configs = [{"net": asdict(m.net_config), "train": t} for m, t in zip(self.members, train_configs, strict=True)]
+        return save_checkpoint(path, self.algo, {ENSEMBLE_KEY: configs},
+                               {"members": [m.net.state_dict() for m in self.members]})
 
     def initial_state(self, n: int) -> np.ndarray:
         return np.concatenate([m.initial_state(n) for m in self.members], axis=1)
@@ -62,3 +77,20 @@ class QEnsemble:
         taken = torch.as_tensor(actions)
         states = [m.net.with_action(torch.as_tensor(s)[None], taken)[0].numpy() for m, s in zip(self.members, states)]
         return actions, np.concatenate(states, axis=1)
+
+
+def load_q_policy(path: str | Path) -> QPolicy | QEnsemble:
+    """The learned policy in a checkpoint: one net (``QPolicy``) or an ensemble file (``QEnsemble``)."""
+    payload = load_checkpoint(path)
+    config = payload["config"]
+    if not (isinstance(config, dict) and ENSEMBLE_KEY in config):
+        return QPolicy.from_payload(payload, path)
+    configs, states = config[ENSEMBLE_KEY], payload["model"].get("members") if isinstance(payload["model"], dict) else None
+    if not isinstance(configs, list) or not isinstance(states, list) or len(configs) != len(states) or not configs:
+        raise CheckpointError(f"{path}: its ensemble's configs and weights do not pair up; it is damaged, ship it again")
+    members = [QPolicy.from_payload({**payload, "config": c, "model": m}, f"{path} (member {i + 1})")
+               for i, (c, m) in enumerate(zip(configs, states))]
+    try:
+        return QEnsemble(members)
+    except ValueError as exc:
+        raise CheckpointError(f"{path}: {exc}") from exc

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from policies.agents import ALGOS, QPolicy, pretrained_path
+from policies.agents import ALGOS, pretrained_path
 from policies.base import Policy, RandomPolicy
 from policies.checkpoint import CheckpointError
+from policies.ensemble import load_q_policy
 
 POLICY_NAMES = ("uanoa", "dqn", "random", "apf", "gap")
 
@@ -18,7 +19,7 @@ def make_policy(name: str, checkpoint: str | Path | None = None, seed: int = 0) 
         if not checkpoint and not path.exists():
             raise CheckpointError(f"no shipped {name} checkpoint at {path}; train one with "
                                   f"`uanoa-train --algo {name} --out DIR` and pass --checkpoint DIR/final.pt")
-        policy = QPolicy.load(path)
+        policy = load_q_policy(path)  # one net, or an ensemble shipped as one file
         if policy.algo != name:
             raise CheckpointError(f"{path} holds a {policy.algo} policy, not {name}; pass --policy {policy.algo}")
         return policy

@@ -99,6 +99,22 @@ def collision_lines(table: dict) -> list[str]:
     return lines
 
 
+def shipped_training(algo: str) -> tuple[dict[str, dict], dict[str, Path]]:
+    """The shipped ``algo``'s training summaries and logs by row name: ``algo``, or ``algo i/N`` for each
+    net of a shipped ensemble (``uanoa-ship RUN RUN …``)."""
+    summary_path = pretrained_path(algo).with_name(f"{algo}_summary.json")
+    if not summary_path.exists():
+        return {}, {}
+    summary = json.loads(summary_path.read_text())
+    members = summary.get("members")
+    if not members:
+        log_csv = pretrained_path(algo).with_name(f"{algo}_train_log.csv")
+        return {algo: summary}, ({algo: log_csv} if log_csv.exists() else {})
+    names = [f"{algo} {i + 1}/{len(members)}" for i in range(len(members))]
+    logs = {n: pretrained_path(algo).with_name(f"{algo}_train_log_{i + 1}.csv") for i, n in enumerate(names)}
+    return dict(zip(names, members)), {n: p for n, p in logs.items() if p.exists()}
+
+
 def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: Path, fig_dir: Path) -> None:
     rel = fig_dir.relative_to(path.parent)
     lines = ["# Results", "",
@@ -141,6 +157,10 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
         teacher = teacher_text(c)
         lines.append(f"| {name} | {t['wall_s'] / 60:.1f} | {t['episodes']} | {t['env_steps']} | {t['updates']} | "
                      f"{reward} | {c.get('batch', '?')} | {lr} | {explore} | {teacher} | {stepped} | {weights} |")
+    ensembles = sorted({n.split()[0] for n in training if " " in n})
+    if ensembles:
+        lines += ["", f"{', '.join(ensembles)} shipped as an ensemble (`uanoa-ship RUN RUN …`, `policies/ensemble.py`): "
+                  "the nets above act together, taking the command of their mean Q-value; one row per net."]
     lines += ["", f"![training]({rel}/training.png)", "", "## Figures", "",
               f"![success]({rel}/success_bars.png)", "", f"![distance]({rel}/distance_bars.png)", "",
               f"![switches]({rel}/switch_bars.png)", ""]
@@ -175,12 +195,9 @@ def main(argv: list[str] | None = None) -> int:
     fig_dir.mkdir(parents=True, exist_ok=True)
     training, logs = {}, {}
     for algo in ("uanoa", "dqn"):
-        summary = pretrained_path(algo).with_name(f"{algo}_summary.json")
-        log_csv = pretrained_path(algo).with_name(f"{algo}_train_log.csv")
-        if summary.exists():
-            training[algo] = json.loads(summary.read_text())
-        if log_csv.exists():
-            logs[algo] = read_train_log(log_csv)
+        summaries, csvs = shipped_training(algo)
+        training.update(summaries)
+        logs.update({name: read_train_log(path) for name, path in csvs.items()})
     results_json = out.parent / "results.json"
     if args.markdown_only:  # the tables again from the saved results, e.g. after a change of layout
         if not results_json.exists():

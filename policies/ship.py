@@ -1,8 +1,10 @@
-"""``uanoa-ship RUN_DIR``: copy a training run's checkpoint into ``policies/pretrained/`` for shipping.
+"""``uanoa-ship RUN_DIR [RUN_DIR …]``: copy a training run's checkpoint into ``policies/pretrained/`` for shipping.
 
 Writes ``ALGO.pt`` (weights, config and encoding version only: no optimiser or target net),
 ``ALGO_train_log.csv`` and ``ALGO_summary.json`` (wall time, episodes, steps, updates, and the
-command that produced the run).
+command that produced the run). Given several runs, ``ALGO.pt`` is their ensemble
+(``policies.ensemble.QEnsemble``: the command of the nets' mean Q-value), the summary lists each run
+under ``members`` and the logs are ``ALGO_train_log_1.csv``, ``ALGO_train_log_2.csv``, ….
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from pathlib import Path
 
 from policies.agents import PRETRAINED_DIR, QPolicy
 from policies.checkpoint import CheckpointError, load_checkpoint
+from policies.ensemble import QEnsemble
 
 
 def default_checkpoint(run_dir: Path) -> str:
@@ -22,26 +25,45 @@ def default_checkpoint(run_dir: Path) -> str:
     return "final_ema.pt" if (run_dir / "final_ema.pt").exists() else "final.pt"
 
 
-def ship(run_dir: Path, checkpoint: str | None = None, dest: Path = PRETRAINED_DIR) -> Path:
-    """Copy the run's weights, log and summary into ``dest``. Reads and checks everything first, so a
-    run that is unfinished or damaged leaves ``dest`` as it was (CheckpointError / FileNotFoundError)."""
+def _read_run(run_dir: Path, checkpoint: str | None) -> tuple[QPolicy, dict]:
+    """A finished run's policy and summary (with the shipped checkpoint's name and training config)."""
     checkpoint = checkpoint or default_checkpoint(run_dir)
     for needed in ("train_log.csv", "summary.json"):
         if not (run_dir / needed).is_file():
             raise FileNotFoundError(f"{run_dir / needed} is missing: ship a finished uanoa-train run (it writes "
                                     "summary.json when it ends)")
     payload = load_checkpoint(run_dir / checkpoint)
-    algo = payload["algo"]
-    policy = QPolicy.load(run_dir / checkpoint)
-    train_cfg = payload["config"]["train"]
+    policy = QPolicy.from_payload(payload, run_dir / checkpoint)
     summary = json.loads((run_dir / "summary.json").read_text())
     summary["checkpoint"] = checkpoint
-    summary["train_config"] = train_cfg
+    summary["train_config"] = payload["config"]["train"]
+    summary["run"] = run_dir.name
+    return policy, summary
+
+
+def ship(run_dir: Path | list[Path], checkpoint: str | None = None, dest: Path = PRETRAINED_DIR) -> Path:
+    """Copy the run's weights, log and summary into ``dest`` (several runs: their ensemble). Reads and
+    checks everything first, so a run that is unfinished or damaged leaves ``dest`` as it was
+    (CheckpointError / FileNotFoundError / ValueError)."""
+    runs = [run_dir] if isinstance(run_dir, Path) else list(run_dir)
+    read = [_read_run(r, checkpoint) for r in runs]
+    policies, summaries = [p for p, _ in read], [s for _, s in read]
+    algo = policies[0].algo
+    ensemble = QEnsemble(policies) if len(runs) > 1 else None  # ValueError where the runs do not fit together
+    logs = {f"{algo}_train_log.csv": runs[0] / "train_log.csv"} if ensemble is None else \
+        {f"{algo}_train_log_{i + 1}.csv": r / "train_log.csv" for i, r in enumerate(runs)}
+    summary = summaries[0] if ensemble is None else {"members": summaries}
     dest.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(run_dir / "train_log.csv", dest / f"{algo}_train_log.csv.tmp")
+    for name, source in logs.items():
+        shutil.copyfile(source, dest / f"{name}.tmp")
     (dest / f"{algo}_summary.json.tmp").write_text(json.dumps(summary, indent=2))
-    out = policy.save(dest / f"{algo}.pt", train_cfg)  # itself atomic; the other two follow at once
-    (dest / f"{algo}_train_log.csv.tmp").replace(dest / f"{algo}_train_log.csv")
+    out = (policies[0].save(dest / f"{algo}.pt", summaries[0]["train_config"]) if ensemble is None  # atomic
+           else ensemble.save(dest / f"{algo}.pt", [s["train_config"] for s in summaries]))
+    for stale in [dest / f"{algo}_train_log.csv", *dest.glob(f"{algo}_train_log_*.csv")]:
+        if stale.name not in logs:
+            stale.unlink(missing_ok=True)  # the logs of what shipped before
+    for name in logs:
+        (dest / f"{name}.tmp").replace(dest / name)
     (dest / f"{algo}_summary.json.tmp").replace(dest / f"{algo}_summary.json")
     return out
 
@@ -49,13 +71,14 @@ def ship(run_dir: Path, checkpoint: str | None = None, dest: Path = PRETRAINED_D
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="uanoa-ship", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("run_dir", type=Path, help="a folder written by uanoa-train")
+    ap.add_argument("run_dir", type=Path, nargs="+",
+                    help="a folder written by uanoa-train; several: ship their ensemble (nets voting by mean Q)")
     ap.add_argument("--checkpoint", help="which checkpoint of the run, a name in it or a path below it "
                     "(default final_ema.pt where the run kept an EMA, else final.pt)")
     args = ap.parse_args(argv)
     try:
         print(ship(args.run_dir, args.checkpoint))
-    except (CheckpointError, OSError, json.JSONDecodeError) as exc:
+    except (CheckpointError, OSError, json.JSONDecodeError, ValueError) as exc:
         print(f"uanoa-ship: {exc}", file=sys.stderr)
         return 2
     return 0

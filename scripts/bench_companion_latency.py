@@ -56,10 +56,10 @@ def untrained_checkpoint(path: Path) -> Path:
 def forward_pass_ms(checkpoint: Path, n: int = 2000) -> dict:
     import torch
 
-    from policies.agents import QPolicy
+    from policies.ensemble import load_q_policy
 
     torch.set_num_threads(1)
-    policy = QPolicy.load(checkpoint)
+    policy = load_q_policy(checkpoint)
     obs = np.random.default_rng(0).random((1, 16), dtype=np.float32)
     h = policy.initial_state(1)
     for _ in range(50):

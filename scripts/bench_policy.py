@@ -18,6 +18,7 @@ import torch
 
 from companion.policy_runtime import PolicyRuntime
 from policies.agents import NetConfig, QPolicy, build_net, pretrained_path
+from policies.ensemble import load_q_policy
 
 
 def main() -> None:
@@ -35,7 +36,7 @@ def main() -> None:
     for algo in ("uanoa", "dqn"):
         path = args.checkpoint or pretrained_path(algo)
         try:
-            policy = QPolicy.load(path)
+            policy = load_q_policy(path)
         except Exception:  # no shipped checkpoint: time an untrained net of the same shape
             policy = QPolicy(algo, build_net(algo, NetConfig()), NetConfig())
         if args.checkpoint and policy.algo != algo:

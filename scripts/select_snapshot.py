@@ -22,9 +22,8 @@ from pathlib import Path
 
 import torch
 
-from policies.agents import QPolicy
 from policies.checkpoint import CheckpointError
-from policies.ensemble import QEnsemble
+from policies.ensemble import QEnsemble, load_q_policy
 from policies.evaluate import evaluate_policy
 from policies.results import SCENARIOS
 
@@ -67,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
         candidates = []
         for path in paths:
             try:
-                candidates.append((path, QPolicy.load(path)))
+                candidates.append((path, load_q_policy(path)))
             except CheckpointError as exc:
                 print(f"select_snapshot: skipping {path}: {exc}", file=sys.stderr)
     rows = []

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from policies.agents import NetConfig, QPolicy, build_net
+from policies.checkpoint import CheckpointError
 from policies.ensemble import QEnsemble
 from policies.evaluate import run_episodes
 
@@ -55,3 +56,56 @@ def test_members_that_read_different_observations_are_refused():
         QEnsemble([_member(0), _member(1, replace(NetConfig(prev_action=True), decision_periods=2))])
     with pytest.raises(ValueError, match="at least one"):
         QEnsemble([])
+
+
+def test_shipping_two_runs_ships_their_ensemble_which_every_loader_reads(tmp_path, monkeypatch):
+    """uanoa-ship RUN RUN: one checkpoint holding both nets, a summary and a log per run; uanoa-eval's
+    loader, the TorchScript export and uanoa-results' training table all take it; a single run shipped
+    after it replaces it whole."""
+    import json
+
+    from companion.deploy.export import TorchScriptPolicy, export_torchscript
+    from policies import results
+    from policies.registry import make_policy
+    from policies.ship import main as ship_main, ship
+    from policies.train import TrainConfig, Trainer
+
+    runs = []
+    for seed in (0, 1):
+        cfg = TrainConfig(env_steps=640, lanes=16, replay_steps=200, warmup_steps=160, batch=8, seed=seed,
+                          target_sync_updates=10, checkpoint_every_s=1e9)
+        Trainer(cfg, tmp_path / f"run{seed}").run()
+        runs.append(tmp_path / f"run{seed}")
+    dest = tmp_path / "pretrained"
+    path = ship(runs, dest=dest)
+    policy = make_policy("uanoa", path)
+    assert isinstance(policy, QEnsemble) and len(policy.members) == 2
+    for member, run in zip(policy.members, runs):
+        own = QPolicy.load(run / "final_ema.pt")
+        assert all(torch.equal(a, b) for a, b in zip(member.net.state_dict().values(), own.net.state_dict().values()))
+    summary = json.loads((dest / "uanoa_summary.json").read_text())
+    assert [m["run"] for m in summary["members"]] == ["run0", "run1"]
+    assert sorted(p.name for p in dest.glob("uanoa_train_log*.csv")) == ["uanoa_train_log_1.csv", "uanoa_train_log_2.csv"]
+    with pytest.raises(CheckpointError, match="ensemble of 2 nets"):
+        QPolicy.load(path)
+
+    scripted = TorchScriptPolicy.load(export_torchscript(path, tmp_path / "ens.ts"))
+    rng = np.random.default_rng(0)
+    s_eager, s_script = policy.initial_state(3), scripted.initial_state(3)
+    for _ in range(5):
+        obs = rng.random((3, 16), dtype=np.float32)
+        (a_eager, s_eager), (a_script, s_script) = policy.act(obs, s_eager), scripted.act(obs, s_script)
+        np.testing.assert_array_equal(a_eager, a_script)
+        np.testing.assert_allclose(s_eager, s_script, atol=1e-5)
+
+    monkeypatch.setattr(results, "pretrained_path", lambda algo: dest / f"{algo}.pt")
+    summaries, logs = results.shipped_training("uanoa")
+    assert list(summaries) == ["uanoa 1/2", "uanoa 2/2"] and list(logs) == list(summaries)
+    ship(runs[0], dest=dest)  # one net again: the ensemble's files go
+    assert sorted(p.name for p in dest.glob("uanoa_train_log*.csv")) == ["uanoa_train_log.csv"]
+    assert isinstance(make_policy("uanoa", path), QPolicy)
+    assert list(results.shipped_training("uanoa")[0]) == ["uanoa"]
+    odd = tmp_path / "odd"
+    Trainer(TrainConfig(env_steps=640, lanes=16, replay_steps=200, warmup_steps=160, batch=8, checkpoint_every_s=1e9,
+                        memory_sectors=8), odd).run()
+    assert ship_main([str(runs[0]), str(odd), "--checkpoint", "final.pt"]) == 2  # different observations

@@ -11,6 +11,7 @@ import torch
 
 from policies.agents import NetConfig, QPolicy, build_net, pretrained_path
 from policies.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from policies.ensemble import load_q_policy
 from policies.learner import sequence_loss, td_targets
 from policies.networks import FeedForwardQNet, RecurrentQNet
 from policies.replay import SequenceReplay
@@ -682,7 +683,7 @@ def test_a_net_trained_on_held_decisions_records_them_and_is_evaluated_deciding_
     assert policy.decision_periods == 2
     from companion.deploy.export import TorchScriptPolicy, export_torchscript
     assert TorchScriptPolicy.load(export_torchscript(tmp_path / "final.pt")).decision_periods == 2  # the field file too
-    assert QPolicy.load(pretrained_path("uanoa")).decision_periods == 1  # checkpoints from before the option
+    assert load_q_policy(pretrained_path("uanoa")).decision_periods == 1  # checkpoints from before the option
 
     calls = []
 

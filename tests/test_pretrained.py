@@ -5,7 +5,8 @@ from __future__ import annotations
 import pytest
 import torch
 
-from policies.agents import QPolicy, pretrained_path
+from policies.agents import pretrained_path
+from policies.ensemble import load_q_policy
 from policies.evaluate import evaluate_policy
 
 torch.set_num_threads(1)
@@ -13,16 +14,16 @@ torch.set_num_threads(1)
 
 def test_shipped_checkpoints_load_with_their_config():
     for algo in ("uanoa", "dqn"):
-        policy = QPolicy.load(pretrained_path(algo))
+        policy = load_q_policy(pretrained_path(algo))
         assert policy.algo == algo
-        assert policy.net.recurrent == (algo == "uanoa")
+        assert all(m.net.recurrent == (algo == "uanoa") for m in getattr(policy, "members", [policy]))
 
 
 @pytest.fixture(scope="module")
 def primary_100():
     # seeds 9000+ are neither the RESULTS.md seeds (0-999) nor the held-out seeds the shipped weights were
     # chosen on (5000-5999, scripts/select_snapshot.py): an independent sample
-    return evaluate_policy(QPolicy.load(pretrained_path("uanoa")), "primary", episodes=100, seed=9000)
+    return evaluate_policy(load_q_policy(pretrained_path("uanoa")), "primary", episodes=100, seed=9000)
 
 
 def test_shipped_uanoa_sails_most_primary_episodes(primary_100):

@@ -16,6 +16,7 @@ from policies.agents import NetConfig, QPolicy, build_net, pretrained_path
 from policies.base import laser_mismatch
 from policies.checkpoint import CheckpointError
 from policies.classical import GapFollowerPolicy
+from policies.ensemble import load_q_policy
 from policies.evaluate import main as eval_main
 from policies.train import TrainConfig, Trainer
 from sim.scenario import SCENARIO_DIR, load_scenario
@@ -58,7 +59,7 @@ def test_shipped_checkpoints_were_trained_on_the_laser_of_every_shipped_scenario
     """Fails when a scenario's laser changes without retraining: RESULTS.md would then measure a policy
     on a sensor it never saw."""
     for algo in ("uanoa", "dqn"):
-        trained = QPolicy.load(pretrained_path(algo)).trained_laser
+        trained = load_q_policy(pretrained_path(algo)).trained_laser
         for name in ("train", "primary", "medium", "advanced"):
             assert trained == load_scenario(name).sensors.laser_geometry(), (algo, name)
 

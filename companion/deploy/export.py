@@ -19,7 +19,7 @@ import warnings
 import zipfile
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Tuple
+from typing import List, Tuple
 
 import numpy as np
 import torch
@@ -60,6 +60,38 @@ class DecisionNet(nn.Module):
         return q.squeeze(1), h_out
 
 
+class EnsembleDecisionNet(nn.Module):
+    """One decision step of an ensemble (``policies.ensemble.QEnsemble``): ``(obs (B, R+3), h (1, B, ΣS))
+    -> (mean q (B, A), h (1, B, ΣS))``, each member's state slice given the command of the mean."""
+
+    def __init__(self, nets: list) -> None:
+        super().__init__()
+        self.nets = nn.ModuleList(nets)
+        self.state_sizes: List[int] = [int(n.initial_hidden(1).shape[-1]) for n in nets]
+
+    def forward(self, obs: torch.Tensor, h: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        parts = torch.split(h, self.state_sizes, dim=-1)
+        qs: List[torch.Tensor] = []
+        states: List[torch.Tensor] = []
+        for i, net in enumerate(self.nets):
+            q, state = net(obs.unsqueeze(1), parts[i])
+            qs.append(q.squeeze(1))
+            states.append(state)
+        q = torch.stack(qs).mean(dim=0)
+        greedy = q.argmax(dim=-1)
+        taken: List[torch.Tensor] = []
+        for i, net in enumerate(self.nets):
+            taken.append(net.with_action(states[i], greedy))
+        return q, torch.cat(taken, dim=-1)
+
+
+def decision_net(policy) -> nn.Module:
+    """The eager decision step of a ``QPolicy`` or a ``QEnsemble``."""
+    if hasattr(policy, "members"):
+        return EnsembleDecisionNet([m.net for m in policy.members])
+    return DecisionNet(policy.net)
+
+
 class _OnnxDecisionNet(DecisionNet):
     """As DecisionNet; the hidden state is copied so that no ONNX output is also an input (DQN)."""
 
@@ -77,9 +109,9 @@ def _sha256(path: Path) -> str:
 
 
 def _load_q_policy(checkpoint: str | Path):
-    from policies.agents import QPolicy
+    from policies.ensemble import load_q_policy
 
-    return QPolicy.load(checkpoint)  # CheckpointError says what is wrong
+    return load_q_policy(checkpoint)  # one net or an ensemble; CheckpointError says what is wrong
 
 
 def _meta(policy, checkpoint: Path) -> dict:
@@ -87,13 +119,13 @@ def _meta(policy, checkpoint: Path) -> dict:
 
     from sim.vector_env import RUDDER_ACTIONS_DEG
 
-    net = policy.net
-    hidden = int(net.initial_hidden(1).shape[-1])
+    hidden = int(policy.initial_state(1).shape[-1])
     return {"format": META_FORMAT, "format_version": META_VERSION, "algo": policy.algo,
             "net": asdict(policy.net_config), "obs_size": policy.net_config.obs_size,
             "n_actions": len(RUDDER_ACTIONS_DEG), "hidden": hidden, "obs_encoding_version": OBS_ENCODING_VERSION,
             "rudder_actions_deg": [float(a) for a in RUDDER_ACTIONS_DEG],
-            "source_checkpoint": checkpoint.name, "source_sha256": _sha256(checkpoint)}
+            "source_checkpoint": checkpoint.name, "source_sha256": _sha256(checkpoint),
+            "members": len(getattr(policy, "members", [policy]))}
 
 
 def default_out(checkpoint: str | Path, fmt: str) -> Path:
@@ -105,7 +137,7 @@ def export_torchscript(checkpoint: str | Path, out: str | Path | None = None) ->
     checkpoint = Path(checkpoint)
     policy = _load_q_policy(checkpoint)
     meta = _meta(policy, checkpoint)
-    eager = DecisionNet(policy.net).eval()
+    eager = decision_net(policy).eval()
     try:
         with _quiet_jit():
             scripted = torch.jit.script(eager)
@@ -140,6 +172,9 @@ def export_onnx(checkpoint: str | Path, out: str | Path | None = None) -> Path:
 
     checkpoint = Path(checkpoint)
     policy = _load_q_policy(checkpoint)
+    if hasattr(policy, "members"):
+        raise ExportError(f"{checkpoint} holds an ensemble of {len(policy.members)} nets; ONNX export takes one "
+                          "net: use --format torchscript")
     meta = _meta(policy, checkpoint)
     out = Path(out) if out is not None else default_out(checkpoint, "onnx")
     out.parent.mkdir(parents=True, exist_ok=True)
