@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from policies.base import N_ACTIONS
+from policies.base import N_ACTIONS, zero_rows
 from policies.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from policies.networks import FeedForwardQNet, RecurrentQNet
 from sim.memory import MemoryConfig
@@ -106,9 +106,7 @@ class QPolicy:
         return self.net.initial_hidden(n)[0].numpy()
 
     def reset_state(self, state: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        state = state.copy()
-        state[np.asarray(mask, dtype=bool)] = 0.0
-        return state
+        return zero_rows(state, mask)
 
     def q_values(self, observation: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         obs = torch.as_tensor(np.atleast_2d(observation), dtype=torch.float32)[:, None, :]

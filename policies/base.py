@@ -39,6 +39,13 @@ def observation_memory(policy: Policy) -> MemoryConfig:
     return getattr(policy, "memory", MemoryConfig())
 
 
+def zero_rows(state: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """A copy of a learned policy's state (N, S) with the rows of ``mask`` zeroed: a fresh memory there."""
+    state = state.copy()
+    state[np.asarray(mask, dtype=bool)] = 0.0
+    return state
+
+
 def decision_periods(policy: Policy) -> int:
     """How many decision periods (``sim.vector_env.DECISION_PERIOD_S`` each) ``policy`` holds a command:
     its ``decision_periods`` attribute (a learned policy trained with ``uanoa-train --decision-periods``), else 1."""

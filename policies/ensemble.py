@@ -8,7 +8,7 @@ greedy command rests on (as Bootstrapped DQN's heads vote at test time, Osband e
 members are whole runs). The members must read the same observation: the same fan, memory, route hint
 and decision period.
 
-An ensemble checkpoint (``save_ensemble``, ``uanoa-ship RUN RUN …``) is one checkpoint file whose
+An ensemble checkpoint (``QEnsemble.save``, ``uanoa-ship RUN RUN …``) is one checkpoint file whose
 config lists the members' configs under ``policies.agents.ENSEMBLE_KEY`` and whose model is the list
 of their weights; ``load_q_policy`` reads either kind.
 """
@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from policies.agents import ENSEMBLE_KEY, QPolicy
+from policies.base import zero_rows
 from policies.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 
 
@@ -61,9 +62,7 @@ class QEnsemble:
         return np.concatenate([m.initial_state(n) for m in self.members], axis=1)
 
     def reset_state(self, state: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        state = state.copy()
-        state[np.asarray(mask, dtype=bool)] = 0.0
-        return state
+        return zero_rows(state, mask)
 
     def q_values(self, observation: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
         """Mean Q-values (N, A) and each member's next state, before the command is chosen."""

@@ -26,6 +26,7 @@ import torch
 from torch import nn
 
 from policies.agents import net_config_from
+from policies.base import zero_rows
 from policies.checkpoint import CheckpointError
 from sim.observation import OBS_ENCODING_VERSION, READABLE_OBS_ENCODING_VERSIONS
 
@@ -264,9 +265,7 @@ class TorchScriptPolicy:
         return np.zeros((n, self.hidden), dtype=np.float32)
 
     def reset_state(self, state: np.ndarray, mask: np.ndarray) -> np.ndarray:
-        state = state.copy()
-        state[np.asarray(mask, dtype=bool)] = 0.0
-        return state
+        return zero_rows(state, mask)
 
     def q_values(self, observation: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         obs = torch.as_tensor(np.atleast_2d(observation), dtype=torch.float32)
