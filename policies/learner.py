@@ -56,6 +56,25 @@ def margin_loss(q: torch.Tensor, teacher_actions: torch.Tensor, margin: float) -
     return per_step * labelled
 
 
+def online_q(online: torch.nn.Module, obs: torch.Tensor, h0: torch.Tensor, actions: torch.Tensor,
+             graph_steps: int) -> torch.Tensor:
+    """The online net's Q-values (B, T, A) over whole sequences, with autograd over the first
+    ``graph_steps`` steps only.
+
+    The later steps (the n-step look-ahead) only pick the double-DQN command, detached, so they run
+    without a graph from the state the earlier steps reach, with the command actually taken as the
+    previous-action input: the same values and gradients as one pass over the sequence, and no backward
+    work for those steps (5 of the shipped recipe's 20; time it with scripts/bench_update.py).
+    """
+    q_head, state = online(obs[:, :graph_steps], h0, actions[:, :graph_steps])
+    if graph_steps >= obs.shape[1]:
+        return q_head
+    with torch.no_grad():
+        state = online.with_action(state.detach(), actions[:, graph_steps - 1])
+        q_tail, _ = online(obs[:, graph_steps:], state, actions[:, graph_steps:])
+    return torch.cat([q_head, q_tail], dim=1)
+
+
 def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: SequenceBatch, gamma: float,
                   double: bool, n_step: int = 1, imitation_weight: float = 0.0,
                   imitation_margin: float = 0.8, aux_weight: float = 0.0,
@@ -82,7 +101,7 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
     if aux_weight > 0 or teacher_aux_weight > 0:
         q_online, aux_pred, _ = online.q_and_aux(obs, h0, actions)
     else:
-        q_online, _ = online(obs, h0, actions)
+        q_online = online_q(online, obs, h0, actions, obs.shape[1] - n)
     with torch.no_grad():
         q_target, _ = target(obs, h0, actions)
     rewards = torch.as_tensor(batch.rewards)

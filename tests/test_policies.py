@@ -12,7 +12,7 @@ import torch
 from policies.agents import NetConfig, QPolicy, build_net, pretrained_path
 from policies.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from policies.ensemble import load_q_policy
-from policies.learner import sequence_loss, td_targets
+from policies.learner import online_q, sequence_loss, td_targets
 from policies.networks import FeedForwardQNet, RecurrentQNet
 from policies.replay import SequenceReplay
 from policies.train import TrainConfig, Trainer, training_rollout
@@ -166,6 +166,32 @@ def test_prioritised_sampling_follows_priority_and_weights_correct_for_it():
     # a start overwritten since it was drawn keeps the priority of the new step
     replay.update_priorities(np.array([[10, 0]]), np.array([50.0]))
     assert replay.scaled_priority[10 % 30, 0] == 1.0
+
+
+@pytest.mark.parametrize("prev_action", [True, False])
+def test_online_q_without_a_graph_over_the_look_ahead_matches_one_pass(prev_action):
+    """The look-ahead steps run without autograd, yet Q-values and gradients equal one pass's."""
+    torch.manual_seed(0)
+    net = RecurrentQNet(n_rays=2, hidden=6, head_units=8, prev_action=prev_action)
+    obs, actions = torch.randn(4, 9, 5), torch.randint(0, 13, (4, 9))
+    h0 = net.with_action(torch.randn(1, 4, 6 + (13 if prev_action else 0)), torch.randint(0, 13, (4,)))
+    weights = torch.randn(4, 6, 13)
+
+    def grads(q: torch.Tensor) -> list[torch.Tensor]:
+        net.zero_grad()
+        (q[:, :6] * weights).sum().backward()
+        return [p.grad.clone() for p in net.parameters()]
+
+    full, _ = net(obs, h0, actions)
+    split = online_q(net, obs, h0, actions, graph_steps=6)
+    assert torch.allclose(split, full.detach(), atol=1e-6)
+    assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(grads(split), grads(full)))
+    # the previous-action input of the first look-ahead step is the command taken, not the greedy one
+    if prev_action:
+        greedy_state = net(obs[:, :6], h0, actions[:, :6])[1]
+        wrong, _ = net(obs[:, 6:], greedy_state, actions[:, 6:])
+        taken = actions[:, 5] != full[:, 5].argmax(dim=-1)
+        assert taken.any() and not torch.allclose(wrong[taken, 0], full[taken, 6])
 
 
 def test_memory_task_gru_solves_and_mlp_cannot():
