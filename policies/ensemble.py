@@ -6,7 +6,8 @@ is given the command actually taken (``with_action``), as when one net is overru
 Averaging the Q-values of independently trained nets lowers the variance of the estimate that the
 greedy command rests on (as Bootstrapped DQN's heads vote at test time, Osband et al. 2016; here the
 members are whole runs). The members must read the same observation: the same fan, memory, route hint
-and decision period.
+and decision period. Members of one architecture run as one batched call (``policies.stacked``), so a
+decision costs little more than one net's (``scripts/bench_policy.py``).
 
 An ensemble checkpoint (``QEnsemble.save``, ``uanoa-ship RUN RUN …``) is one checkpoint file whose
 config lists the members' configs under ``policies.agents.ENSEMBLE_KEY`` and whose model is the list
@@ -24,6 +25,7 @@ import torch
 from policies.agents import ENSEMBLE_KEY, QPolicy
 from policies.base import zero_rows
 from policies.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+from policies.stacked import StackedQNets, stackable
 
 
 class QEnsemble:
@@ -46,6 +48,8 @@ class QEnsemble:
         self.memory, self.trained_laser, self.n_rays = first.memory, first.trained_laser, first.n_rays
         self.decision_periods = first.decision_periods
         self.state_sizes = [m.initial_state(1).shape[1] for m in members]
+        nets = [m.net for m in members]
+        self.stacked = StackedQNets(nets).eval() if stackable(nets) else None  # one batched call for all members
 
     @classmethod
     def load(cls, paths: list[str | Path]) -> "QEnsemble":
@@ -71,6 +75,12 @@ class QEnsemble:
         return np.mean(qs, axis=0), list(states)
 
     def act(self, observation: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        if self.stacked is not None:
+            obs = torch.as_tensor(np.atleast_2d(observation), dtype=torch.float32)
+            with torch.no_grad():
+                q, gru_state = self.stacked(obs, torch.as_tensor(state, dtype=torch.float32))
+                taken = q.mean(dim=0).argmax(dim=1)
+                return taken.numpy(), self.stacked.with_action(gru_state, taken).numpy()
         q, states = self.q_values(observation, state)
         actions = q.argmax(axis=1)
         taken = torch.as_tensor(actions)

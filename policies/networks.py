@@ -44,7 +44,7 @@ def _embedding(n_inputs: int) -> nn.Sequential:
                          nn.Linear(256, 128), nn.ReLU())
 
 
-def _split(obs: torch.Tensor, n_rays: int, memory_sectors: int, route: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
+def split_inputs(obs: torch.Tensor, n_rays: int, memory_sectors: int, route: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
     """Observation (…, R+3+S+W) with ``route`` = W route-hint values (0 or 3) → the first layer's input
     (…, R+S) and the position input (…, 3+W)."""
     if obs.shape[-1] != n_rays + 3 + memory_sectors + route:
@@ -125,7 +125,7 @@ class RecurrentQNet(nn.Module):
     def _recur(self, obs: torch.Tensor, state: torch.Tensor,
                actions: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         """GRU outputs (B, T, hidden) and its last state (1, B, hidden)."""
-        laser, position = _split(obs, self.n_rays, self.memory_sectors, self.route)
+        laser, position = split_inputs(obs, self.n_rays, self.memory_sectors, self.route)
         x = torch.cat([self.embed(laser), position], dim=-1)
         h = state[..., : self.hidden].contiguous()
         if not self.prev_action:
@@ -176,7 +176,7 @@ class FeedForwardQNet(nn.Module):
 
     def forward(self, obs: torch.Tensor, h: torch.Tensor,
                 actions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
-        laser, position = _split(obs, self.n_rays, self.memory_sectors, self.route)
+        laser, position = split_inputs(obs, self.n_rays, self.memory_sectors, self.route)
         return self.head(torch.cat([self.embed(laser), position], dim=-1)), h
 
     def with_action(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:

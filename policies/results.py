@@ -101,7 +101,7 @@ def collision_lines(table: dict) -> list[str]:
 
 def shipped_training(algo: str) -> tuple[dict[str, dict], dict[str, Path]]:
     """The shipped ``algo``'s training summaries and logs by row name: ``algo``, or ``algo i/N`` for each
-    net of a shipped ensemble (``uanoa-ship RUN RUN …``)."""
+    training run of a shipped ensemble (``uanoa-ship RUN RUN …``)."""
     summary_path = pretrained_path(algo).with_name(f"{algo}_summary.json")
     if not summary_path.exists():
         return {}, {}
@@ -151,16 +151,18 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
         ema = c.get("ema_decay", 0.0)
         shipped = t.get("checkpoint", "final.pt")
         weights = shipped + (f" (EMA, decay {ema:g})" if "ema" in shipped else "")
+        weights += "".join(f" + {name}" for name in t.get("snapshots", []))
         reward = (f"{c.get('reward', '?')}, collision {c.get('collision_reward', -2.0):g}, "
                   f"goal {c.get('goal_reward', 2.0):g}")
         stepped = "in an actor process" if c.get("actor_process") else "in the learner's process"
         teacher = teacher_text(c)
         lines.append(f"| {name} | {t['wall_s'] / 60:.1f} | {t['episodes']} | {t['env_steps']} | {t['updates']} | "
                      f"{reward} | {c.get('batch', '?')} | {lr} | {explore} | {teacher} | {stepped} | {weights} |")
-    ensembles = sorted({n.split()[0] for n in training if " " in n})
+    ensembles = sorted({n.split()[0] for n, t in training.items() if " " in n or t.get("snapshots")})
     if ensembles:
-        lines += ["", f"{', '.join(ensembles)} shipped as an ensemble (`uanoa-ship RUN RUN …`, `policies/ensemble.py`): "
-                  "the nets above act together, taking the command of their mean Q-value; one row per net."]
+        lines += ["", f"{', '.join(ensembles)} shipped as an ensemble (`uanoa-ship RUN … [--snapshots STEPS …]`, "
+                  "`policies/ensemble.py`): the nets in the last column act together, taking the command of their "
+                  "mean Q-value; one row per training run."]
     lines += ["", f"![training]({rel}/training.png)", "", "## Figures", "",
               f"![success]({rel}/success_bars.png)", "", f"![distance]({rel}/distance_bars.png)", "",
               f"![switches]({rel}/switch_bars.png)", ""]

@@ -10,8 +10,9 @@ import torch
 
 from policies.agents import NetConfig, QPolicy, build_net
 from policies.checkpoint import CheckpointError
-from policies.ensemble import QEnsemble
+from policies.ensemble import QEnsemble, load_q_policy
 from policies.evaluate import run_episodes
+from policies.stacked import StackedQNets, stackable
 
 torch.set_num_threads(1)
 
@@ -28,9 +29,12 @@ def test_an_ensemble_of_one_acts_as_its_member():
     assert alone == together
 
 
-def test_the_ensemble_takes_the_mean_q_command_and_feeds_it_to_every_members_memory():
-    a, b = _member(1), _member(2, NetConfig(prev_action=True, dueling=True))
+@pytest.mark.parametrize("second, stacked", [(NetConfig(prev_action=True, dueling=True), False),
+                                              (NetConfig(prev_action=True), True)])
+def test_the_ensemble_takes_the_mean_q_command_and_feeds_it_to_every_members_memory(second, stacked):
+    a, b = _member(1), _member(2, second)
     ensemble = QEnsemble([a, b])
+    assert (ensemble.stacked is not None) == stacked  # one architecture: one batched call
     rng = np.random.default_rng(0)
     state = ensemble.initial_state(5)
     sa, sb = a.initial_state(5), b.initial_state(5)
@@ -47,6 +51,34 @@ def test_the_ensemble_takes_the_mean_q_command_and_feeds_it_to_every_members_mem
         np.testing.assert_allclose(state, np.concatenate([sa, sb], axis=1), atol=1e-6)
     cleared = ensemble.reset_state(state, np.array([True, False, False, False, True]))
     assert not cleared[[0, 4]].any() and np.array_equal(cleared[1:4], state[1:4])
+
+
+@pytest.mark.parametrize("cfg", [NetConfig(prev_action=True), NetConfig(prev_action=False, dueling=True),
+                                 NetConfig(prev_action=True, memory_sectors=8, route_hint=True)])
+def test_stacked_nets_give_each_members_own_q_values_and_state(cfg):
+    nets = [_member(seed, cfg).net for seed in (3, 4, 5)]
+    stacked = StackedQNets(nets)
+    rng = np.random.default_rng(1)
+    obs = torch.as_tensor(rng.random((6, cfg.obs_size), dtype=np.float32))
+    states = [torch.as_tensor(rng.random((6, n.state_size), dtype=np.float32)) for n in nets]
+    q, gru_state = stacked(obs, torch.cat(states, dim=1))
+    taken = torch.as_tensor(rng.integers(0, 13, 6))
+    joined = stacked.with_action(gru_state, taken)
+    for i, net in enumerate(nets):
+        q_i, h_i = net(obs[:, None], states[i][None])
+        torch.testing.assert_close(q[i], q_i[:, 0], atol=1e-5, rtol=1e-5)
+        torch.testing.assert_close(joined[:, i * net.state_size:(i + 1) * net.state_size],
+                                   net.with_action(h_i, taken)[0], atol=1e-5, rtol=1e-5)
+
+
+def test_only_recurrent_nets_of_one_architecture_stack():
+    plain = _member(0).net
+    assert stackable([plain, _member(1).net])
+    assert not stackable([plain])
+    assert not stackable([plain, _member(1, NetConfig(prev_action=True, head_units=32)).net])
+    assert not stackable([_member(0, algo="dqn").net, _member(1, algo="dqn").net])
+    with pytest.raises(ValueError, match="one architecture"):
+        StackedQNets([plain, _member(1, NetConfig(prev_action=False)).net])
 
 
 def test_members_that_read_different_observations_are_refused():
@@ -73,7 +105,7 @@ def test_shipping_two_runs_ships_their_ensemble_which_every_loader_reads(tmp_pat
     runs = []
     for seed in (0, 1):
         cfg = TrainConfig(env_steps=640, lanes=16, replay_steps=200, warmup_steps=160, batch=8, seed=seed,
-                          target_sync_updates=10, checkpoint_every_s=1e9)
+                          target_sync_updates=10, checkpoint_every_s=1e9, snapshot_every_steps=320)
         Trainer(cfg, tmp_path / f"run{seed}").run()
         runs.append(tmp_path / f"run{seed}")
     dest = tmp_path / "pretrained"
@@ -89,14 +121,22 @@ def test_shipping_two_runs_ships_their_ensemble_which_every_loader_reads(tmp_pat
     with pytest.raises(CheckpointError, match="ensemble of 2 nets"):
         QPolicy.load(path)
 
-    scripted = TorchScriptPolicy.load(export_torchscript(path, tmp_path / "ens.ts"))
+    scripted = TorchScriptPolicy.load(export_torchscript(path, tmp_path / "ens.ts"))  # stacked members
+    looped = QEnsemble(policy.members)
+    looped.stacked = None  # the member-by-member vote, as a reference
+    mixed = QEnsemble([policy.members[0], _member(2, replace(policy.members[0].net_config, dueling=True))])
+    mixed_path = mixed.save(tmp_path / "mixed.pt", [{}, {}])
+    mixed_script = TorchScriptPolicy.load(export_torchscript(mixed_path, tmp_path / "mixed.ts"))  # not stackable
     rng = np.random.default_rng(0)
-    s_eager, s_script = policy.initial_state(3), scripted.initial_state(3)
+    pairs = [(looped, scripted), (policy, scripted), (mixed, mixed_script)]
+    states = [(eager.initial_state(3), script.initial_state(3)) for eager, script in pairs]
     for _ in range(5):
         obs = rng.random((3, 16), dtype=np.float32)
-        (a_eager, s_eager), (a_script, s_script) = policy.act(obs, s_eager), scripted.act(obs, s_script)
-        np.testing.assert_array_equal(a_eager, a_script)
-        np.testing.assert_allclose(s_eager, s_script, atol=1e-5)
+        for i, (eager, script) in enumerate(pairs):
+            (a_eager, s_eager), (a_script, s_script) = eager.act(obs, states[i][0]), script.act(obs, states[i][1])
+            np.testing.assert_array_equal(a_eager, a_script)
+            np.testing.assert_allclose(s_eager, s_script, atol=1e-5)
+            states[i] = (s_eager, s_script)
 
     monkeypatch.setattr(results, "pretrained_path", lambda algo: dest / f"{algo}.pt")
     summaries, logs = results.shipped_training("uanoa")
@@ -109,3 +149,20 @@ def test_shipping_two_runs_ships_their_ensemble_which_every_loader_reads(tmp_pat
     Trainer(TrainConfig(env_steps=640, lanes=16, replay_steps=200, warmup_steps=160, batch=8, checkpoint_every_s=1e9,
                         memory_sectors=8), odd).run()
     assert ship_main([str(runs[0]), str(odd), "--checkpoint", "final.pt"]) == 2  # different observations
+
+    # a snapshot ensemble: each run's averaged weights with its averaged snapshot after 320 boat-steps
+    path = ship(runs, dest=dest, snapshot_steps=[320])
+    policy = make_policy("uanoa", path)
+    assert isinstance(policy, QEnsemble) and len(policy.members) == 4 and policy.stacked is not None
+    snap = QPolicy.load(runs[1] / "snapshots" / "steps_00000320_ema.pt")
+    assert all(torch.equal(a, b) for a, b in zip(policy.members[3].net.state_dict().values(),
+                                                 snap.net.state_dict().values()))
+    summaries, logs = results.shipped_training("uanoa")
+    assert list(summaries) == ["uanoa 1/2", "uanoa 2/2"] and len(logs) == 2  # one row per run, not per net
+    assert summaries["uanoa 1/2"]["snapshots"] == ["snapshots/steps_00000320_ema.pt"]
+    one_run = ship(runs[0], dest=tmp_path / "single", snapshot_steps=[320])
+    assert len(load_q_policy(one_run).members) == 2
+    assert json.loads((tmp_path / "single" / "uanoa_summary.json").read_text())["run"] == "run0"
+    with pytest.raises(FileNotFoundError, match="--snapshots takes boat-step counts"):
+        ship(runs[0], dest=tmp_path / "none", snapshot_steps=[480])
+    assert not (tmp_path / "none").exists()

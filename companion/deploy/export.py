@@ -86,9 +86,25 @@ class EnsembleDecisionNet(nn.Module):
         return q, torch.cat(taken, dim=-1)
 
 
+class StackedDecisionNet(nn.Module):
+    """``EnsembleDecisionNet``'s step for members of one architecture, run as one batched call
+    (``policies.stacked.StackedQNets``): the same inputs and outputs."""
+
+    def __init__(self, stacked: nn.Module) -> None:
+        super().__init__()
+        self.stacked = stacked
+
+    def forward(self, obs: torch.Tensor, h: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        q, gru_state = self.stacked(obs, h[0])
+        mean = q.mean(dim=0)
+        return mean, self.stacked.with_action(gru_state, mean.argmax(dim=-1)).unsqueeze(0)
+
+
 def decision_net(policy) -> nn.Module:
     """The eager decision step of a ``QPolicy`` or a ``QEnsemble``."""
     if hasattr(policy, "members"):
+        if policy.stacked is not None:
+            return StackedDecisionNet(policy.stacked)
         return EnsembleDecisionNet([m.net for m in policy.members])
     return DecisionNet(policy.net)
 
