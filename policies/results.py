@@ -139,9 +139,9 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
                          f"{m['rudder_switch_rate']:.3f} | {m['path_efficiency']:.3f} |")
     lines += collision_lines(table)
     lines += ["", "## Training of the shipped checkpoints", "",
-              "| policy | wall time (min) | episodes | boat-steps | gradient updates | reward | batch | "
+              "| policy | seed | wall time (min) | episodes | boat-steps | gradient updates | reward | batch | "
               "learning rate | exploration | teacher | boats stepped | shipped weights |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, t in training.items():
         c = t.get("train_config", {})
         lr = (f"{c['lr']:g} → {c['lr'] * c.get('lr_end_frac', 1.0):g}" if c.get("lr_end_frac", 1.0) != 1.0
@@ -156,7 +156,7 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
                   f"goal {c.get('goal_reward', 2.0):g}")
         stepped = "in an actor process" if c.get("actor_process") else "in the learner's process"
         teacher = teacher_text(c)
-        lines.append(f"| {name} | {t['wall_s'] / 60:.1f} | {t['episodes']} | {t['env_steps']} | {t['updates']} | "
+        lines.append(f"| {name} | {c.get('seed', '?')} | {t['wall_s'] / 60:.1f} | {t['episodes']} | {t['env_steps']} | {t['updates']} | "
                      f"{reward} | {c.get('batch', '?')} | {lr} | {explore} | {teacher} | {stepped} | {weights} |")
     ensembles = sorted({n.split()[0] for n, t in training.items() if " " in n or t.get("snapshots")})
     if ensembles:

@@ -76,6 +76,7 @@ class StackedQNets(nn.Module):
     ``forward(obs (B, D), state (B, M·S))`` -> ``(q (M, B, A), gru_state (M, B, H))``, where ``state``
     holds the members' recurrent states side by side (each S = H + the previous-command one-hot where
     the nets take it), as ``QEnsemble`` keeps them. Values equal each member's own forward pass (test).
+    The weights are copied when it is built: later changes to the members do not reach it.
     """
 
     def __init__(self, nets: List[RecurrentQNet]) -> None:

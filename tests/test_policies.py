@@ -640,7 +640,7 @@ def test_results_markdown_only_rewrites_the_tables_from_the_saved_json(tmp_path,
     import shutil
     from pathlib import Path
 
-    from policies.results import main as results_main
+    from policies.results import main as results_main, shipped_training
 
     out = tmp_path / "RESULTS.md"
     assert results_main(["--markdown-only", "--out", str(out)]) == 2
@@ -652,7 +652,11 @@ def test_results_markdown_only_rewrites_the_tables_from_the_saved_json(tmp_path,
     text = out.read_text()
     primary = table["primary"]["uanoa"]
     assert f"| primary | uanoa | {primary['success_rate']:.3f} | {primary['collision_rate']:.3f} |" in text
-    assert "| uanoa |" in text.split("## Training of the shipped checkpoints")[1]  # from the shipped summary
+    training = text.split("## Training of the shipped checkpoints")[1]
+    shipped = {**shipped_training("uanoa")[0], **shipped_training("dqn")[0]}
+    assert len(shipped) >= 2
+    for name, summary in shipped.items():  # a row per shipped run, from its summary
+        assert f"| {name} | {summary['train_config']['seed']} | {summary['wall_s'] / 60:.1f} |" in training
     assert not (tmp_path / "figures" / "success_bars.png").exists()  # nothing was evaluated or drawn
 
 
@@ -687,7 +691,7 @@ def test_training_figure_and_table_tell_the_teachers_part(tmp_path):
     training = {"uanoa": {**run, "train_config": {"imitation_weight": 1.0, "teacher_drive_start": 0.5}},
                 "dqn": {**run, "train_config": {"teacher_drive_start": 0.3, "teacher_drive_end": 0.1}}}
     write_markdown(table, 1000, 0, training, tmp_path / "RESULTS.md", tmp_path / "figures")
-    rows = [line for line in (tmp_path / "RESULTS.md").read_text().splitlines() if line.startswith(("| uanoa | 1.0", "| dqn | 1.0"))]
+    rows = [line for line in (tmp_path / "RESULTS.md").read_text().splitlines() if line.startswith(("| uanoa | ? | 1.0", "| dqn | ? | 1.0"))]
     assert "MPC labels, DQfD margin 0.8 × 1; steers 50 % → 0 % of episodes" in rows[0]
     assert "| steers 30 % → 10 % of episodes |" in rows[1]
     assert teacher_text({}) == "none"
