@@ -78,9 +78,8 @@ class QEnsemble:
         if self.stacked is not None:
             obs = torch.as_tensor(np.atleast_2d(observation), dtype=torch.float32)
             with torch.no_grad():
-                q, gru_state = self.stacked(obs, torch.as_tensor(state, dtype=torch.float32))
-                taken = q.mean(dim=0).argmax(dim=1)
-                return taken.numpy(), self.stacked.with_action(gru_state, taken).numpy()
+                q, next_state = self.stacked.vote(obs, torch.as_tensor(state, dtype=torch.float32))
+            return q.argmax(dim=1).numpy(), next_state.numpy()
         q, states = self.q_values(observation, state)
         actions = q.argmax(axis=1)
         taken = torch.as_tensor(actions)

@@ -114,6 +114,13 @@ class StackedQNets(nn.Module):
         h_next = new + update * (h - new)
         return self.head(h_next), h_next
 
+    def vote(self, obs: torch.Tensor, state: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        """The members' mean Q-values (B, A) and their states side by side (B, M·S) after the command
+        of that mean, which every member is given."""
+        q, gru_state = self.forward(obs, state)
+        mean = q.mean(dim=0)
+        return mean, self.with_action(gru_state, mean.argmax(dim=-1))
+
     def with_action(self, gru_state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """The members' states side by side (B, M·S): each GRU state with the command taken (B,)."""
         parts = [gru_state]

@@ -95,9 +95,8 @@ class StackedDecisionNet(nn.Module):
         self.stacked = stacked
 
     def forward(self, obs: torch.Tensor, h: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
-        q, gru_state = self.stacked(obs, h[0])
-        mean = q.mean(dim=0)
-        return mean, self.stacked.with_action(gru_state, mean.argmax(dim=-1)).unsqueeze(0)
+        q, state = self.stacked.vote(obs, h[0])
+        return q, state.unsqueeze(0)
 
 
 def decision_net(policy) -> nn.Module:
