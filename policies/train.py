@@ -208,7 +208,7 @@ class Trainer:
         self.online = build_net(cfg.algo, self.net_cfg)
         self.target = build_net(cfg.algo, self.net_cfg)
         self.target.load_state_dict(self.online.state_dict())
-        self.opt = torch.optim.Adam(self.online.parameters(), lr=cfg.lr)
+        self.opt = torch.optim.Adam(self.online.parameters(), lr=cfg.lr, fused=True)  # one kernel for all tensors
         # Polyak averaging of the weights (torch.optim.swa_utils): an evaluation policy that averages out
         # the update-to-update noise of the online net; it never acts during training.
         self.ema = (torch.optim.swa_utils.AveragedModel(self.online, multi_avg_fn=torch.optim.swa_utils

@@ -44,7 +44,7 @@ def main() -> None:
     cfg = TrainConfig()
     net_cfg = NetConfig(head_units=cfg.head_units, prev_action=cfg.prev_action)
     online, target = build_net("uanoa", net_cfg), build_net("uanoa", net_cfg)
-    opt = torch.optim.Adam(online.parameters(), lr=cfg.lr)
+    opt = torch.optim.Adam(online.parameters(), lr=cfg.lr, fused=True)
     rng = np.random.default_rng(0)
     replay = filled_replay(cfg, observation_size(13), online.initial_hidden(1).shape[-1], rng)
     print(f"torch threads {args.threads}; median of {args.repeats} updates")

@@ -151,7 +151,7 @@ def hull_touches(i, eta, hx, hy, circles, segments):  # pragma: no cover - compi
 def polygon_segments(vertices_ne_m: np.ndarray) -> np.ndarray:
     """Closed polygon (V, 2) → its V edges (V, 4)."""
     v = np.asarray(vertices_ne_m, dtype=float)
-    return np.concatenate([v, np.roll(v, -1, axis=0)], axis=1)
+    return np.concatenate([v, np.concatenate([v[1:], v[:1]])], axis=1)
 
 
 def point_segment_distance_m(points: np.ndarray, segments: np.ndarray) -> np.ndarray:

@@ -1,7 +1,9 @@
 """Solvability and shortest collision-free path on an occupancy grid with the hull's clearance.
 
-The grid marks a cell free when its centre lies farther than ``clearance_m`` from every obstacle and
-from the bounds (Euclidean distance transform, scipy). Reachability is a connected-component test;
+The grid marks a cell free when its centre lies farther than ``clearance_m`` from every occupied
+cell's centre and from the bounds (a disk dilation, ``dilate_disk``; the same cells as thresholding
+scipy's Euclidean distance transform, several times faster, which matters to training: a map is drawn
+at every episode's start). Reachability is a connected-component test;
 the path length is Dijkstra over 16-connected moves (metric error below 3 % against the continuous
 shortest path, against 8 % for 8-connected moves). ``goal_distance_field`` runs the same search from
 the goal circle over the whole chart: the distance still to sail from anywhere, which training can use
@@ -36,11 +38,11 @@ def free_space_grid(world: World, clearance_m: float, cell_m: float = 0.5) -> tu
     cn = n0 + (np.arange(rows) + 0.5) * cell_m
     ce = e0 + (np.arange(cols) + 0.5) * cell_m
     occ = np.zeros((rows, cols), dtype=bool)
-    for north, east, radius in world.circles.reshape(-1, 3):
-        r0, r1 = np.searchsorted(cn, [north - radius, north + radius])
-        c0, c1 = np.searchsorted(ce, [east - radius, east + radius])
-        sub_n, sub_e = np.meshgrid(cn[r0:r1], ce[c0:c1], indexing="ij")
-        occ[r0:r1, c0:c1] |= (sub_n - north) ** 2 + (sub_e - east) ** 2 <= radius ** 2
+    circles = world.circles.reshape(-1, 3)
+    rows_lo, rows_hi = np.searchsorted(cn, circles[:, 0] - circles[:, 2]), np.searchsorted(cn, circles[:, 0] + circles[:, 2])
+    cols_lo, cols_hi = np.searchsorted(ce, circles[:, 1] - circles[:, 2]), np.searchsorted(ce, circles[:, 1] + circles[:, 2])
+    for (north, east, radius), r0, r1, c0, c1 in zip(circles, rows_lo, rows_hi, cols_lo, cols_hi):
+        occ[r0:r1, c0:c1] |= (cn[r0:r1, None] - north) ** 2 + (ce[None, c0:c1] - east) ** 2 <= radius ** 2
     for poly in world.polygons:
         r0, r1 = np.searchsorted(cn, [poly[:, 0].min() - cell_m, poly[:, 0].max() + cell_m])
         c0, c1 = np.searchsorted(ce, [poly[:, 1].min() - cell_m, poly[:, 1].max() + cell_m])
@@ -50,9 +52,34 @@ def free_space_grid(world: World, clearance_m: float, cell_m: float = 0.5) -> tu
         occ[r0:r1, c0:c1] |= inside
         inside = Path(poly).contains_points(pts, radius=-cell_m * 1.5).reshape(sub_n.shape)
         occ[r0:r1, c0:c1] |= inside  # matplotlib's radius sign depends on orientation: take both
-    padded = np.pad(~occ, 1, constant_values=False)  # the bounds are obstacles too
-    dist_m = ndimage.distance_transform_edt(padded)[1:-1, 1:-1] * cell_m
-    return dist_m > clearance_m, n0, e0
+    return ~dilate_disk(np.pad(occ, 1, constant_values=True), clearance_m, cell_m)[1:-1, 1:-1], n0, e0  # the bounds are obstacles too
+
+
+def dilate_disk(occ: np.ndarray, radius_m: float, cell_m: float) -> np.ndarray:
+    """Cells (bool grid) whose centre lies within ``radius_m`` of an ``occ`` cell's centre.
+
+    The same cells as thresholding the Euclidean distance transform (a free cell's distance to the
+    nearest occupied centre > ``radius_m`` leaves it free), computed row by row of the disk: a run of
+    columns from prefix sums for each half-width, shifted by the row offset and OR-ed.
+    """
+    rows, cols = occ.shape
+    reach = int(radius_m // cell_m) + 1
+    cells = np.arange(reach + 1, dtype=float)
+    # the disk's half-width at each row offset, by the distance expression that the EDT compares
+    half = [int(np.flatnonzero(np.sqrt(dr * dr + cells ** 2) * cell_m <= radius_m).max(initial=-1)) for dr in cells]
+    prefix = np.cumsum(occ, axis=1, dtype=np.int32)
+    padded = np.concatenate([np.zeros((rows, reach + 1), np.int32), prefix,
+                             np.repeat(prefix[:, -1:], reach, axis=1)], axis=1)
+    out = np.zeros_like(occ)
+    for dr, w in enumerate(half):
+        if w < 0:
+            continue
+        # occupied cells in columns c−w … c+w of each row
+        run = padded[:, reach + 1 + w: reach + 1 + w + cols] > padded[:, reach - w: reach - w + cols]
+        out[: rows - dr] |= run[dr:]
+        if dr:
+            out[dr:] |= run[: rows - dr]
+    return out
 
 
 def _cell(grid: np.ndarray, origin: tuple[float, float], point_ne_m: np.ndarray, cell_m: float) -> tuple[int, int]:

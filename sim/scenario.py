@@ -380,11 +380,14 @@ def _clear_of(points: np.ndarray, circles: list[list[float]], polys: list[np.nda
               clearance_m: float) -> tuple[list[list[float]], list[np.ndarray], list[str]]:
     """Drop procedural obstacles closer than ``clearance_m`` to any of ``points`` (P, 2); ``kinds``
     (one per polygon) follows its polygons."""
-    keep_c = [c for c in circles
-              if (np.linalg.norm(points - np.array(c[:2]), axis=1) - c[2]).min() > clearance_m]
-    keep_p = [i for i, p in enumerate(polys)
-              if point_segment_distance_m(points, polygon_segments(p)).min() > clearance_m
-              and not _inside(points, p)]
+    centres = np.array(circles, dtype=float).reshape(-1, 3)
+    gap_c = (np.linalg.norm(points[None] - centres[:, None, :2], axis=2) - centres[:, 2:3]).min(axis=1, initial=np.inf)
+    keep_c = [c for c, gap in zip(circles, gap_c) if gap > clearance_m]
+    if polys:  # every polygon's edges in one distance call, then the nearest edge of each polygon
+        firsts = np.cumsum([0] + [len(p) for p in polys[:-1]])
+        edge_gap = point_segment_distance_m(points, np.concatenate([polygon_segments(p) for p in polys])).min(axis=0)
+        gap_p = np.minimum.reduceat(edge_gap, firsts)
+    keep_p = [i for i, p in enumerate(polys) if gap_p[i] > clearance_m and not _inside(points, p)]
     return keep_c, [polys[i] for i in keep_p], [kinds[i] for i in keep_p]
 
 

@@ -7,12 +7,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy import ndimage
 
 from sim.boat import BoatParams
 from sim.geometry import hull_collides
-from sim.planning import goal_distance_field, is_solvable, shortest_path_m
+from sim.planning import dilate_disk, goal_distance_field, is_solvable, shortest_path_m
 from sim.scenario import (HULL_CLEARANCE_MARGIN_M, SCHEMA, Scenario, ScenarioError, available_scenarios,
-                          draw_value, generate_world, load_scenario)
+                          _clear_of, draw_value, generate_world, load_scenario)
 from sim.world import World
 
 SHIPPED = ("primary", "medium", "advanced", "train")
@@ -380,3 +381,29 @@ def test_scenario_variant_changes_only_the_laser_it_is_told(tmp_path, capsys):
         {k: v for k, v in base.spec.items() if k not in ("sensors", "name")}
     assert tool.main(["advanced", "--set", "laser_rays=0", "--suffix", "x", "--out", str(tmp_path / "bad.toml")]) == 2
     assert "laser_rays" in capsys.readouterr().err and not (tmp_path / "bad.toml").exists()
+
+
+@pytest.mark.parametrize("shape,radius_m,cell_m", [((60, 80), 5.0, 1.0), ((90, 70), 5.0, 0.5), ((40, 40), 3.0, 2.0),
+                                                   ((30, 50), 2.2, 0.5), ((20, 20), 0.4, 1.0)])
+def test_disk_dilation_marks_the_cells_the_distance_transform_puts_within_the_radius(shape, radius_m, cell_m):
+    """The solvability grid's clearance by prefix sums marks exactly the cells whose centre lies within
+    the radius of an occupied centre, as thresholding scipy's Euclidean distance transform does."""
+    rng = np.random.default_rng(7)
+    for density in (0.002, 0.03, 0.3):
+        occ = rng.random(shape) < density
+        occ[0, 0] = True
+        expected = ndimage.distance_transform_edt(~occ) * cell_m <= radius_m
+        assert np.array_equal(dilate_disk(occ, radius_m, cell_m), expected)
+
+
+def test_clear_of_drops_exactly_the_obstacles_within_the_clearance():
+    """Obstacles nearer than the clearance to the point, or around it, go; the rest stay, in order."""
+    point = np.array([[50.0, 50.0]])
+    circles = [[50.0, 58.0, 2.0], [50.0, 62.0, 2.0], [80.0, 80.0, 3.0]]  # gaps 6, 10, ~39 m
+    square = np.array([[45.0, 45.0], [55.0, 45.0], [55.0, 55.0], [45.0, 55.0]])  # round the point
+    near = np.array([[50.0, 41.0], [40.0, 41.0], [40.0, 30.0]])  # 9 m away
+    far = np.array([[50.0, 30.0], [40.0, 30.0], [40.0, 20.0]])  # 20 m away
+    kept_c, kept_p, kinds = _clear_of(point, circles, [square, near, far], ["a", "b", "c"], 8.0)
+    assert kept_c == circles[1:]
+    assert kinds == ["b", "c"] and kept_p[0] is near and kept_p[1] is far
+    assert _clear_of(point, [], [], [], 8.0) == ([], [], [])
