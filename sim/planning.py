@@ -33,14 +33,22 @@ less than half of the narrowest gap a training map keeps (12 m), so every gap st
 
 def free_space_grid(world: World, clearance_m: float, cell_m: float = 0.5) -> tuple[np.ndarray, float, float]:
     """Boolean grid (rows north, cols east) of free cells, and the grid origin (north, east)."""
+    occ, n0, e0 = occupancy_grid(world, cell_m)
+    walled = np.pad(occ, 1, constant_values=True)  # the bounds are obstacles too
+    return ~dilate_disk(walled, clearance_m, cell_m)[1:-1, 1:-1], n0, e0
+
+
+def occupancy_grid(world: World, cell_m: float) -> tuple[np.ndarray, float, float]:
+    """Boolean grid (rows north, cols east) of the cells whose centre an obstacle covers (polygons
+    widened by 1.5 cells), and the grid origin (north, east)."""
     (n0, n1), (e0, e1) = world.north_bounds_m, world.east_bounds_m
     rows, cols = int(np.ceil((n1 - n0) / cell_m)), int(np.ceil((e1 - e0) / cell_m))
     cn = n0 + (np.arange(rows) + 0.5) * cell_m
     ce = e0 + (np.arange(cols) + 0.5) * cell_m
     occ = np.zeros((rows, cols), dtype=bool)
     circles = world.circles.reshape(-1, 3)
-    rows_lo, rows_hi = np.searchsorted(cn, circles[:, 0] - circles[:, 2]), np.searchsorted(cn, circles[:, 0] + circles[:, 2])
-    cols_lo, cols_hi = np.searchsorted(ce, circles[:, 1] - circles[:, 2]), np.searchsorted(ce, circles[:, 1] + circles[:, 2])
+    rows_lo, rows_hi = (np.searchsorted(cn, circles[:, 0] + sign * circles[:, 2]) for sign in (-1, 1))
+    cols_lo, cols_hi = (np.searchsorted(ce, circles[:, 1] + sign * circles[:, 2]) for sign in (-1, 1))
     for (north, east, radius), r0, r1, c0, c1 in zip(circles, rows_lo, rows_hi, cols_lo, cols_hi):
         occ[r0:r1, c0:c1] |= (cn[r0:r1, None] - north) ** 2 + (ce[None, c0:c1] - east) ** 2 <= radius ** 2
     for poly in world.polygons:
@@ -52,7 +60,7 @@ def free_space_grid(world: World, clearance_m: float, cell_m: float = 0.5) -> tu
         occ[r0:r1, c0:c1] |= inside
         inside = Path(poly).contains_points(pts, radius=-cell_m * 1.5).reshape(sub_n.shape)
         occ[r0:r1, c0:c1] |= inside  # matplotlib's radius sign depends on orientation: take both
-    return ~dilate_disk(np.pad(occ, 1, constant_values=True), clearance_m, cell_m)[1:-1, 1:-1], n0, e0  # the bounds are obstacles too
+    return occ, n0, e0
 
 
 def dilate_disk(occ: np.ndarray, radius_m: float, cell_m: float) -> np.ndarray:
