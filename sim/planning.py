@@ -79,7 +79,7 @@ def dilate_disk(occ: np.ndarray, radius_m: float, cell_m: float) -> np.ndarray:
     padded = np.concatenate([np.zeros((rows, reach + 1), np.int32), prefix,
                              np.repeat(prefix[:, -1:], reach, axis=1)], axis=1)
     out = np.zeros_like(occ)
-    for dr, w in enumerate(half):
+    for dr, w in enumerate(half[:rows]):  # row offsets beyond the grid reach no cell
         if w < 0:
             continue
         # occupied cells in columns c−w … c+w of each row

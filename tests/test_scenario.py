@@ -384,7 +384,7 @@ def test_scenario_variant_changes_only_the_laser_it_is_told(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("shape,radius_m,cell_m", [((60, 80), 5.0, 1.0), ((90, 70), 5.0, 0.5), ((40, 40), 3.0, 2.0),
-                                                   ((30, 50), 2.2, 0.5), ((20, 20), 0.4, 1.0)])
+                                                   ((30, 50), 2.2, 0.5), ((20, 20), 0.4, 1.0), ((3, 40), 4.0, 1.0)])
 def test_disk_dilation_marks_the_cells_the_distance_transform_puts_within_the_radius(shape, radius_m, cell_m):
     """The solvability grid's clearance by prefix sums marks exactly the cells whose centre lies within
     the radius of an occupied centre, as thresholding scipy's Euclidean distance transform does."""
