@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Map drawing: milliseconds per ``sim.scenario.generate_world``, and its clearance step two ways.
 
-Training draws a new map at the start of every episode (about 50,000 in the shipped run), so map
+Training draws a new map at the start of every episode (about 64,000 in a shipped run of 3.0M boat-steps), so map
 drawing is part of training's wall time. For each scenario the script prints
 
 * the median time of one ``generate_world`` over ``--maps`` draws (the procedural draw, the obstacle
@@ -22,9 +22,8 @@ import time
 import numpy as np
 from scipy import ndimage
 
-from sim.boat import BoatParams
 from sim.planning import dilate_disk, occupancy_grid
-from sim.scenario import HULL_CLEARANCE_MARGIN_M, generate_world, load_scenario
+from sim.scenario import generate_world, load_scenario, solvability_clearance_m
 
 
 def median_ms(fn, repeats: int) -> float:
@@ -47,13 +46,11 @@ def main() -> None:
     ap.add_argument("--maps", type=int, default=300, help="maps drawn per scenario (default 300)")
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args()
-    params = BoatParams()
     print(f"{'scenario':10s} {'map ms':>8s} {'clearance: disk ms':>19s} {'EDT ms':>8s}  same cells")
     for name in args.scenarios:
         scenario = load_scenario(name)
-        pr = scenario.spec["procedural"]
-        cell_m = pr["check_cell_m"]
-        clearance_m = max(0.5 * params.beam_m + HULL_CLEARANCE_MARGIN_M, 0.5 * pr["passage_width_m"])
+        cell_m = scenario.spec["procedural"]["check_cell_m"]
+        clearance_m = solvability_clearance_m(scenario)
         rng = np.random.default_rng(args.seed)
         generate_world(scenario, rng)  # warm-up: numba kernels, imports
         worlds, times = [], []

@@ -400,7 +400,7 @@ def test_clear_of_drops_exactly_the_obstacles_within_the_clearance():
     """Obstacles nearer than the clearance to the point, or around it, go; the rest stay, in order."""
     point = np.array([[50.0, 50.0]])
     circles = [[50.0, 58.0, 2.0], [50.0, 62.0, 2.0], [80.0, 80.0, 3.0]]  # gaps 6, 10, ~39 m
-    square = np.array([[45.0, 45.0], [55.0, 45.0], [55.0, 55.0], [45.0, 55.0]])  # round the point
+    square = np.array([[30.0, 30.0], [70.0, 30.0], [70.0, 70.0], [30.0, 70.0]])  # round the point, edges 20 m off
     near = np.array([[50.0, 41.0], [40.0, 41.0], [40.0, 30.0]])  # 9 m away
     far = np.array([[50.0, 30.0], [40.0, 30.0], [40.0, 20.0]])  # 20 m away
     kept_c, kept_p, kinds = _clear_of(point, circles, [square, near, far], ["a", "b", "c"], 8.0)
