@@ -4,6 +4,9 @@ vanilla DQN targets (Mnih et al. 2015) for the comparison, and DQfD's large-marg
 
 from __future__ import annotations
 
+import dataclasses
+
+import numpy as np
 import torch
 import torch.nn.functional as F
 
@@ -75,15 +78,42 @@ def online_q(online: torch.nn.Module, obs: torch.Tensor, h0: torch.Tensor, actio
     return torch.cat([q_head, q_tail], dim=1)
 
 
+def burn_in_without_graph(online: torch.nn.Module, target: torch.nn.Module,
+                          batch: SequenceBatch) -> tuple[SequenceBatch, torch.Tensor, torch.Tensor]:
+    """R2D2's burn-in without gradients (Kapturowski et al. 2019): each net runs without autograd
+    from the stored state through each row's ``burn_steps`` burn-in steps, and the batch is cut to
+    start at each row's first trained step. Returns the cut batch (B, T − max burn steps) and the
+    online and target nets' states (1, B, S) at its first step. The Q-values of the trained steps
+    are those of one pass over the whole sequence; only the gradient stops at the burn-in."""
+    k = batch.burn_steps
+    width = int(k.max())
+    columns = k[:, None] + np.arange(batch.obs.shape[1] - width)[None, :]
+    rows = np.arange(len(k))[:, None]
+    cut = dataclasses.replace(
+        batch, **{name: getattr(batch, name)[rows, columns]
+                  for name in ("obs", "actions", "rewards", "terminated", "mask", "learn",
+                               "teacher_actions", "aux_targets")},
+        burn_steps=np.zeros_like(k))
+    obs = torch.as_tensor(batch.obs[:, :width])
+    actions = torch.as_tensor(batch.actions[:, :width])
+    h0 = torch.as_tensor(batch.hidden0)[None]
+    steps = torch.as_tensor(k)
+    with torch.no_grad():
+        states = [net.state_after(obs, h0, actions, steps) for net in (online, target)]
+    return cut, states[0], states[1]
+
+
 def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: SequenceBatch, gamma: float,
                   double: bool, n_step: int = 1, imitation_weight: float = 0.0,
                   imitation_margin: float = 0.8, aux_weight: float = 0.0,
-                  teacher_aux_weight: float = 0.0) -> tuple[torch.Tensor, dict]:
+                  teacher_aux_weight: float = 0.0,
+                  detach_burn_in: bool = False) -> tuple[torch.Tensor, dict]:
     """Huber TD loss over the trained steps of a batch of sequences, with ``n_step`` returns.
 
-    Both nets start from the stored actor state and run over the whole sequence (burn-in included, as
-    R2D2 does). A step is trained only if its n-step target is complete: the episode terminated inside
-    the window, or step k+n is stored in the same episode (targets cut by a time limit are skipped).
+    Both nets start from the stored actor state and run over the whole sequence, burn-in included; by
+    default the gradient flows back through the burn-in too (R2D2 stops it there: ``detach_burn_in``).
+    A step is trained only if its n-step target is complete: the episode terminated inside the window,
+    or step k+n is stored in the same episode (targets cut by a time limit are skipped).
     Each sequence's loss is scaled by its importance-sampling weight; ``stats["priority"]`` (B,) is
     R2D2's new priority per sequence, 0.9·max + 0.1·mean of |TD error| over its trained steps.
     With ``imitation_weight`` λ > 0, λ times the mean ``margin_loss`` over the trained steps that carry a
@@ -93,17 +123,22 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
     With ``teacher_aux_weight`` > 0 the auxiliary head's outputs are instead logits of the teacher's
     command: that weight times their cross-entropy over every stored step with a label is added. The
     Q-values are left to the TD loss, unlike the margin term (policy distillation as an auxiliary task).
+    With ``detach_burn_in`` the burn-in runs without autograd (``burn_in_without_graph``): the same loss
+    value, a gradient that stops at the first trained step, and auxiliary terms over the steps from
+    there on only.
     """
     n = n_step
+    h0_online = h0_target = torch.as_tensor(batch.hidden0)[None]
+    if detach_burn_in and batch.burn_steps.max() > 0:
+        batch, h0_online, h0_target = burn_in_without_graph(online, target, batch)
     obs = torch.as_tensor(batch.obs)
-    h0 = torch.as_tensor(batch.hidden0)[None]
     actions = torch.as_tensor(batch.actions)
     if aux_weight > 0 or teacher_aux_weight > 0:
-        q_online, aux_pred, _ = online.q_and_aux(obs, h0, actions)
+        q_online, aux_pred, _ = online.q_and_aux(obs, h0_online, actions)
     else:
-        q_online = online_q(online, obs, h0, actions, obs.shape[1] - n)
+        q_online = online_q(online, obs, h0_online, actions, obs.shape[1] - n)
     with torch.no_grad():
-        q_target, _ = target(obs, h0, actions)
+        q_target, _ = target(obs, h0_target, actions)
     rewards = torch.as_tensor(batch.rewards)
     term = torch.as_tensor(batch.terminated)
     mask = torch.as_tensor(batch.mask)

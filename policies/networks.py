@@ -122,6 +122,20 @@ class RecurrentQNet(nn.Module):
         q = self.head(out)
         return q, self.aux_head(out), self._next_state(q, h)
 
+    def state_after(self, obs: torch.Tensor, state: torch.Tensor, actions: torch.Tensor,
+                    steps: torch.Tensor) -> torch.Tensor:
+        """The state (1, B, S) after the first ``steps[b]`` (0 … T) steps of each row b of a replayed
+        sequence, the commands taken feeding the previous-action input (as ``forward`` over those steps
+        with each row cut to its own length, then ``with_action`` of its last command taken)."""
+        out, _ = self._recur(obs, state, actions)
+        rows = torch.arange(obs.shape[0])
+        h = torch.cat([state[0, :, : self.hidden].unsqueeze(1), out], dim=1)[rows, steps]  # (B, H)
+        if not self.prev_action:
+            return h[None]
+        taken = nn.functional.one_hot(actions.clamp(min=0), self.n_actions).to(state.dtype)
+        prev = torch.cat([state[0, :, self.hidden:].unsqueeze(1), taken], dim=1)[rows, steps]
+        return torch.cat([h, prev], dim=-1)[None]
+
     def _recur(self, obs: torch.Tensor, state: torch.Tensor,
                actions: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         """GRU outputs (B, T, hidden) and its last state (1, B, hidden)."""

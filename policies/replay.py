@@ -40,6 +40,7 @@ class SequenceBatch:
     start: np.ndarray  # (B, 2) int64: (absolute time, lane) of the first trained step, for priorities
     teacher_actions: np.ndarray  # (B, T) int64: the teacher's command per step, −1 where there is none
     aux_targets: np.ndarray  # (B, T, K) float32: auxiliary targets per step (K = 0 without them)
+    burn_steps: np.ndarray  # (B,) int64: burn-in steps before the first trained step (≤ burn_in)
 
 
 class SequenceReplay:
@@ -148,4 +149,5 @@ class SequenceReplay:
             start=np.stack([s, lane], axis=1),
             teacher_actions=np.where(mask, self.teacher_actions[idx, lane[:, None]], -1),
             aux_targets=self.aux_targets[idx, lane[:, None]] * mask[..., None],
+            burn_steps=s - b0,
         )

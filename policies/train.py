@@ -69,6 +69,7 @@ class TrainConfig:
     learn_len: int = 10  # UANOA: trained steps per sequence (DQN: 1)
     align_windows: bool = False  # training windows tile each episode, so its opening steps are trained
     #                              as often as the rest (policies.replay)
+    detach_burn_in: bool = False  # run the burn-in without autograd, as R2D2 (policies.learner)
     updates_per_step: float = 2.0  # gradient updates per batched env step (the replay ratio; 1 until December 2026)
     gamma: float = 0.99
     lr: float = 3e-4
@@ -117,7 +118,7 @@ class TrainConfig:
 
 
 BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_start": 0.4, "ema_decay": 0.0,
-                 "align_windows": False, "explore_repeat_max": 1, "collision_reward": -2.0,
+                 "align_windows": False, "detach_burn_in": False, "explore_repeat_max": 1, "collision_reward": -2.0,
                  "goal_reward": 2.0,
                  "snapshot_every_steps": 0, "actor_process": False, "imitation_weight": 0.0,
                  "imitation_margin": 0.8, "teacher_drive_start": 0.0, "teacher_drive_end": 0.0,
@@ -416,7 +417,8 @@ class Trainer:
         batch = self.replay.sample(self.rng, c.batch, burn, learn, c.n_step, beta, c.align_windows)
         loss, stats = sequence_loss(self.online, self.target, batch, c.gamma, c.double, c.n_step,
                                     c.imitation_weight, c.imitation_margin,
-                                    c.aux_weight if c.aux_seen_rays else 0.0, c.teacher_aux_weight)
+                                    c.aux_weight if c.aux_seen_rays else 0.0, c.teacher_aux_weight,
+                                    c.detach_burn_in)
         if c.priority_exponent > 0:
             self.replay.update_priorities(batch.start, stats["priority"])
         self.opt.zero_grad()
@@ -439,6 +441,8 @@ OPTION_HELP = {
     "snapshot_every_steps": "keep the weights every N boat-steps in OUT/snapshots (0 = none) ",
     "align_windows": "start training windows at multiples of --learn-len from the episode's first step, "
                      "so an episode's opening steps are trained on as often as the rest ",
+    "detach_burn_in": "run the burn-in steps without autograd, as R2D2 does: the same loss, no backward work "
+                      "for those steps, and no gradient into the state they reach ",
     "explore_repeat_max": "hold a random command for up to this many decisions (1 = plain epsilon-greedy) ",
     "goal_reward": "the reward for arriving, in place of the preset's (the paper gives no value) ",
     "ema_decay": "also keep an exponential moving average of the weights (0 = none) ",

@@ -2,7 +2,9 @@
 
 Prints the median over ``--repeats`` updates per batch size, for the torch thread count given. The
 replay is filled with random transitions of the training shape (64 lanes, 4000 steps, 13 rays);
-sequences are the shipped recipe's 5 burn-in + 10 trained + 5 look-ahead steps.
+sequences are the shipped recipe's 5 burn-in + 10 trained + 5 look-ahead steps. ``--detach-burn-in``
+also times each batch size with the burn-in run without autograd (``uanoa-train --detach-burn-in``),
+alternating the two so that both meet the same machine load.
 
     OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 64 128
     python scripts/bench_update.py --threads 2 --batch 32 64 128
@@ -39,6 +41,8 @@ def main() -> None:
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--batch", type=int, nargs="+", default=[32, 64])
     ap.add_argument("--repeats", type=int, default=40)
+    ap.add_argument("--detach-burn-in", action="store_true",
+                    help="also time updates whose burn-in runs without autograd")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg = TrainConfig()
@@ -48,17 +52,21 @@ def main() -> None:
     rng = np.random.default_rng(0)
     replay = filled_replay(cfg, observation_size(13), online.initial_hidden(1).shape[-1], rng)
     print(f"torch threads {args.threads}; median of {args.repeats} updates")
+    modes = [False, True] if args.detach_burn_in else [False]
     for batch in args.batch:
-        times = []
+        times: dict[bool, list[float]] = {mode: [] for mode in modes}
         for _ in range(args.repeats + 5):
-            t0 = time.perf_counter()
-            b = replay.sample(rng, batch, cfg.burn_in, cfg.learn_len, cfg.n_step)
-            loss, _ = sequence_loss(online, target, b, cfg.gamma, True, cfg.n_step)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            times.append(time.perf_counter() - t0)
-        print(f"batch {batch:4d}: {1e3 * np.median(times[5:]):6.1f} ms per update")
+            for detach in modes:
+                t0 = time.perf_counter()
+                b = replay.sample(rng, batch, cfg.burn_in, cfg.learn_len, cfg.n_step)
+                loss, _ = sequence_loss(online, target, b, cfg.gamma, True, cfg.n_step, detach_burn_in=detach)
+                opt.zero_grad()
+                loss.backward()
+                opt.step()
+                times[detach].append(time.perf_counter() - t0)
+        for detach in modes:
+            label = ", burn-in without autograd" if detach else ""
+            print(f"batch {batch:4d}: {1e3 * np.median(times[detach][5:]):6.1f} ms per update{label}")
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ import torch
 from policies.agents import NetConfig, QPolicy, build_net, pretrained_path
 from policies.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from policies.ensemble import load_q_policy
-from policies.learner import online_q, sequence_loss, td_targets
+from policies.learner import burn_in_without_graph, online_q, sequence_loss, td_targets
 from policies.networks import FeedForwardQNet, RecurrentQNet
 from policies.replay import SequenceReplay
 from policies.train import TrainConfig, Trainer, training_rollout
@@ -192,6 +192,88 @@ def test_online_q_without_a_graph_over_the_look_ahead_matches_one_pass(prev_acti
         wrong, _ = net(obs[:, 6:], greedy_state, actions[:, 6:])
         taken = actions[:, 5] != full[:, 5].argmax(dim=-1)
         assert taken.any() and not torch.allclose(wrong[taken, 0], full[taken, 6])
+
+
+def _random_sequence_batch(net: RecurrentQNet, rng: np.random.Generator, burn_in: int, learn: int, n_step: int):
+    """A batch of 16 sequences from 6 lanes of random transitions in episodes of 2–11 steps, so that
+    some sequences have their whole burn-in and some start at their episode's first step."""
+    lanes, obs_size = 6, 5
+    replay = SequenceReplay(capacity_steps=120, lanes=lanes, obs_size=obs_size, hidden_size=net.state_size)
+    ep_id, ep_step, length = np.arange(lanes), np.zeros(lanes, int), rng.integers(2, 12, lanes)
+    for _ in range(150):
+        done = ep_step + 1 >= length
+        replay.add(rng.normal(size=(lanes, obs_size)).astype(np.float32),
+                   rng.normal(size=(lanes, net.state_size)).astype(np.float32), rng.integers(0, 13, lanes),
+                   rng.normal(size=lanes).astype(np.float32), (done & (rng.random(lanes) < 0.7)).astype(np.float32),
+                   ep_id, ep_step)
+        ep_step += 1
+        ep_id = np.where(done, ep_id + lanes, ep_id)
+        ep_step[done], length[done] = 0, rng.integers(2, 12, done.sum())
+    batch = replay.sample(rng, 16, burn_in, learn, n_step)
+    assert (batch.burn_steps == burn_in).any() and (batch.burn_steps < burn_in).any()
+    return batch
+
+
+@pytest.mark.parametrize("prev_action", [False, True])
+def test_burn_in_without_graph_keeps_the_loss_and_stops_the_gradient_at_the_first_trained_step(prev_action):
+    torch.manual_seed(0)
+    online, target = (RecurrentQNet(n_rays=2, hidden=6, head_units=8, prev_action=prev_action) for _ in range(2))
+    batch = _random_sequence_batch(online, np.random.default_rng(1), burn_in=4, learn=5, n_step=2)
+    full, full_stats = sequence_loss(online, target, batch, 0.9, True, 2)
+    cut, cut_stats = sequence_loss(online, target, batch, 0.9, True, 2, detach_burn_in=True)
+    assert torch.allclose(cut, full, atol=1e-6)
+    assert np.allclose(cut_stats["priority"], full_stats["priority"], atol=1e-5)
+    cut_batch, _, _ = burn_in_without_graph(online, target, batch)
+    assert cut_batch.learn.sum() == batch.learn.sum() and (cut_batch.learn[:, 0] == 1).all()
+
+    # the gradient: each row alone, its burn-in run without autograd by forward and with_action, then
+    # the plain loss from there on (the target a copy of the online net, so that one state serves both)
+    target.load_state_dict(online.state_dict())
+
+    def grads(loss: torch.Tensor) -> list[torch.Tensor]:
+        online.zero_grad()
+        loss.backward()
+        return [p.grad.clone() for p in online.parameters()]
+
+    expected = [torch.zeros_like(p) for p in online.parameters()]
+    total = sequence_loss(online, target, batch, 0.9, True, 2)[1]["trained_steps"]
+    for b, k in enumerate(batch.burn_steps):
+        state = torch.as_tensor(batch.hidden0[b:b + 1])[None]
+        if k:
+            with torch.no_grad():
+                _, state = online(torch.as_tensor(batch.obs[b:b + 1, :k]), state,
+                                  torch.as_tensor(batch.actions[b:b + 1, :k]))
+                state = online.with_action(state, torch.as_tensor(batch.actions[b:b + 1, k - 1]))
+        row = replace(batch, **{name: getattr(batch, name)[b:b + 1, k:] for name in
+                                ("obs", "actions", "rewards", "terminated", "mask", "learn",
+                                 "teacher_actions", "aux_targets")},
+                      hidden0=state[0].numpy(), weight=batch.weight[b:b + 1], burn_steps=batch.burn_steps[b:b + 1] * 0)
+        loss, stats = sequence_loss(online, target, row, 0.9, True, 2)
+        if row.learn.sum():
+            expected = [e + g * stats["trained_steps"] / total for e, g in zip(expected, grads(loss))]
+    detached = grads(sequence_loss(online, target, batch, 0.9, True, 2, detach_burn_in=True)[0])
+    through = grads(sequence_loss(online, target, batch, 0.9, True, 2)[0])
+    assert all(torch.allclose(d, e, atol=1e-5) for d, e in zip(detached, expected))
+    assert not all(torch.allclose(t, e, atol=1e-5) for t, e in zip(through, expected))
+
+
+@pytest.mark.parametrize("flag", [False, True])
+def test_detach_burn_in_option_reaches_the_trainers_loss_and_is_saved(tmp_path, monkeypatch, flag):
+    import policies.train as train
+    seen: list[bool] = []
+    original = train.sequence_loss
+
+    def spy(*args, **kwargs):
+        seen.append(args[-1] if len(args) > 10 else kwargs.get("detach_burn_in", False))
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(train, "sequence_loss", spy)
+    argv = ["--out", str(tmp_path), "--env-steps", "320", "--lanes", "16", "--replay-steps", "200",
+            "--warmup-steps", "160", "--batch", "8", "--learn-len", "4", "--burn-in", "2"]
+    cfg, out, _ = train.parse_args(argv + (["--detach-burn-in"] if flag else []))
+    Trainer(replace(cfg, checkpoint_every_s=1e9), out).run()
+    assert seen and set(seen) == {flag}
+    assert load_checkpoint(tmp_path / "final.pt")["config"]["train"]["detach_burn_in"] is flag
 
 
 def test_memory_task_gru_solves_and_mlp_cannot():
