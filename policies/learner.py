@@ -90,9 +90,7 @@ def burn_in_without_graph(online: torch.nn.Module, target: torch.nn.Module,
     columns = k[:, None] + np.arange(batch.obs.shape[1] - width)[None, :]
     rows = np.arange(len(k))[:, None]
     cut = dataclasses.replace(
-        batch, **{name: getattr(batch, name)[rows, columns]
-                  for name in ("obs", "actions", "rewards", "terminated", "mask", "learn",
-                               "teacher_actions", "aux_targets")},
+        batch, **{name: getattr(batch, name)[rows, columns] for name in SequenceBatch.STEP_FIELDS},
         burn_steps=np.zeros_like(k))
     obs = torch.as_tensor(batch.obs[:, :width])
     actions = torch.as_tensor(batch.actions[:, :width])

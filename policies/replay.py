@@ -42,6 +42,9 @@ class SequenceBatch:
     aux_targets: np.ndarray  # (B, T, K) float32: auxiliary targets per step (K = 0 without them)
     burn_steps: np.ndarray  # (B,) int64: burn-in steps before the first trained step (≤ burn_in)
 
+    STEP_FIELDS = ("obs", "actions", "rewards", "terminated", "mask", "learn", "teacher_actions", "aux_targets")
+    """The fields that hold one entry per step (B, T, …)."""
+
 
 class SequenceReplay:
     """Circular time × lane storage of transitions with recurrent states."""

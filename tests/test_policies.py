@@ -14,7 +14,7 @@ from policies.checkpoint import CheckpointError, load_checkpoint, save_checkpoin
 from policies.ensemble import load_q_policy
 from policies.learner import burn_in_without_graph, online_q, sequence_loss, td_targets
 from policies.networks import FeedForwardQNet, RecurrentQNet
-from policies.replay import SequenceReplay
+from policies.replay import SequenceBatch, SequenceReplay
 from policies.train import TrainConfig, Trainer, training_rollout
 
 torch.set_num_threads(1)
@@ -244,9 +244,7 @@ def test_burn_in_without_graph_keeps_the_loss_and_stops_the_gradient_at_the_firs
                 _, state = online(torch.as_tensor(batch.obs[b:b + 1, :k]), state,
                                   torch.as_tensor(batch.actions[b:b + 1, :k]))
                 state = online.with_action(state, torch.as_tensor(batch.actions[b:b + 1, k - 1]))
-        row = replace(batch, **{name: getattr(batch, name)[b:b + 1, k:] for name in
-                                ("obs", "actions", "rewards", "terminated", "mask", "learn",
-                                 "teacher_actions", "aux_targets")},
+        row = replace(batch, **{name: getattr(batch, name)[b:b + 1, k:] for name in SequenceBatch.STEP_FIELDS},
                       hidden0=state[0].numpy(), weight=batch.weight[b:b + 1], burn_steps=batch.burn_steps[b:b + 1] * 0)
         loss, stats = sequence_loss(online, target, row, 0.9, True, 2)
         if row.learn.sum():
