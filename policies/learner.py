@@ -60,22 +60,27 @@ def margin_loss(q: torch.Tensor, teacher_actions: torch.Tensor, margin: float) -
 
 
 def online_q(online: torch.nn.Module, obs: torch.Tensor, h0: torch.Tensor, actions: torch.Tensor,
-             graph_steps: int) -> torch.Tensor:
+             graph_steps: int, aux: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:
     """The online net's Q-values (B, T, A) over whole sequences, with autograd over the first
-    ``graph_steps`` steps only.
+    ``graph_steps`` steps only; with ``aux``, also its auxiliary head's predictions (B, graph_steps, K)
+    over those steps (else None).
 
     The later steps (the n-step look-ahead) only pick the double-DQN command, detached, so they run
     without a graph from the state the earlier steps reach, with the command actually taken as the
     previous-action input: the same values and gradients as one pass over the sequence, and no backward
     work for those steps (5 of the shipped recipe's 20; time it with scripts/bench_update.py).
     """
-    q_head, state = online(obs[:, :graph_steps], h0, actions[:, :graph_steps])
+    head_obs, head_actions = obs[:, :graph_steps], actions[:, :graph_steps]
+    if aux:
+        q_head, aux_pred, state = online.q_and_aux(head_obs, h0, head_actions)
+    else:
+        (q_head, state), aux_pred = online(head_obs, h0, head_actions), None
     if graph_steps >= obs.shape[1]:
-        return q_head
+        return q_head, aux_pred
     with torch.no_grad():
         state = online.with_action(state.detach(), actions[:, graph_steps - 1])
         q_tail, _ = online(obs[:, graph_steps:], state, actions[:, graph_steps:])
-    return torch.cat([q_head, q_tail], dim=1)
+    return torch.cat([q_head, q_tail], dim=1), aux_pred
 
 
 def burn_in_without_graph(online: torch.nn.Module, target: torch.nn.Module,
@@ -104,8 +109,8 @@ def burn_in_without_graph(online: torch.nn.Module, target: torch.nn.Module,
 def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: SequenceBatch, gamma: float,
                   double: bool, n_step: int = 1, imitation_weight: float = 0.0,
                   imitation_margin: float = 0.8, aux_weight: float = 0.0,
-                  teacher_aux_weight: float = 0.0,
-                  detach_burn_in: bool = False) -> tuple[torch.Tensor, dict]:
+                  teacher_aux_weight: float = 0.0, detach_burn_in: bool = False,
+                  aux_over_look_ahead: bool = False) -> tuple[torch.Tensor, dict]:
     """Huber TD loss over the trained steps of a batch of sequences, with ``n_step`` returns.
 
     Both nets start from the stored actor state and run over the whole sequence, burn-in included; by
@@ -117,10 +122,13 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
     With ``imitation_weight`` λ > 0, λ times the mean ``margin_loss`` over the trained steps that carry a
     teacher's label is added (DQfD, Hester et al. 2018, who use λ = 1 and a margin of 0.8).
     With ``aux_weight`` > 0 (a net with an auxiliary head), that weight times the mean squared error of
-    the head's predictions of ``batch.aux_targets`` over every stored step of the sequences is added.
+    the head's predictions of ``batch.aux_targets`` over the stored steps before the look-ahead is added.
     With ``teacher_aux_weight`` > 0 the auxiliary head's outputs are instead logits of the teacher's
-    command: that weight times their cross-entropy over every stored step with a label is added. The
+    command: that weight times their cross-entropy over those steps with a label is added. The
     Q-values are left to the TD loss, unlike the margin term (policy distillation as an auxiliary task).
+    The look-ahead steps then run without autograd, as without an auxiliary term (``online_q``);
+    ``aux_over_look_ahead`` keeps them in the graph and in the auxiliary terms (the rule of the runs
+    before December 18, 2026).
     With ``detach_burn_in`` the burn-in runs without autograd (``burn_in_without_graph``): the same loss
     value, a gradient that stops at the first trained step, and auxiliary terms over the steps from
     there on only.
@@ -131,10 +139,9 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
         batch, h0_online, h0_target = burn_in_without_graph(online, target, batch)
     obs = torch.as_tensor(batch.obs)
     actions = torch.as_tensor(batch.actions)
-    if aux_weight > 0 or teacher_aux_weight > 0:
-        q_online, aux_pred, _ = online.q_and_aux(obs, h0_online, actions)
-    else:
-        q_online = online_q(online, obs, h0_online, actions, obs.shape[1] - n)
+    aux = aux_weight > 0 or teacher_aux_weight > 0
+    aux_steps = obs.shape[1] if aux_over_look_ahead else obs.shape[1] - n
+    q_online, aux_pred = online_q(online, obs, h0_online, actions, aux_steps if aux else obs.shape[1] - n, aux)
     with torch.no_grad():
         q_target, _ = target(obs, h0_target, actions)
     rewards = torch.as_tensor(batch.rewards)
@@ -163,14 +170,14 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
         agree = (q_online[:, :T].detach().argmax(dim=-1) == teacher).float()
         stats["teacher_agreement"] = float((agree * labelled).sum() / labelled.sum().clamp(min=1.0))
     if aux_weight > 0:
-        mask_all = torch.as_tensor(batch.mask)
-        aux_error = ((aux_pred - torch.as_tensor(batch.aux_targets)) ** 2).mean(dim=-1)
+        mask_all = torch.as_tensor(batch.mask)[:, :aux_steps]
+        aux_error = ((aux_pred - torch.as_tensor(batch.aux_targets)[:, :aux_steps]) ** 2).mean(dim=-1)
         aux_loss = (aux_error * mask_all).sum() / mask_all.sum().clamp(min=1.0)
         loss = loss + aux_weight * aux_loss
         stats["aux_loss"] = float(aux_loss.detach())
     if teacher_aux_weight > 0:
-        teacher = torch.as_tensor(batch.teacher_actions)
-        labelled = torch.as_tensor(batch.mask) * (teacher >= 0)
+        teacher = torch.as_tensor(batch.teacher_actions)[:, :aux_steps]
+        labelled = torch.as_tensor(batch.mask)[:, :aux_steps] * (teacher >= 0)
         ce = F.cross_entropy(aux_pred.flatten(0, 1), teacher.clamp(min=0).flatten(), reduction="none")
         teacher_loss = (ce.view_as(labelled) * labelled).sum() / labelled.sum().clamp(min=1.0)
         loss = loss + teacher_aux_weight * teacher_loss

@@ -108,6 +108,8 @@ class TrainConfig:
     aux_weight: float = 1.0  # weight of that auxiliary loss beside the TD loss
     aux_range_m: float = 0.0  # reach of those rays (0 = the laser's range)
     aux_true_chart: bool = False  # the rays see the whole true chart, not only what the fan has shown
+    aux_over_look_ahead: bool = False  # the auxiliary loss also covers the n-step look-ahead steps (and
+    #                                    they keep autograd; the rule before December 18, 2026)
     decision_periods: int = 1  # each decision holds its command this many 0.5 s periods (action repeat)
     teacher_aux_weight: float = 0.0  # > 0: an auxiliary head on the GRU learns the MPC teacher's command
     #                                  (cross-entropy, this weight beside the TD loss; policies.learner)
@@ -124,7 +126,8 @@ BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_star
                  "imitation_margin": 0.8, "teacher_drive_start": 0.0, "teacher_drive_end": 0.0,
                  "teacher_seen_only": False, "label_lanes": 0, "memory_sectors": 0, "memory_steps": MemoryConfig.steps,
                  "dueling": False, "route_hint": False, "aux_seen_rays": 0, "aux_weight": 1.0,
-                 "aux_range_m": 0.0, "aux_true_chart": False, "decision_periods": 1, "teacher_aux_weight": 0.0}
+                 "aux_range_m": 0.0, "aux_true_chart": False, "aux_over_look_ahead": True, "decision_periods": 1,
+                 "teacher_aux_weight": 0.0}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -418,7 +421,7 @@ class Trainer:
         loss, stats = sequence_loss(self.online, self.target, batch, c.gamma, c.double, c.n_step,
                                     c.imitation_weight, c.imitation_margin,
                                     c.aux_weight if c.aux_seen_rays else 0.0, c.teacher_aux_weight,
-                                    c.detach_burn_in)
+                                    detach_burn_in=c.detach_burn_in, aux_over_look_ahead=c.aux_over_look_ahead)
         if c.priority_exponent > 0:
             self.replay.update_priorities(batch.start, stats["priority"])
         self.opt.zero_grad()
@@ -465,6 +468,9 @@ OPTION_HELP = {
     "aux_weight": "weight of that auxiliary loss beside the TD loss ",
     "aux_range_m": "reach of the auxiliary rays in metres (0 = the laser's range) ",
     "aux_true_chart": "the auxiliary rays see the whole true chart instead of what the fan has shown ",
+    "aux_over_look_ahead": "the auxiliary loss (--aux-seen-rays or --teacher-aux-weight) also covers the n-step "
+                           "look-ahead steps, which then keep autograd (slower; the rule of runs before "
+                           "December 18, 2026) ",
     "teacher_aux_weight": "train an auxiliary head on the GRU to predict the MPC teacher's command in every "
                           "labelled step (cross-entropy, this weight beside the TD loss; the Q-values are left "
                           "to TD; training only, 0 = none); --label-lanes and --teacher-seen-only shape the teacher ",

@@ -3,11 +3,15 @@
 Prints the median over ``--repeats`` updates per batch size, for the torch thread count given. The
 replay is filled with random transitions of the training shape (64 lanes, 4000 steps, 13 rays);
 sequences are the shipped recipe's 5 burn-in + 10 trained + 5 look-ahead steps. ``--detach-burn-in``
-also times each batch size with the burn-in run without autograd (``uanoa-train --detach-burn-in``),
-alternating the two so that both meet the same machine load.
+also times each batch size with the burn-in run without autograd (``uanoa-train --detach-burn-in``);
+``--aux-rays K`` also times updates that train a K-ray auxiliary head (``uanoa-train --aux-seen-rays``),
+its loss over the steps before the look-ahead (the default) and over the whole sequence
+(``--aux-over-look-ahead``).
+The modes alternate, so that all meet the same machine load.
 
     OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 64 128
     python scripts/bench_update.py --threads 2 --batch 32 64 128
+    OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 --aux-rays 24 --repeats 200
 """
 
 from __future__ import annotations
@@ -26,13 +30,15 @@ from policies.train import TrainConfig
 from sim.observation import observation_size
 
 
-def filled_replay(cfg: TrainConfig, obs_size: int, hidden: int, rng: np.random.Generator) -> SequenceReplay:
-    replay = SequenceReplay(cfg.replay_steps, cfg.lanes, obs_size, hidden)
+def filled_replay(cfg: TrainConfig, obs_size: int, hidden: int, rng: np.random.Generator,
+                  aux_rays: int = 0) -> SequenceReplay:
+    replay = SequenceReplay(cfg.replay_steps, cfg.lanes, obs_size, hidden, aux_size=aux_rays)
     for t in range(cfg.replay_steps):
         replay.add(rng.random((cfg.lanes, obs_size), dtype=np.float32), np.zeros((cfg.lanes, hidden), np.float32),
                    rng.integers(0, N_ACTIONS, cfg.lanes), rng.random(cfg.lanes, dtype=np.float32),
                    (rng.random(cfg.lanes) < 0.02).astype(np.float32),
-                   np.arange(cfg.lanes) + cfg.lanes * (t // 40), np.full(cfg.lanes, t % 40))
+                   np.arange(cfg.lanes) + cfg.lanes * (t // 40), np.full(cfg.lanes, t % 40),
+                   aux_targets=rng.random((cfg.lanes, aux_rays), dtype=np.float32))
     return replay
 
 
@@ -43,30 +49,40 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=40)
     ap.add_argument("--detach-burn-in", action="store_true",
                     help="also time updates whose burn-in runs without autograd")
+    ap.add_argument("--aux-rays", type=int, default=0,
+                    help="also time updates that train an auxiliary head of this many outputs, its "
+                         "loss before the look-ahead and over the whole sequence")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg = TrainConfig()
-    net_cfg = NetConfig(head_units=cfg.head_units, prev_action=cfg.prev_action)
+    net_cfg = NetConfig(head_units=cfg.head_units, prev_action=cfg.prev_action, aux_outputs=args.aux_rays)
     online, target = build_net("uanoa", net_cfg), build_net("uanoa", net_cfg)
     opt = torch.optim.Adam(online.parameters(), lr=cfg.lr, fused=True)
     rng = np.random.default_rng(0)
-    replay = filled_replay(cfg, observation_size(13), online.initial_hidden(1).shape[-1], rng)
+    replay = filled_replay(cfg, observation_size(13), online.initial_hidden(1).shape[-1], rng, args.aux_rays)
     print(f"torch threads {args.threads}; median of {args.repeats} updates")
-    modes = [False, True] if args.detach_burn_in else [False]
+    modes = {"": {}}
+    if args.detach_burn_in:
+        modes[", burn-in without autograd"] = {"detach_burn_in": True}
+    if args.aux_rays:
+        aux = {f", {args.aux_rays}-ray aux head{label}": {**options, "aux_weight": 1.0}
+               for label, options in modes.items()}
+        modes.update(aux)
+        modes.update({f"{label} over the look-ahead": {**options, "aux_over_look_ahead": True}
+                      for label, options in aux.items()})
     for batch in args.batch:
-        times: dict[bool, list[float]] = {mode: [] for mode in modes}
+        times: dict[str, list[float]] = {label: [] for label in modes}
         for _ in range(args.repeats + 5):
-            for detach in modes:
+            for label, options in modes.items():
                 t0 = time.perf_counter()
                 b = replay.sample(rng, batch, cfg.burn_in, cfg.learn_len, cfg.n_step)
-                loss, _ = sequence_loss(online, target, b, cfg.gamma, True, cfg.n_step, detach_burn_in=detach)
+                loss, _ = sequence_loss(online, target, b, cfg.gamma, True, cfg.n_step, **options)
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
-                times[detach].append(time.perf_counter() - t0)
-        for detach in modes:
-            label = ", burn-in without autograd" if detach else ""
-            print(f"batch {batch:4d}: {1e3 * np.median(times[detach][5:]):6.1f} ms per update{label}")
+                times[label].append(time.perf_counter() - t0)
+        for label in modes:
+            print(f"batch {batch:4d}: {1e3 * np.median(times[label][5:]):6.1f} ms per update{label}")
 
 
 if __name__ == "__main__":

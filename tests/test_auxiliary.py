@@ -50,7 +50,10 @@ def test_replayed_aux_targets_belong_to_the_steps_they_were_stored_with():
         np.testing.assert_array_equal(np.diff(stored_at[b, steps]), 1)  # consecutive steps, in order
 
 
-def test_aux_loss_adds_its_weighted_prediction_error_and_reaches_the_gru():
+@pytest.mark.parametrize("over_look_ahead", [False, True])
+def test_aux_loss_adds_its_weighted_prediction_error_and_reaches_the_gru(over_look_ahead):
+    """The auxiliary term covers the steps before the n-step look-ahead (all stored steps with
+    ``aux_over_look_ahead``), and the look-ahead's gradient-free pass leaves the TD gradient as it was."""
     torch.manual_seed(0)
     rng = np.random.default_rng(1)
     net = build_net("uanoa", NetConfig(prev_action=True, aux_outputs=3))
@@ -59,16 +62,32 @@ def test_aux_loss_adds_its_weighted_prediction_error_and_reaches_the_gru():
     plain, _ = sequence_loss(net, target, batch, 0.99, True, 5)
     plain.backward()
     assert net.aux_head.weight.grad is None  # without a weight the head is not trained
+    td_grad = [p.grad.clone() for p in net.gru.parameters()]
     net.zero_grad()
-    with_aux, stats = sequence_loss(net, target, batch, 0.99, True, 5, aux_weight=2.0)
+    with_aux, stats = sequence_loss(net, target, batch, 0.99, True, 5, aux_weight=2.0,
+                                    aux_over_look_ahead=over_look_ahead)
     obs, h0, actions = (torch.as_tensor(x) for x in (batch.obs, batch.hidden0[None], batch.actions))
     q, predicted, _ = net.q_and_aux(obs, h0, actions)
-    mask = torch.as_tensor(batch.mask)
-    by_hand = (((predicted.detach() - torch.as_tensor(batch.aux_targets)) ** 2).mean(-1) * mask).sum() / mask.sum()
+    steps = obs.shape[1] if over_look_ahead else obs.shape[1] - 5
+    mask = torch.as_tensor(batch.mask)[:, :steps]
+    assert (torch.as_tensor(batch.mask)[:, steps:] > 0).any() or over_look_ahead  # some steps are left out
+    error = ((predicted.detach() - torch.as_tensor(batch.aux_targets)) ** 2).mean(-1)[:, :steps]
+    by_hand = (error * mask).sum() / mask.sum()
     assert abs(stats["aux_loss"] - float(by_hand)) < 1e-6 and stats["aux_loss"] > 0
     assert abs(float((with_aux - plain).detach()) - 2.0 * float(by_hand)) < 1e-5
     with_aux.backward()
     assert net.aux_head.weight.grad.abs().sum() > 0 and net.gru.weight_hh_l0.grad.abs().sum() > 0
+    # the gradient is the TD term's plus the auxiliary term's, whichever pass computed the Q-values
+    net.zero_grad()
+    aux_error = ((predicted - torch.as_tensor(batch.aux_targets)) ** 2).mean(-1)[:, :steps]
+    (2.0 * (aux_error * mask).sum() / mask.sum()).backward()
+    aux_grad = [p.grad.clone() for p in net.gru.parameters()]
+    net.zero_grad()
+    with_aux, _ = sequence_loss(net, target, batch, 0.99, True, 5, aux_weight=2.0,
+                                aux_over_look_ahead=over_look_ahead)
+    with_aux.backward()
+    for p, td, a in zip(net.gru.parameters(), td_grad, aux_grad):
+        assert torch.allclose(p.grad, td + a, atol=1e-5)
     q_forward, _ = net(obs, h0, actions)
     assert torch.equal(q, q_forward)  # the head reads the GRU; it does not change the Q-values
 
@@ -131,6 +150,7 @@ def test_teacher_aux_loss_is_the_weighted_cross_entropy_of_the_labelled_steps_an
     obs, h0, actions = (torch.as_tensor(x) for x in (batch.obs, batch.hidden0[None], batch.actions))
     _, logits, _ = net.q_and_aux(obs, h0, actions)
     labelled = batch.teacher_actions >= 0
+    labelled[:, -5:] = False  # the look-ahead steps are not in the term
     by_hand = torch.nn.functional.cross_entropy(logits.detach()[torch.as_tensor(labelled)],
                                                 torch.as_tensor(batch.teacher_actions[labelled]))
     assert labelled.sum() > 10 and abs(stats["teacher_aux_loss"] - float(by_hand)) < 1e-5

@@ -183,7 +183,7 @@ def test_online_q_without_a_graph_over_the_look_ahead_matches_one_pass(prev_acti
         return [p.grad.clone() for p in net.parameters()]
 
     full, _ = net(obs, h0, actions)
-    split = online_q(net, obs, h0, actions, graph_steps=6)
+    split, _ = online_q(net, obs, h0, actions, graph_steps=6)
     assert torch.allclose(split, full.detach(), atol=1e-6)
     assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(grads(split), grads(full)))
     # the previous-action input of the first look-ahead step is the command taken, not the greedy one
@@ -262,7 +262,7 @@ def test_detach_burn_in_option_reaches_the_trainers_loss_and_is_saved(tmp_path, 
     original = train.sequence_loss
 
     def spy(*args, **kwargs):
-        seen.append(args[-1] if len(args) > 10 else kwargs.get("detach_burn_in", False))
+        seen.append(kwargs["detach_burn_in"])
         return original(*args, **kwargs)
 
     monkeypatch.setattr(train, "sequence_loss", spy)
