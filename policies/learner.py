@@ -128,7 +128,7 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
     Q-values are left to the TD loss, unlike the margin term (policy distillation as an auxiliary task).
     The look-ahead steps then run without autograd, as without an auxiliary term (``online_q``);
     ``aux_over_look_ahead`` keeps them in the graph and in the auxiliary terms (the rule of the runs
-    before December 18, 2026).
+    saved before that option existed).
     With ``detach_burn_in`` the burn-in runs without autograd (``burn_in_without_graph``): the same loss
     value, a gradient that stops at the first trained step, and auxiliary terms over the steps from
     there on only.

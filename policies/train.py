@@ -109,7 +109,7 @@ class TrainConfig:
     aux_range_m: float = 0.0  # reach of those rays (0 = the laser's range)
     aux_true_chart: bool = False  # the rays see the whole true chart, not only what the fan has shown
     aux_over_look_ahead: bool = False  # the auxiliary loss also covers the n-step look-ahead steps (and
-    #                                    they keep autograd; the rule before December 18, 2026)
+    #                                    they keep autograd; the rule before this option)
     decision_periods: int = 1  # each decision holds its command this many 0.5 s periods (action repeat)
     teacher_aux_weight: float = 0.0  # > 0: an auxiliary head on the GRU learns the MPC teacher's command
     #                                  (cross-entropy, this weight beside the TD loss; policies.learner)
@@ -469,8 +469,8 @@ OPTION_HELP = {
     "aux_range_m": "reach of the auxiliary rays in metres (0 = the laser's range) ",
     "aux_true_chart": "the auxiliary rays see the whole true chart instead of what the fan has shown ",
     "aux_over_look_ahead": "the auxiliary loss (--aux-seen-rays or --teacher-aux-weight) also covers the n-step "
-                           "look-ahead steps, which then keep autograd (slower; the rule of runs before "
-                           "December 18, 2026) ",
+                           "look-ahead steps, which then keep autograd (slower; the rule of runs saved "
+                           "before this option) ",
     "teacher_aux_weight": "train an auxiliary head on the GRU to predict the MPC teacher's command in every "
                           "labelled step (cross-entropy, this weight beside the TD loss; the Q-values are left "
                           "to TD; training only, 0 = none); --label-lanes and --teacher-seen-only shape the teacher ",

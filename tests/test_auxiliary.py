@@ -4,7 +4,7 @@ the TD loss, and absent from acting and export."""
 from __future__ import annotations
 
 import importlib.util
-from dataclasses import replace
+from dataclasses import asdict, replace
 
 import numpy as np
 import pytest
@@ -176,3 +176,21 @@ def test_training_with_the_teacher_aux_head_labels_the_chosen_lanes_and_gives_a_
     policy = QPolicy.load(tmp_path / "final.pt")
     assert policy.net_config.aux_outputs == 13
     assert export_torchscript(tmp_path / "final.pt", tmp_path / "final.ts").exists()
+
+
+def test_a_run_saved_before_the_look_ahead_option_resumes_only_with_the_old_rule(tmp_path, capsys):
+    """config.json files written before --aux-over-look-ahead existed trained the auxiliary head over
+    the look-ahead too: resuming one without the flag would change what the run learns."""
+    import json
+
+    from policies import train
+
+    argv = ["--out", str(tmp_path), "--aux-seen-rays", "12", "--env-steps", "320", "--lanes", "16",
+            "--replay-steps", "200", "--warmup-steps", "160", "--batch", "8", "--learn-len", "4", "--burn-in", "2"]
+    cfg, _, _ = train.parse_args(argv)
+    old = {k: v for k, v in asdict(cfg).items() if k != "aux_over_look_ahead"}
+    (tmp_path / "config.json").write_text(json.dumps(old))
+    assert train.main(argv) == 2
+    assert "aux_over_look_ahead" in capsys.readouterr().err
+    assert train.main(argv + ["--aux-over-look-ahead"]) == 0
+    assert json.loads((tmp_path / "config.json").read_text())["aux_over_look_ahead"] is True
