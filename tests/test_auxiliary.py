@@ -71,16 +71,16 @@ def test_aux_loss_adds_its_weighted_prediction_error_and_reaches_the_gru(over_lo
     steps = obs.shape[1] if over_look_ahead else obs.shape[1] - 5
     mask = torch.as_tensor(batch.mask)[:, :steps]
     assert (torch.as_tensor(batch.mask)[:, steps:] > 0).any() or over_look_ahead  # some steps are left out
-    error = ((predicted.detach() - torch.as_tensor(batch.aux_targets)) ** 2).mean(-1)[:, :steps]
-    by_hand = (error * mask).sum() / mask.sum()
+    aux_error = ((predicted - torch.as_tensor(batch.aux_targets)) ** 2).mean(-1)[:, :steps]
+    aux_term = (aux_error * mask).sum() / mask.sum()  # by hand, with its graph for the gradient below
+    by_hand = aux_term.detach()
     assert abs(stats["aux_loss"] - float(by_hand)) < 1e-6 and stats["aux_loss"] > 0
     assert abs(float((with_aux - plain).detach()) - 2.0 * float(by_hand)) < 1e-5
     with_aux.backward()
     assert net.aux_head.weight.grad.abs().sum() > 0 and net.gru.weight_hh_l0.grad.abs().sum() > 0
     # the gradient is the TD term's plus the auxiliary term's, whichever pass computed the Q-values
     net.zero_grad()
-    aux_error = ((predicted - torch.as_tensor(batch.aux_targets)) ** 2).mean(-1)[:, :steps]
-    (2.0 * (aux_error * mask).sum() / mask.sum()).backward()
+    (2.0 * aux_term).backward()
     aux_grad = [p.grad.clone() for p in net.gru.parameters()]
     net.zero_grad()
     with_aux, _ = sequence_loss(net, target, batch, 0.99, True, 5, aux_weight=2.0,
