@@ -375,9 +375,12 @@ class Trainer:
         return path
 
     def updates_due(self) -> int:
-        """Synchronous run: the updates after one batched step (a fractional rate is drawn at random)."""
-        rate = self.cfg.updates_per_step
-        return max(1, int(rate)) if rate >= 1 else int(self.rng.random() < rate)
+        """Synchronous run: the updates after one batched step. The whole part of the rate is done every
+        step and its fraction with that chance (1.5: one or two updates, two on half the steps), so the
+        mean is the rate; a whole rate draws nothing."""
+        whole = int(self.cfg.updates_per_step)
+        fraction = self.cfg.updates_per_step - whole
+        return whole + int(fraction > 0 and self.rng.random() < fraction)
 
     def updates_allowed(self, warm_batches: int) -> float:
         """Actor run: the updates the learner owes after ``warm_batches`` batched steps of a warm replay."""

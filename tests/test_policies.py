@@ -696,6 +696,15 @@ def test_actor_process_acts_with_the_weights_the_learner_publishes_and_reports_i
         actor.close()
 
 
+@pytest.mark.parametrize("rate", [0.5, 1.5, 2.0])
+def test_a_synchronous_run_takes_its_fractional_update_rate_on_average(tmp_path, rate):
+    """Until December 18, 2026 a rate above 1 lost its fraction (1.5 gave one update a step)."""
+    trainer = Trainer(TrainConfig(updates_per_step=rate, seed=3), tmp_path)
+    due = np.array([trainer.updates_due() for _ in range(4000)])
+    assert set(due) <= {int(rate), int(rate) + 1}
+    assert abs(due.mean() - rate) < 0.03  # s.e. of the mean of 4000 draws at most 0.008
+
+
 def test_training_with_an_actor_process_keeps_the_replay_ratio_and_stops_the_actor(tmp_path):
     import multiprocessing
 
