@@ -6,12 +6,14 @@ sequences are the shipped recipe's 5 burn-in + 10 trained + 5 look-ahead steps. 
 also times each batch size with the burn-in run without autograd (``uanoa-train --detach-burn-in``);
 ``--aux-rays K`` also times updates that train a K-ray auxiliary head (``uanoa-train --aux-seen-rays``),
 its loss over the steps before the look-ahead (the default) and over the whole sequence
-(``--aux-over-look-ahead``).
+(``--aux-over-look-ahead``). ``--compile`` also times each mode with both nets wrapped in
+``torch.compile(net, dynamic=False)`` (their first updates, which compile, are among the 5 discarded).
 The modes alternate, so that all meet the same machine load.
 
     OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 64 128
     python scripts/bench_update.py --threads 2 --batch 32 64 128
     OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 --aux-rays 24 --repeats 200
+    OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 --compile --repeats 100
 """
 
 from __future__ import annotations
@@ -49,6 +51,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=40)
     ap.add_argument("--detach-burn-in", action="store_true",
                     help="also time updates whose burn-in runs without autograd")
+    ap.add_argument("--compile", action="store_true",
+                    help="also time every mode with both nets wrapped in torch.compile (inductor)")
     ap.add_argument("--aux-rays", type=int, default=0,
                     help="also time updates that train an auxiliary head of this many outputs, its "
                          "loss before the look-ahead and over the whole sequence")
@@ -70,18 +74,23 @@ def main() -> None:
         modes.update(aux)
         modes.update({f"{label} over the look-ahead": {**options, "aux_over_look_ahead": True}
                       for label, options in aux.items()})
+    nets = {"": (online, target)}
+    if args.compile:  # the compiled modules share the plain ones' parameters, so the optimiser steps both
+        nets[", torch.compile"] = (torch.compile(online, dynamic=False), torch.compile(target, dynamic=False))
+    runs = {f"{label}{net_label}": (options, pair) for label, options in modes.items()
+            for net_label, pair in nets.items()}
     for batch in args.batch:
-        times: dict[str, list[float]] = {label: [] for label in modes}
+        times: dict[str, list[float]] = {label: [] for label in runs}
         for _ in range(args.repeats + 5):
-            for label, options in modes.items():
+            for label, (options, (run_online, run_target)) in runs.items():
                 t0 = time.perf_counter()
                 b = replay.sample(rng, batch, cfg.burn_in, cfg.learn_len, cfg.n_step)
-                loss, _ = sequence_loss(online, target, b, cfg.gamma, True, cfg.n_step, **options)
+                loss, _ = sequence_loss(run_online, run_target, b, cfg.gamma, True, cfg.n_step, **options)
                 opt.zero_grad()
                 loss.backward()
                 opt.step()
                 times[label].append(time.perf_counter() - t0)
-        for label in modes:
+        for label in runs:
             print(f"batch {batch:4d}: {1e3 * np.median(times[label][5:]):6.1f} ms per update{label}")
 
 
