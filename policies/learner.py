@@ -1,6 +1,7 @@
 """Q-learning updates on replayed sequences: double-DQN targets (van Hasselt et al. 2016) for UANOA,
-vanilla DQN targets (Mnih et al. 2015) for the comparison, and DQfD's large-margin imitation term
-(Hester et al. 2018) on steps that a teacher labelled."""
+vanilla DQN targets (Mnih et al. 2015) for the comparison, Munchausen targets (Vieillard et al. 2020)
+as an option, and DQfD's large-margin imitation term (Hester et al. 2018) on steps that a teacher
+labelled."""
 
 from __future__ import annotations
 
@@ -25,6 +26,28 @@ def td_targets(rewards: torch.Tensor, terminated: torch.Tensor, q_online_next: t
     else:
         v_next = q_target_next.max(dim=-1).values
     return rewards + gamma * (1.0 - terminated) * v_next
+
+
+MUNCHAUSEN_LOG_PI_FLOOR = -1.0
+"""Lower clip l0 of the scaled log-policy bonus τ·ln π (Vieillard et al. 2020, §3: l0 = −1)."""
+
+
+def munchausen_targets(returns: torch.Tensor, boot: torch.Tensor, q_target_taken_state: torch.Tensor,
+                       actions: torch.Tensor, q_target_next: torch.Tensor, discount: float, alpha: float,
+                       tau: float) -> torch.Tensor:
+    """Munchausen-DQN targets (Vieillard et al. 2020, eq. 2) on n-step returns, elementwise over leading dims.
+
+    y = G + α·clip(τ·ln π(a|s), l0, 0) + discount·boot·Σ_a' π(a'|s')·(Q_target(s', a') − τ·ln π(a'|s')),
+    with π = softmax(Q_target / τ). ``returns`` G and ``boot`` come from ``n_step_returns`` (``discount``
+    = γ^n); the bonus rewards the command taken at the first step of the window by the target net's own
+    soft policy there (``q_target_taken_state`` (…, A), ``actions`` (…)), as Dopamine's n-step version
+    does. As τ → 0 the soft value becomes the target net's max and the bonus 0 on its greedy command.
+    """
+    log_pi = F.log_softmax(q_target_taken_state / tau, dim=-1).gather(-1, actions[..., None]).squeeze(-1)
+    bonus = alpha * (tau * log_pi).clamp(min=MUNCHAUSEN_LOG_PI_FLOOR, max=0.0)
+    log_pi_next = F.log_softmax(q_target_next / tau, dim=-1)
+    soft_value = (log_pi_next.exp() * (q_target_next - tau * log_pi_next)).sum(dim=-1)
+    return returns + bonus + discount * boot * soft_value
 
 
 def n_step_returns(rewards: torch.Tensor, terminated: torch.Tensor, mask: torch.Tensor, gamma: float,
@@ -110,7 +133,8 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
                   double: bool, n_step: int = 1, imitation_weight: float = 0.0,
                   imitation_margin: float = 0.8, aux_weight: float = 0.0,
                   teacher_aux_weight: float = 0.0, detach_burn_in: bool = False,
-                  aux_over_look_ahead: bool = False) -> tuple[torch.Tensor, dict]:
+                  aux_over_look_ahead: bool = False, munchausen_alpha: float = 0.0,
+                  munchausen_tau: float = 0.03) -> tuple[torch.Tensor, dict]:
     """Huber TD loss over the trained steps of a batch of sequences, with ``n_step`` returns.
 
     Both nets start from the stored actor state and run over the whole sequence, burn-in included; by
@@ -132,6 +156,8 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
     With ``detach_burn_in`` the burn-in runs without autograd (``burn_in_without_graph``): the same loss
     value, a gradient that stops at the first trained step, and auxiliary terms over the steps from
     there on only.
+    With ``munchausen_alpha`` α > 0 the targets are Munchausen ones (``munchausen_targets``, temperature
+    ``munchausen_tau``) in place of the double-DQN or DQN ones.
     """
     n = n_step
     h0_online = h0_target = torch.as_tensor(batch.hidden0)[None]
@@ -150,7 +176,11 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
     T = obs.shape[1] - n
     learn = torch.as_tensor(batch.learn)[:, :T]
     g, boot, complete = n_step_returns(rewards, term, mask, gamma, n)
-    y = td_targets(g, 1.0 - boot, q_online[:, n:].detach(), q_target[:, n:], gamma ** n, double)
+    if munchausen_alpha > 0:
+        y = munchausen_targets(g, boot, q_target[:, :T], actions[:, :T], q_target[:, n:], gamma ** n,
+                               munchausen_alpha, munchausen_tau)
+    else:
+        y = td_targets(g, 1.0 - boot, q_online[:, n:].detach(), q_target[:, n:], gamma ** n, double)
     weight = learn * complete
     q_taken = q_online[:, :T].gather(-1, actions[:, :T, None]).squeeze(-1)
     per_step = F.smooth_l1_loss(q_taken, y, reduction="none")

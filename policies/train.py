@@ -113,6 +113,9 @@ class TrainConfig:
     decision_periods: int = 1  # each decision holds its command this many 0.5 s periods (action repeat)
     teacher_aux_weight: float = 0.0  # > 0: an auxiliary head on the GRU learns the MPC teacher's command
     #                                  (cross-entropy, this weight beside the TD loss; policies.learner)
+    munchausen_alpha: float = 0.0  # > 0: Munchausen targets with this weight of the log-policy bonus
+    #                                (Vieillard et al. 2020 use 0.9) in place of the double-DQN ones
+    munchausen_tau: float = 0.03  # their soft policy's temperature, in units of Q (Vieillard et al.: 0.03)
 
     @property
     def double(self) -> bool:
@@ -127,7 +130,7 @@ BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_star
                  "teacher_seen_only": False, "label_lanes": 0, "memory_sectors": 0, "memory_steps": MemoryConfig.steps,
                  "dueling": False, "route_hint": False, "aux_seen_rays": 0, "aux_weight": 1.0,
                  "aux_range_m": 0.0, "aux_true_chart": False, "aux_over_look_ahead": True, "decision_periods": 1,
-                 "teacher_aux_weight": 0.0}
+                 "teacher_aux_weight": 0.0, "munchausen_alpha": 0.0, "munchausen_tau": 0.03}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -424,7 +427,8 @@ class Trainer:
         loss, stats = sequence_loss(self.online, self.target, batch, c.gamma, c.double, c.n_step,
                                     c.imitation_weight, c.imitation_margin,
                                     c.aux_weight if c.aux_seen_rays else 0.0, c.teacher_aux_weight,
-                                    detach_burn_in=c.detach_burn_in, aux_over_look_ahead=c.aux_over_look_ahead)
+                                    detach_burn_in=c.detach_burn_in, aux_over_look_ahead=c.aux_over_look_ahead,
+                                    munchausen_alpha=c.munchausen_alpha, munchausen_tau=c.munchausen_tau)
         if c.priority_exponent > 0:
             self.replay.update_priorities(batch.start, stats["priority"])
         self.opt.zero_grad()
@@ -482,6 +486,10 @@ OPTION_HELP = {
                         "--gamma, --n-step, --burn-in, --learn-len and --explore-repeat-max count decisions ",
     "route_hint": "add the way to the goal round what the fan has shown this episode (A* on a grid of its "
                   "returns: bearing and detour, sim.route) to the observation ",
+    "munchausen_alpha": "Munchausen targets (Vieillard et al. 2020) in place of the double-DQN ones: this weight "
+                        "of the bonus tau*log pi for the command taken, under the target net's softmax policy, "
+                        "with a soft value at the bootstrap (0 = off; they use 0.9) ",
+    "munchausen_tau": "temperature of that softmax policy, in units of Q ",
     "dueling": "split the net's last layer into a state value and advantages, Q = V + A - mean(A) "
                "(Wang et al. 2016; the paper's net has one output layer) ",
 }
@@ -564,6 +572,9 @@ def config_problem(cfg: TrainConfig) -> str | None:
     if cfg.teacher_aux_weight < 0 or (cfg.teacher_aux_weight > 0 and (cfg.aux_seen_rays or cfg.algo != "uanoa")):
         return ("--teacher-aux-weight must be 0 or above, and it trains the GRU's auxiliary head: it needs --algo "
                 "uanoa and no --aux-seen-rays")
+    if not 0.0 <= cfg.munchausen_alpha < 1.0 or cfg.munchausen_tau <= 0:
+        return (f"--munchausen-alpha must lie in [0, 1) (0 = double-DQN targets; Vieillard et al. use 0.9) and "
+                f"--munchausen-tau above 0 (they use 0.03), got {cfg.munchausen_alpha} and {cfg.munchausen_tau}")
     if cfg.decision_periods < 1:
         return f"--decision-periods must be at least 1 (1 = a decision every 0.5 s), got {cfg.decision_periods}"
     if cfg.env_steps < cfg.lanes:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import replace
 
 import numpy as np
@@ -12,7 +13,7 @@ import torch
 from policies.agents import NetConfig, QPolicy, build_net, pretrained_path
 from policies.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
 from policies.ensemble import load_q_policy
-from policies.learner import burn_in_without_graph, online_q, sequence_loss, td_targets
+from policies.learner import burn_in_without_graph, munchausen_targets, online_q, sequence_loss, td_targets
 from policies.networks import FeedForwardQNet, RecurrentQNet
 from policies.replay import SequenceBatch, SequenceReplay
 from policies.train import TrainConfig, Trainer, training_rollout
@@ -31,6 +32,33 @@ def test_double_dqn_target_on_hand_made_batch():
     assert torch.allclose(y, torch.tensor([1.0 + 0.9 * 1.0, 0.5 + 0.9 * 0.0, -2.0]))
     y_dqn = td_targets(rewards, terminated, q_online_next, q_target_next, gamma, double=False)
     assert torch.allclose(y_dqn, torch.tensor([1.0 + 0.9 * 4.0, 0.5 + 0.9 * 6.0, -2.0]))
+
+
+def test_munchausen_target_on_hand_made_batch():
+    returns = torch.tensor([1.0, 0.5])
+    boot = torch.tensor([1.0, 0.0])  # the second window ended in a termination
+    q_here = torch.tensor([[0.0, math.log(3.0)], [2.0, 2.0]])  # tau = 1: pi = (1/4, 3/4) and (1/2, 1/2)
+    actions = torch.tensor([0, 1])
+    q_next = torch.tensor([[0.0, 0.0], [7.0, -3.0]])
+    y = munchausen_targets(returns, boot, q_here, actions, q_next, discount=0.81, alpha=0.5, tau=1.0)
+    # bonus 0.5 * clip(ln 1/4, -1, 0) = -0.5 and 0.5 * ln 1/2; soft value of (0, 0) at tau 1 is ln 2
+    expected = torch.tensor([1.0 - 0.5 + 0.81 * math.log(2.0), 0.5 + 0.5 * math.log(0.5)])
+    assert torch.allclose(y, expected, atol=1e-6)
+
+
+def test_munchausen_target_becomes_the_target_nets_max_as_the_temperature_vanishes():
+    gen = torch.Generator().manual_seed(0)
+    returns, q_here, q_next = torch.randn(6, generator=gen), torch.randn(6, 5, generator=gen), torch.randn(6, 5, generator=gen)
+    greedy = q_here.argmax(dim=-1)
+    y = munchausen_targets(returns, torch.ones(6), q_here, greedy, q_next, 0.9, alpha=0.9, tau=1e-4)
+    dqn = td_targets(returns, torch.zeros(6), q_next, q_next, 0.9, double=False)
+    assert torch.allclose(y, dqn, atol=1e-3)
+    # another command: tau ln pi tends to its advantage Q(s, a) - max Q(s, .), clipped at -1 (advantage learning)
+    other = (greedy + 1) % 5
+    y_other = munchausen_targets(returns, torch.ones(6), q_here, other, q_next, 0.9, alpha=0.9, tau=1e-4)
+    gap = (q_here.gather(-1, other[:, None]).squeeze(-1) - q_here.max(dim=-1).values).clamp(min=-1.0)
+    assert (gap < 0).all() and (gap > -1).any() and (gap == -1).any()
+    assert torch.allclose(y_other, dqn + 0.9 * gap, atol=1e-3)
 
 
 def _fill_replay(replay: SequenceReplay, rng: np.random.Generator, steps: int) -> None:
@@ -822,3 +850,10 @@ def test_a_net_trained_on_held_decisions_records_them_and_is_evaluated_deciding_
     records, _, _ = run_episodes(Counting(), "primary", [0, 1])
     longest = max(r["steps"] for r in records)  # periods of 0.5 s
     assert len(calls) == -(-longest // 2)
+
+
+def test_training_config_rejects_a_munchausen_weight_or_temperature_out_of_range():
+    from policies.train import config_problem
+    assert "--munchausen-alpha" in config_problem(TrainConfig(munchausen_alpha=1.0))
+    assert "--munchausen-tau" in config_problem(TrainConfig(munchausen_alpha=0.9, munchausen_tau=0.0))
+    assert config_problem(TrainConfig(munchausen_alpha=0.9)) is None
