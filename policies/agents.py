@@ -31,6 +31,7 @@ class NetConfig:
     memory_steps: int = MemoryConfig.steps  # decisions the memory holds
     route_hint: bool = False  # the route hint round what the fan showed (sim.route; observation v3)
     dueling: bool = False  # value and advantage streams in the last layer (policies.networks)
+    quantiles: int = 0  # UANOA only: quantiles of the return per command (QR-DQN; policies.networks); 0 = one Q
     aux_outputs: int = 0  # UANOA only: auxiliary head for training (uanoa-train --aux-seen-rays); unused to act
     decision_periods: int = 1  # decision periods (0.5 s) each command is held: the net decides this seldom
     # The laser fan the net was trained on (sim.sensors.SensorConfig, with n_rays); None in checkpoints
@@ -79,7 +80,7 @@ def net_config_from(raw: object, path: str | Path) -> NetConfig:
 def build_net(algo: str, cfg: NetConfig) -> torch.nn.Module:
     if algo == "uanoa":
         return RecurrentQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units, cfg.prev_action, cfg.memory_sectors,
-                             cfg.dueling, cfg.route_hint, cfg.aux_outputs)
+                             cfg.dueling, cfg.route_hint, cfg.aux_outputs, cfg.quantiles)
     if algo == "dqn":
         return FeedForwardQNet(cfg.n_rays, N_ACTIONS, cfg.hidden, cfg.head_units, cfg.memory_sectors, cfg.dueling,
                                cfg.route_hint)

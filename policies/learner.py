@@ -1,6 +1,6 @@
 """Q-learning updates on replayed sequences: double-DQN targets (van Hasselt et al. 2016) for UANOA,
 vanilla DQN targets (Mnih et al. 2015) for the comparison, Munchausen targets (Vieillard et al. 2020)
-as an option, and DQfD's large-margin imitation term (Hester et al. 2018) on steps that a teacher
+and quantile regression of the return (QR-DQN, Dabney et al. 2018) as options, and DQfD's large-margin imitation term (Hester et al. 2018) on steps that a teacher
 labelled."""
 
 from __future__ import annotations
@@ -50,6 +50,17 @@ def munchausen_targets(returns: torch.Tensor, boot: torch.Tensor, q_target_taken
     return returns + bonus + discount * boot * soft_value
 
 
+def quantile_huber(predicted: torch.Tensor, target: torch.Tensor, kappa: float = 1.0) -> torch.Tensor:
+    """QR-DQN's quantile Huber loss (Dabney et al. 2018, eq. 10) per step: ``predicted`` (…, N) quantiles at
+    the midpoints τ_i = (2i + 1) / 2N, ``target`` (…, N') samples of the target return; the mean over
+    every pair (i, j) of |τ_i − 1{u < 0}| · Huber_κ(u) / κ with u = target_j − predicted_i (…)."""
+    n = predicted.shape[-1]
+    tau = (torch.arange(n, dtype=predicted.dtype) + 0.5) / n
+    u = target[..., None, :] - predicted[..., :, None]  # (…, N, N')
+    huber = torch.where(u.abs() <= kappa, 0.5 * u ** 2, kappa * (u.abs() - 0.5 * kappa))
+    return ((tau[:, None] - (u.detach() < 0).to(u.dtype)).abs() * huber / kappa).mean(dim=(-2, -1))
+
+
 def n_step_returns(rewards: torch.Tensor, terminated: torch.Tensor, mask: torch.Tensor, gamma: float,
                    n: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """n-step returns over (B, T) sequences, for the first T−n steps k.
@@ -83,10 +94,10 @@ def margin_loss(q: torch.Tensor, teacher_actions: torch.Tensor, margin: float) -
 
 
 def online_q(online: torch.nn.Module, obs: torch.Tensor, h0: torch.Tensor, actions: torch.Tensor,
-             graph_steps: int, aux: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:
+             graph_steps: int, aux: bool = False, quantiles: bool = False) -> tuple[torch.Tensor, torch.Tensor | None]:
     """The online net's Q-values (B, T, A) over whole sequences, with autograd over the first
     ``graph_steps`` steps only; with ``aux``, also its auxiliary head's predictions (B, graph_steps, K)
-    over those steps (else None).
+    over those steps, with ``quantiles`` its quantiles (B, graph_steps, A, N) there (else None).
 
     The later steps (the n-step look-ahead) only pick the double-DQN command, detached, so they run
     without a graph from the state the earlier steps reach, with the command actually taken as the
@@ -96,6 +107,8 @@ def online_q(online: torch.nn.Module, obs: torch.Tensor, h0: torch.Tensor, actio
     head_obs, head_actions = obs[:, :graph_steps], actions[:, :graph_steps]
     if aux:
         q_head, aux_pred, state = online.q_and_aux(head_obs, h0, head_actions)
+    elif quantiles:
+        q_head, aux_pred, state = online.q_and_quantiles(head_obs, h0, head_actions)
     else:
         (q_head, state), aux_pred = online(head_obs, h0, head_actions), None
     if graph_steps >= obs.shape[1]:
@@ -158,6 +171,10 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
     there on only.
     With ``munchausen_alpha`` α > 0 the targets are Munchausen ones (``munchausen_targets``, temperature
     ``munchausen_tau``) in place of the double-DQN or DQN ones.
+    A net with a quantile head (``quantiles`` > 0) fits its quantiles of the command taken to the target
+    net's quantiles of the double-DQN command, shifted and scaled by the n-step return (QR-DQN with
+    double-DQN selection, ``quantile_huber``) in place of the Huber loss on Q; |TD error| is then taken
+    between the means. Neither the auxiliary terms nor Munchausen targets go with it.
     """
     n = n_step
     h0_online = h0_target = torch.as_tensor(batch.hidden0)[None]
@@ -166,24 +183,39 @@ def sequence_loss(online: torch.nn.Module, target: torch.nn.Module, batch: Seque
     obs = torch.as_tensor(batch.obs)
     actions = torch.as_tensor(batch.actions)
     aux = aux_weight > 0 or teacher_aux_weight > 0
+    distributional = getattr(online, "quantiles", 0) > 0
+    if distributional and (aux or munchausen_alpha > 0):
+        raise ValueError("a quantile head trains without auxiliary terms or Munchausen targets: drop one")
     aux_steps = obs.shape[1] if aux_over_look_ahead else obs.shape[1] - n
-    q_online, aux_pred = online_q(online, obs, h0_online, actions, aux_steps if aux else obs.shape[1] - n, aux)
+    q_online, extra = online_q(online, obs, h0_online, actions, aux_steps if aux else obs.shape[1] - n, aux,
+                               distributional)
+    aux_pred, z_online = (None, extra) if distributional else (extra, None)
     with torch.no_grad():
-        q_target, _ = target(obs, h0_target, actions)
+        if distributional:
+            q_target, z_target, _ = target.q_and_quantiles(obs, h0_target, actions)
+        else:
+            q_target, _ = target(obs, h0_target, actions)
     rewards = torch.as_tensor(batch.rewards)
     term = torch.as_tensor(batch.terminated)
     mask = torch.as_tensor(batch.mask)
     T = obs.shape[1] - n
     learn = torch.as_tensor(batch.learn)[:, :T]
     g, boot, complete = n_step_returns(rewards, term, mask, gamma, n)
-    if munchausen_alpha > 0:
-        y = munchausen_targets(g, boot, q_target[:, :T], actions[:, :T], q_target[:, n:], gamma ** n,
-                               munchausen_alpha, munchausen_tau)
-    else:
-        y = td_targets(g, 1.0 - boot, q_online[:, n:].detach(), q_target[:, n:], gamma ** n, double)
     weight = learn * complete
     q_taken = q_online[:, :T].gather(-1, actions[:, :T, None]).squeeze(-1)
-    per_step = F.smooth_l1_loss(q_taken, y, reduction="none")
+    if distributional:
+        a_next = q_online[:, n:].detach().argmax(dim=-1) if double else q_target[:, n:].argmax(dim=-1)
+        z_next = z_target[:, n:].gather(2, a_next[..., None, None].expand(-1, -1, 1, z_target.shape[-1])).squeeze(2)
+        z_y = g[..., None] + (gamma ** n) * boot[..., None] * z_next  # (B, T, N): samples of the target return
+        z_taken = z_online.gather(2, actions[:, :T, None, None].expand(-1, -1, 1, z_next.shape[-1])).squeeze(2)
+        per_step, y = quantile_huber(z_taken, z_y), z_y.mean(dim=-1)
+    else:
+        if munchausen_alpha > 0:
+            y = munchausen_targets(g, boot, q_target[:, :T], actions[:, :T], q_target[:, n:], gamma ** n,
+                                   munchausen_alpha, munchausen_tau)
+        else:
+            y = td_targets(g, 1.0 - boot, q_online[:, n:].detach(), q_target[:, n:], gamma ** n, double)
+        per_step = F.smooth_l1_loss(q_taken, y, reduction="none")
     n = weight.sum().clamp(min=1.0)
     loss = (per_step * weight * torch.as_tensor(batch.weight)[:, None]).sum() / n
     td = (q_taken.detach() - y).abs() * weight

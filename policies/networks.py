@@ -17,6 +17,10 @@ Optionally (``dueling=True``, Wang et al. 2016, as R2D2 uses) the last layer is 
 value V and 13 advantages A, and Q = V + A − mean(A). Neighbouring rudder commands differ little in
 value, and the split lets every update move the shared V. The paper's layers are otherwise unchanged.
 
+Optionally (``quantiles`` N > 0, QR-DQN, Dabney et al. 2018) the last layer gives N quantiles of the
+return for each command instead of one value; Q is their mean, so acting, voting and export read Q
+as before, and the learner fits the quantiles (``policies.learner.quantile_huber``).
+
 DQN (the paper's comparison): the same layers with the GRU removed.
 
 With ``memory_sectors`` S > 0 (observation v2, ``sim.memory``), the S remembered-return sectors that
@@ -71,8 +75,31 @@ class DuelingOutput(nn.Module):
         return self.value(x) + advantage - advantage.mean(dim=-1, keepdim=True)
 
 
-def _head(n_in: int, head_units: int, n_actions: int, dueling: bool = False) -> nn.Sequential:
-    output = DuelingOutput(head_units, n_actions) if dueling else nn.Linear(head_units, n_actions)
+class QuantileOutput(nn.Module):
+    """N quantiles of the return per command (QR-DQN, Dabney et al. 2018): ``quantiles`` gives
+    (…, n_actions, N); ``forward`` gives their mean, the Q-values (…, n_actions)."""
+
+    def __init__(self, n_in: int, n_actions: int, n_quantiles: int) -> None:
+        super().__init__()
+        self.n_actions = n_actions
+        self.n_quantiles = n_quantiles
+        self.linear = nn.Linear(n_in, n_actions * n_quantiles)
+
+    def quantiles(self, x: torch.Tensor) -> torch.Tensor:
+        z = self.linear(x)
+        return z.view(list(z.shape[:-1]) + [self.n_actions, self.n_quantiles])
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.quantiles(x).mean(dim=-1)
+
+
+def _head(n_in: int, head_units: int, n_actions: int, dueling: bool = False, quantiles: int = 0) -> nn.Sequential:
+    if quantiles and dueling:
+        raise ValueError("a quantile head has no dueling form here: choose one")
+    if quantiles:
+        output: nn.Module = QuantileOutput(head_units, n_actions, quantiles)
+    else:
+        output = DuelingOutput(head_units, n_actions) if dueling else nn.Linear(head_units, n_actions)
     return nn.Sequential(nn.Linear(n_in, 128), nn.ReLU(), nn.Linear(128, head_units), nn.ReLU(), output)
 
 
@@ -87,9 +114,10 @@ class RecurrentQNet(nn.Module):
 
     def __init__(self, n_rays: int = 13, n_actions: int = 13, hidden: int = 128, head_units: int = 64,
                  prev_action: bool = False, memory_sectors: int = 0, dueling: bool = False,
-                 route_hint: bool = False, aux_outputs: int = 0) -> None:
+                 route_hint: bool = False, aux_outputs: int = 0, quantiles: int = 0) -> None:
         super().__init__()
         self.n_rays = n_rays
+        self.quantiles = quantiles
         self.memory_sectors = memory_sectors
         self.route = ROUTE_FEATURES if route_hint else 0
         self.n_actions = n_actions
@@ -97,7 +125,7 @@ class RecurrentQNet(nn.Module):
         self.prev_action = prev_action
         self.embed = _embedding(n_rays + memory_sectors)
         self.gru = nn.GRU(128 + 3 + self.route + (n_actions if prev_action else 0), hidden, batch_first=True)
-        self.head = _head(hidden, head_units, n_actions, dueling)
+        self.head = _head(hidden, head_units, n_actions, dueling, quantiles)
         if aux_outputs:
             self.aux_head = nn.Linear(hidden, aux_outputs)
 
@@ -121,6 +149,15 @@ class RecurrentQNet(nn.Module):
         out, h = self._recur(obs, state, actions)
         q = self.head(out)
         return q, self.aux_head(out), self._next_state(q, h)
+
+    def q_and_quantiles(self, obs: torch.Tensor, state: torch.Tensor,
+                        actions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """``forward``'s Q and state, with the quantiles (B, T, A, N) that Q is the mean of between them
+        (``quantiles`` > 0; the learner fits them)."""
+        out, h = self._recur(obs, state, actions)
+        z = self.head[-1].quantiles(self.head[:-1](out))
+        q = z.mean(dim=-1)
+        return q, z, self._next_state(q, h)
 
     def state_after(self, obs: torch.Tensor, state: torch.Tensor, actions: torch.Tensor,
                     steps: torch.Tensor) -> torch.Tensor:

@@ -15,7 +15,7 @@ from typing import List, Tuple
 import torch
 from torch import nn
 
-from policies.networks import DuelingOutput, RecurrentQNet, split_inputs
+from policies.networks import DuelingOutput, QuantileOutput, RecurrentQNet, split_inputs
 
 
 class StackedLinear(nn.Module):
@@ -43,14 +43,29 @@ class StackedDueling(nn.Module):
         return self.value(x) + advantage - advantage.mean(dim=-1, keepdim=True)
 
 
+class StackedQuantileMean(nn.Module):
+    """M ``QuantileOutput`` layers, each giving the mean of its quantiles: (M, B, in) -> (M, B, A)."""
+
+    def __init__(self, layers: List[QuantileOutput]) -> None:
+        super().__init__()
+        self.linear = StackedLinear([l.linear for l in layers])
+        self.n_actions, self.n_quantiles = layers[0].n_actions, layers[0].n_quantiles
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        z = self.linear(x)
+        return z.view(z.shape[0], z.shape[1], self.n_actions, self.n_quantiles).mean(dim=-1)
+
+
 def _stack_sequential(stacks: List[nn.Sequential]) -> nn.Sequential:
-    """The layers of M ``nn.Sequential`` of Linear / ReLU / DuelingOutput, stacked position by position."""
+    """The layers of M ``nn.Sequential`` of Linear / ReLU / DuelingOutput / QuantileOutput, stacked position by position."""
     layers: List[nn.Module] = []
     for group in zip(*stacks):
         if isinstance(group[0], nn.Linear):
             layers.append(StackedLinear(list(group)))
         elif isinstance(group[0], DuelingOutput):
             layers.append(StackedDueling(list(group)))
+        elif isinstance(group[0], QuantileOutput):
+            layers.append(StackedQuantileMean(list(group)))
         elif isinstance(group[0], nn.ReLU):
             layers.append(nn.ReLU())
         else:

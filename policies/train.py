@@ -113,6 +113,8 @@ class TrainConfig:
     decision_periods: int = 1  # each decision holds its command this many 0.5 s periods (action repeat)
     teacher_aux_weight: float = 0.0  # > 0: an auxiliary head on the GRU learns the MPC teacher's command
     #                                  (cross-entropy, this weight beside the TD loss; policies.learner)
+    quantiles: int = 0  # > 0: the net gives this many quantiles of the return per command and learns them by
+    #                     quantile regression (QR-DQN, Dabney et al. 2018, who use 200; policies.learner)
     munchausen_alpha: float = 0.0  # > 0: Munchausen targets with this weight of the log-policy bonus
     #                                (Vieillard et al. 2020 use 0.9) in place of the double-DQN ones
     munchausen_tau: float = 0.03  # their soft policy's temperature, in units of Q (Vieillard et al.: 0.03)
@@ -130,7 +132,8 @@ BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_star
                  "teacher_seen_only": False, "label_lanes": 0, "memory_sectors": 0, "memory_steps": MemoryConfig.steps,
                  "dueling": False, "route_hint": False, "aux_seen_rays": 0, "aux_weight": 1.0,
                  "aux_range_m": 0.0, "aux_true_chart": False, "aux_over_look_ahead": True, "decision_periods": 1,
-                 "teacher_aux_weight": 0.0, "munchausen_alpha": 0.0, "munchausen_tau": 0.03}
+                 "teacher_aux_weight": 0.0, "munchausen_alpha": 0.0, "munchausen_tau": 0.03,
+                 "quantiles": 0}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -210,6 +213,7 @@ class Trainer:
                                              prev_action=cfg.prev_action and cfg.algo == "uanoa",
                                              memory_sectors=cfg.memory_sectors, memory_steps=cfg.memory_steps,
                                              route_hint=cfg.route_hint, dueling=cfg.dueling,
+                                             quantiles=cfg.quantiles,
                                              aux_outputs=N_ACTIONS if cfg.teacher_aux_weight > 0 else cfg.aux_seen_rays,
                                              decision_periods=cfg.decision_periods)
         self.online = build_net(cfg.algo, self.net_cfg)
@@ -489,6 +493,8 @@ OPTION_HELP = {
     "munchausen_alpha": "Munchausen targets (Vieillard et al. 2020) in place of the double-DQN ones: this weight "
                         "of the bonus tau*log pi for the command taken, under the target net's softmax policy, "
                         "with a soft value at the bootstrap (0 = off; they use 0.9) ",
+    "quantiles": "learn this many quantiles of the return per command by quantile regression (QR-DQN, Dabney "
+                 "et al. 2018) with double-DQN selection; the net acts on their mean (0 = one Q-value) ",
     "munchausen_tau": "temperature of that softmax policy, in units of Q ",
     "dueling": "split the net's last layer into a state value and advantages, Q = V + A - mean(A) "
                "(Wang et al. 2016; the paper's net has one output layer) ",
@@ -575,6 +581,10 @@ def config_problem(cfg: TrainConfig) -> str | None:
     if not 0.0 <= cfg.munchausen_alpha < 1.0 or cfg.munchausen_tau <= 0:
         return (f"--munchausen-alpha must lie in [0, 1) (0 = double-DQN targets; Vieillard et al. use 0.9) and "
                 f"--munchausen-tau above 0 (they use 0.03), got {cfg.munchausen_alpha} and {cfg.munchausen_tau}")
+    if cfg.quantiles < 0 or (cfg.quantiles and (cfg.algo != "uanoa" or cfg.dueling or cfg.munchausen_alpha
+                                                  or cfg.aux_seen_rays or cfg.teacher_aux_weight)):
+        return ("--quantiles must be 0 (one Q-value) or above, and a quantile head goes with --algo uanoa and "
+                "none of --dueling, --munchausen-alpha, --aux-seen-rays or --teacher-aux-weight")
     if cfg.decision_periods < 1:
         return f"--decision-periods must be at least 1 (1 = a decision every 0.5 s), got {cfg.decision_periods}"
     if cfg.env_steps < cfg.lanes:

@@ -8,12 +8,14 @@ also times each batch size with the burn-in run without autograd (``uanoa-train 
 its loss over the steps before the look-ahead (the default) and over the whole sequence
 (``--aux-over-look-ahead``). ``--compile`` also times each mode with both nets wrapped in
 ``torch.compile(net, dynamic=False)`` (their first updates, which compile, are among the 5 discarded).
+``--quantiles N`` also times nets with an N-quantile head (``uanoa-train --quantiles``).
 The modes alternate, so that all meet the same machine load.
 
     OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 64 128
     python scripts/bench_update.py --threads 2 --batch 32 64 128
     OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 --aux-rays 24 --repeats 200
     OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 --compile --repeats 100
+    OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 --quantiles 32 --repeats 100
 """
 
 from __future__ import annotations
@@ -56,12 +58,13 @@ def main() -> None:
     ap.add_argument("--aux-rays", type=int, default=0,
                     help="also time updates that train an auxiliary head of this many outputs, its "
                          "loss before the look-ahead and over the whole sequence")
+    ap.add_argument("--quantiles", type=int, default=0,
+                    help="also time nets whose head gives this many quantiles per command (QR-DQN)")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg = TrainConfig()
     net_cfg = NetConfig(head_units=cfg.head_units, prev_action=cfg.prev_action, aux_outputs=args.aux_rays)
     online, target = build_net("uanoa", net_cfg), build_net("uanoa", net_cfg)
-    opt = torch.optim.Adam(online.parameters(), lr=cfg.lr, fused=True)
     rng = np.random.default_rng(0)
     replay = filled_replay(cfg, observation_size(13), online.initial_hidden(1).shape[-1], rng, args.aux_rays)
     print(f"torch threads {args.threads}; median of {args.repeats} updates")
@@ -77,12 +80,19 @@ def main() -> None:
     nets = {"": (online, target)}
     if args.compile:  # the compiled modules share the plain ones' parameters, so the optimiser steps both
         nets[", torch.compile"] = (torch.compile(online, dynamic=False), torch.compile(target, dynamic=False))
-    runs = {f"{label}{net_label}": (options, pair) for label, options in modes.items()
-            for net_label, pair in nets.items()}
+    if args.quantiles:
+        q_cfg = NetConfig(head_units=cfg.head_units, prev_action=cfg.prev_action, quantiles=args.quantiles)
+        nets[f", {args.quantiles}-quantile head"] = (build_net("uanoa", q_cfg), build_net("uanoa", q_cfg))
+    # one optimiser per parameter set (a compiled pair shares the plain pair's parameters)
+    optimisers = {label: torch.optim.Adam(pair[0].parameters(), lr=cfg.lr, fused=True) for label, pair in nets.items()
+                  if "compile" not in label}
+    optimisers[", torch.compile"] = optimisers[""]
+    runs = {f"{label}{net_label}": (options, pair, optimisers[net_label]) for label, options in modes.items()
+            for net_label, pair in nets.items() if not (options and "quantile" in net_label)}
     for batch in args.batch:
         times: dict[str, list[float]] = {label: [] for label in runs}
         for _ in range(args.repeats + 5):
-            for label, (options, (run_online, run_target)) in runs.items():
+            for label, (options, (run_online, run_target), opt) in runs.items():
                 t0 = time.perf_counter()
                 b = replay.sample(rng, batch, cfg.burn_in, cfg.learn_len, cfg.n_step)
                 loss, _ = sequence_loss(run_online, run_target, b, cfg.gamma, True, cfg.n_step, **options)

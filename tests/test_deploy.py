@@ -256,12 +256,13 @@ def test_systemd_analyze_accepts_the_unit(tmp_path, checkpoint):
 
 # --------------------------------------------------------------------------------------------- export
 @pytest.mark.filterwarnings("ignore:`torch.jit:DeprecationWarning")
-@pytest.mark.parametrize("algo,prev_action,dueling", [("uanoa", False, False), ("uanoa", True, False),
-                                                      ("uanoa", True, True), ("dqn", False, False)])
-def test_torchscript_export_acts_like_the_checkpoint(tmp_path, algo, prev_action, dueling):
+@pytest.mark.parametrize("algo,prev_action,dueling,quantiles", [
+    ("uanoa", False, False, 0), ("uanoa", True, False, 0), ("uanoa", True, True, 0), ("uanoa", True, False, 8),
+    ("dqn", False, False, 0)])
+def test_torchscript_export_acts_like_the_checkpoint(tmp_path, algo, prev_action, dueling, quantiles):
     torch.manual_seed(0)
     net_cfg = NetConfig.for_sensors(SensorConfig(laser_range_m=25.0, laser_beam_width_deg=15.0),
-                                    prev_action=prev_action, dueling=dueling)
+                                    prev_action=prev_action, dueling=dueling, quantiles=quantiles)
     net = build_net(algo, net_cfg)
     with torch.no_grad():  # untrained, but with weights large enough that the greedy action varies
         for p in net.parameters():

@@ -54,7 +54,8 @@ def test_the_ensemble_takes_the_mean_q_command_and_feeds_it_to_every_members_mem
 
 
 @pytest.mark.parametrize("cfg", [NetConfig(prev_action=True), NetConfig(prev_action=False, dueling=True),
-                                 NetConfig(prev_action=True, memory_sectors=8, route_hint=True)])
+                                 NetConfig(prev_action=True, memory_sectors=8, route_hint=True),
+                                 NetConfig(prev_action=True, quantiles=8)])
 def test_stacked_nets_give_each_members_own_q_values_and_state(cfg):
     nets = [_member(seed, cfg).net for seed in (3, 4, 5)]
     stacked = StackedQNets(nets)

@@ -606,7 +606,8 @@ def test_epsilon_z_greedy_holds_random_commands_and_plain_mode_is_epsilon_greedy
                                          (["--algo", "dqn", "--aux-seen-rays", "8"], "needs --algo uanoa"),
                                          (["--decision-periods", "0"], "at least 1"),
                                          (["--teacher-aux-weight", "1", "--aux-seen-rays", "8"],
-                                          "no --aux-seen-rays")])
+                                          "no --aux-seen-rays"),
+                                         (["--quantiles", "8", "--dueling"], "a quantile head goes with")])
 def test_train_cli_rejects_bad_options_before_creating_the_run(tmp_path, capsys, option, fix):
     from policies.train import main
 
@@ -857,3 +858,50 @@ def test_training_config_rejects_a_munchausen_weight_or_temperature_out_of_range
     assert "--munchausen-alpha" in config_problem(TrainConfig(munchausen_alpha=1.0))
     assert "--munchausen-tau" in config_problem(TrainConfig(munchausen_alpha=0.9, munchausen_tau=0.0))
     assert config_problem(TrainConfig(munchausen_alpha=0.9)) is None
+
+
+def test_quantile_huber_on_hand_made_quantiles():
+    from policies.learner import quantile_huber
+    # two quantiles (tau 1/4, 3/4) at 0 and 3, one target sample 1: u = 1 (Huber 0.5) and -2 (Huber 1.5)
+    loss = quantile_huber(torch.tensor([[0.0, 3.0]]), torch.tensor([[1.0]]))
+    assert torch.allclose(loss, torch.tensor([(0.25 * 0.5 + 0.25 * 1.5) / 2]))
+    # below the target the low quantile pays tau, above it the high one pays 1 - tau
+    assert torch.allclose(quantile_huber(torch.tensor([[0.0, 0.0]]), torch.tensor([[0.5]])),
+                          torch.tensor([(0.25 + 0.75) * 0.125 / 2]))
+
+
+def test_quantile_head_learns_the_quantiles_of_a_two_valued_return():
+    from policies.learner import quantile_huber
+    from policies.networks import QuantileOutput
+    torch.manual_seed(0)
+    head = QuantileOutput(4, n_actions=1, n_quantiles=10)
+    opt = torch.optim.Adam(head.parameters(), lr=0.05)
+    x = torch.ones(256, 4)
+    for _ in range(400):
+        returns = torch.where(torch.rand(256, 1) < 0.3, -2.0, 2.0)  # a collision 3 times in 10, else the goal
+        loss = quantile_huber(head.quantiles(x)[:, 0], returns).mean()
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+    z = head.quantiles(x[:1])[0, 0].detach()
+    # tau 0.05 … 0.25 below the mass at -2, the rest above (Huber quantiles: between the two values, |z| > kappa)
+    assert (z[:3] < -1.0).all() and (z[3:] > 1.0).all() and (z.diff() > 0).all()
+    assert abs(float(head(x[:1])) - 0.8) < 0.3  # the mean the policy acts on: 0.3·(-2) + 0.7·2
+
+
+def test_a_quantile_net_trains_by_quantile_regression_on_replayed_sequences(tmp_path):
+    cfg = TrainConfig(env_steps=640, lanes=16, replay_steps=200, warmup_steps=160, batch=8,
+                      target_sync_updates=10, checkpoint_every_s=1e9, quantiles=8)
+    trainer = Trainer(cfg, tmp_path)
+    batch = trainer.replay
+    trainer.run()
+    assert trainer.updates > 0
+    policy = QPolicy.load(tmp_path / "final.pt")
+    assert policy.net_config.quantiles == 8 and policy.net.head[-1].n_quantiles == 8
+    sample = batch.sample(np.random.default_rng(0), 8, 5, 10, cfg.n_step, 1.0)
+    loss, stats = sequence_loss(policy.net, policy.net, sample, 0.99, double=True, n_step=cfg.n_step)
+    assert torch.isfinite(loss) and loss > 0
+    loss.backward()
+    assert policy.net.head[-1].linear.weight.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="quantile head"):
+        sequence_loss(policy.net, policy.net, sample, 0.99, double=True, n_step=cfg.n_step, munchausen_alpha=0.9)
