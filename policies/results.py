@@ -79,6 +79,17 @@ def teacher_text(train_config: dict) -> str:
     return "; ".join(parts) + chart if parts else "none"
 
 
+def targets_text(train_config: dict) -> str:
+    """The TD targets a run learned from (``policies.learner``), for the training table."""
+    c = train_config
+    steps = f", {c['n_step']}-step" if "n_step" in c else ""
+    if c.get("quantiles", 0) > 0:
+        return f"quantile regression ({c['quantiles']} quantiles), double-DQN selection{steps}"
+    if c.get("munchausen_alpha", 0.0) > 0:
+        return f"Munchausen (α {c['munchausen_alpha']:g}, τ {c.get('munchausen_tau', 0.03):g}){steps}"
+    return ("DQN" if c.get("algo") == "dqn" else "double DQN") + steps
+
+
 def collision_lines(table: dict) -> list[str]:
     """The failure breakdown (``sim.contact``): per scenario and policy, the share of episodes that
     ended on each kind of obstacle and the share of collisions touched abaft the beam."""
@@ -139,9 +150,9 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
                          f"{m['rudder_switch_rate']:.3f} | {m['path_efficiency']:.3f} |")
     lines += collision_lines(table)
     lines += ["", "## Training of the shipped checkpoints", "",
-              "| policy | seed | wall time (min) | episodes | boat-steps | gradient updates | reward | batch | "
+              "| policy | seed | wall time (min) | episodes | boat-steps | gradient updates | targets | reward | batch | "
               "learning rate | exploration | teacher | boats stepped | shipped weights |",
-              "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+              "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, t in training.items():
         c = t.get("train_config", {})
         lr = (f"{c['lr']:g} → {c['lr'] * c.get('lr_end_frac', 1.0):g}" if c.get("lr_end_frac", 1.0) != 1.0
@@ -157,7 +168,7 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
         stepped = "in an actor process" if c.get("actor_process") else "in the learner's process"
         teacher = teacher_text(c)
         lines.append(f"| {name} | {c.get('seed', '?')} | {t['wall_s'] / 60:.1f} | {t['episodes']} | {t['env_steps']} | {t['updates']} | "
-                     f"{reward} | {c.get('batch', '?')} | {lr} | {explore} | {teacher} | {stepped} | {weights} |")
+                     f"{targets_text(c)} | {reward} | {c.get('batch', '?')} | {lr} | {explore} | {teacher} | {stepped} | {weights} |")
     ensembles = sorted({n.split()[0] for n, t in training.items() if " " in n or t.get("snapshots")})
     if ensembles:
         lines += ["", f"{', '.join(ensembles)} shipped as an ensemble (`uanoa-ship RUN … [--snapshots STEPS …]`, "

@@ -813,6 +813,12 @@ def test_training_figure_and_table_tell_the_teachers_part(tmp_path):
     assert "MPC labels, DQfD margin 0.8 × 1; steers 50 % → 0 % of episodes" in rows[0]
     assert "| steers 30 % → 10 % of episodes |" in rows[1]
     assert teacher_text({}) == "none"
+    from policies.results import targets_text
+    assert targets_text({"algo": "uanoa", "n_step": 5}) == "double DQN, 5-step"
+    assert targets_text({"algo": "dqn", "n_step": 5}) == "DQN, 5-step"
+    assert targets_text({"algo": "uanoa", "n_step": 5, "quantiles": 16}) == \
+        "quantile regression (16 quantiles), double-DQN selection, 5-step"
+    assert targets_text({"algo": "uanoa", "munchausen_alpha": 0.9}) == "Munchausen (α 0.9, τ 0.03)"
     assert teacher_text({"imitation_weight": 1.0, "label_lanes": 8, "teacher_seen_only": True}) == \
         "MPC labels of 8 boats, DQfD margin 0.8 × 1; plans on the obstacles seen so far"
 
