@@ -31,6 +31,16 @@ log = logging.getLogger(__name__)
 DECISION_STEPS = int(round(DECISION_PERIOD_S / PHYSICS_DT_S))
 
 
+def compile_kernels(params: BoatParams) -> None:
+    """Run the compiled physics and contact kernels once on a scratch boat, so that numba compiles (or loads
+    from its cache) now, not at the first moving step. Where no earlier run had compiled them, that step took
+    about 0.4 s of wall time after the first arming (4 s of vehicle time at SIM_SPEEDUP 10), every stream
+    stopped meanwhile, and the companion failsafed on a stale position."""
+    scratch = BoatState.zeros(1)
+    step_boats(scratch, np.zeros(1), np.zeros(1), np.zeros((1, 2)), np.zeros((1, 3)), params)
+    hull_collides(scratch.eta, params.length_m, params.beam_m, np.zeros((1, 0, 3)), np.zeros((1, 0, 4)))
+
+
 class Plant:
     """One boat on one map. Positions are local north/east metres, headings rad clockwise from north."""
 
@@ -40,6 +50,7 @@ class Plant:
         self.params = params
         self.sensors = scenario.sensors
         self.clearance_m = 0.5 * params.beam_m + HULL_CLEARANCE_MARGIN_M
+        compile_kernels(params)
         self.new_episode(episode)
 
     # ------------------------------------------------------------------------------------ episodes
