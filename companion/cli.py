@@ -107,28 +107,47 @@ def run(companion: Companion, link, clock, max_wait_s: float = MAX_WAIT_S, max_p
     catches up on the frames that arrived meanwhile before it judges them stale. When the vehicle stood
     still too (the whole machine paused under SITL), nothing new has arrived yet: the pass then waits for
     the next rangefinder frame and position, for up to the longer stale limit, and counts the heartbeat's
-    silence from after the pause (``Companion.recover_from_pause``)."""
+    silence from after the pause (``Companion.recover_from_pause``). Every read of the clock is held
+    against the one before it, so a pause is seen wherever in the pass it fell: in the wait, amid the
+    backlog or in the timed work."""
     passes = 0
+    last_s = clock.now()
     while max_passes is None or passes < max_passes:
         passes += 1
-        wait = min(max(companion.next_event_s() - clock.now(), 0.0), max_wait_s)
-        due_s = clock.now() + wait
-        _handle_received(companion, link, link.recv(clock.to_wall_s(wait)))
-        late_s = clock.now() - due_s
-        if companion.engaged and clock.to_wall_s(late_s) > PAUSE_DETECT_WALL_S:
-            log.info("the loop stood still for %.2f s (vehicle time); waiting for a new fan and position",
-                     late_s)
-            companion.recover_from_pause(late_s, due_s, MAX_BACKLOG_MESSAGES)
-        companion.tick()
+        wait = min(max(companion.next_event_s() - last_s, 0.0), max_wait_s)
+        stood_still_from_s = _handle_received(companion, link, clock, link.recv(clock.to_wall_s(wait)))
+        last_s = _after_pause(companion, clock, last_s + wait if stood_still_from_s is None else stood_still_from_s)
+        companion.tick(last_s)
+        last_s = _after_pause(companion, clock, last_s)
 
 
-def _handle_received(companion: Companion, link, msg) -> None:
-    """Handle ``msg`` and every message already waiting behind it (at most ``MAX_BACKLOG_MESSAGES``)."""
+def _after_pause(companion: Companion, clock, expected_s: float) -> float:
+    """The clock's time (vehicle s), once the companion has recovered where the loop stood still past
+    ``expected_s``, the time this read was due."""
+    now = clock.now()
+    late_s = now - expected_s
+    if companion.engaged and clock.to_wall_s(late_s) > PAUSE_DETECT_WALL_S:
+        log.info("the loop stood still for %.2f s (vehicle time); waiting for a new fan and position", late_s)
+        companion.recover_from_pause(late_s, expected_s, MAX_BACKLOG_MESSAGES)
+        now = clock.now()
+    return now
+
+
+def _handle_received(companion: Companion, link, clock, msg) -> float | None:
+    """Handle ``msg`` and every message already waiting behind it (at most ``MAX_BACKLOG_MESSAGES``). Where
+    the process stood still amid them, stop there and return the time (vehicle s) it stood still from, so
+    that the caller recovers before the rest are judged; else None."""
+    last_s = clock.now()
     for _ in range(MAX_BACKLOG_MESSAGES):
         if msg is None:
-            return
+            return None
         companion.handle(msg)
+        now = clock.now()
+        if clock.to_wall_s(now - last_s) > PAUSE_DETECT_WALL_S:
+            return last_s
+        last_s = now
         msg = link.recv(0.0)
+    return None
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -622,9 +622,10 @@ class Companion:
             t.append(self._release_next_s)
         return min(t)
 
-    def tick(self) -> None:
-        """Timed work; call it after every message and at least every override period."""
-        now = self.clock.now()
+    def tick(self, now: float | None = None) -> None:
+        """Timed work; call it after every message and at least every override period. ``now``: the vehicle
+        time to judge at (default the clock's; the event loop passes the time it last checked for a pause)."""
+        now = self.clock.now() if now is None else now
         if now - self._heartbeat_s >= self.cfg.heartbeat_period_s:
             self._send(self.build.heartbeat(self.engaged))
             self._heartbeat_s = now

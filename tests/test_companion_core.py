@@ -261,6 +261,50 @@ def test_a_pause_of_the_whole_machine_waits_for_the_vehicles_next_frames_before_
     assert h.companion.engaged and h.companion.failsafes == 0
 
 
+def _freeze_inside(h, freeze_s: float, where: str) -> None:
+    """The whole machine stands still for ``freeze_s`` inside the companion's first ``where`` ("tick":
+    the timed work, after its judgement; "handle": amid a backlog of frames that came before the pause).
+    Then the vehicle's next frames come, the fan before the position."""
+    state = {"frozen": False, "resumed": False}
+    original = getattr(h.companion, where)
+
+    def frozen(*args, **kwargs):
+        result = original(*args, **kwargs)
+        if not state["frozen"]:
+            state["frozen"] = True
+            h.clock.advance(freeze_s)
+        return result
+
+    def recv(timeout_s: float):
+        if h.link.inbox:
+            return h.link.inbox.popleft()
+        if state["frozen"] and not state["resumed"]:
+            state["resumed"] = True
+            h.vehicle.advance(0.02)
+            h.link.inbox.extend(reversed(h.vehicle.sensors(h.clock.advance(0.02))))
+            return h.link.inbox.popleft()
+        h.clock.advance(timeout_s)
+        return None
+
+    setattr(h.companion, where, frozen)
+    h.link.recv = recv
+
+
+@pytest.mark.parametrize("where", ["tick", "handle"])
+def test_a_pause_of_the_whole_machine_inside_a_pass_is_seen_before_the_next_judgement(where):
+    """A pause that falls in the timed work or amid the backlog, not in the wait for a message (seen on
+    CI: a SIGSTOP of both processes ended in a failsafe on an 8 s old fan), is recovered from as one in
+    the wait is."""
+    h = _engaged_harness()
+    if where == "handle":  # attitude, the fan, then the position: the fan must not be judged on the old one
+        h.vehicle.advance(0.02)
+        attitude, position, fan = h.vehicle.sensors(h.clock.advance(0.02))
+        h.link.inbox.extend([attitude, fan, position])
+    _freeze_inside(h, 3.5, where)
+    cli.run(h.companion, h.link, h.clock, max_passes=3)
+    assert h.companion.engaged and h.companion.failsafes == 0
+
+
 def test_a_pause_of_the_whole_machine_still_failsafes_when_no_frame_follows():
     h = _engaged_harness()
     _freeze_whole_machine(h, 0.7, vehicle_resumes=False)
