@@ -22,6 +22,7 @@ from policies.agents import pretrained_path
 from policies.evaluate import CHUNK, run_episodes, summarise
 from policies.plots import plot_bars, plot_training, read_train_log
 from policies.registry import make_policy
+from policies.train import TrainConfig
 from sim.contact import OBSTACLE_KINDS
 from sim.render import save_trajectory_png
 
@@ -86,7 +87,7 @@ def targets_text(train_config: dict) -> str:
     if c.get("quantiles", 0) > 0:
         return f"quantile regression ({c['quantiles']} quantiles), double-DQN selection{steps}"
     if c.get("munchausen_alpha", 0.0) > 0:
-        return f"Munchausen (α {c['munchausen_alpha']:g}, τ {c.get('munchausen_tau', 0.03):g}){steps}"
+        return f"Munchausen (α {c['munchausen_alpha']:g}, τ {c.get('munchausen_tau', TrainConfig.munchausen_tau):g}){steps}"
     return ("DQN" if c.get("algo") == "dqn" else "double DQN") + steps
 
 

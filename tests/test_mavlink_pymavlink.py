@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 import socket
+import subprocess
+import sys
 import time
 from pathlib import Path
 
@@ -296,3 +298,18 @@ def test_messages_are_routed_between_links_like_ardupilot(shared):
         assert recv(gcs, "COMMAND_ACK", 1.0, lambda m: m.command == 31000) is None  # the autopilot stays out
     finally:
         companion.close()
+
+
+def test_a_new_plant_has_its_physics_compiled_before_the_first_moving_step():
+    """In a fresh process, building a Plant compiles (or loads) the numba kernels that a moving boat runs,
+    so the first step after arming does not stall the simulator's streams."""
+    probe = ("from sim.mavlink.plant import Plant\n"
+             "from sim.scenario import load_scenario\n"
+             "from sim.boat import _integrate\n"
+             "from sim.geometry import _hull_collides\n"
+             "assert not _integrate.signatures\n"
+             "Plant(load_scenario('primary'), 0)\n"
+             "print(len(_integrate.signatures), len(_hull_collides.signatures))\n")
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert all(int(n) >= 1 for n in out.stdout.split())

@@ -430,19 +430,3 @@ def test_collision_ends_the_episode_and_leaves_the_hull_aground(tmp_path):
     _sail(sim, 5.0)
     np.testing.assert_array_equal(sim.plant.position_ne_m, where)
 
-
-def test_a_new_plant_has_its_physics_compiled_before_the_first_moving_step():
-    """In a fresh process, building a Plant compiles (or loads) the numba kernels that a moving boat runs,
-    so the first step after arming does not stall the simulator's streams."""
-    import subprocess
-    import sys
-    probe = ("from sim.mavlink.plant import Plant\n"
-             "from sim.scenario import load_scenario\n"
-             "from sim.boat import _integrate\n"
-             "from sim.geometry import _hull_collides\n"
-             "assert not _integrate.signatures\n"
-             "Plant(load_scenario('primary'), 0)\n"
-             "print(len(_integrate.signatures), len(_hull_collides.signatures))\n")
-    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert all(int(n) >= 1 for n in out.stdout.split())
