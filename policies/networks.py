@@ -33,6 +33,12 @@ With ``aux_outputs`` K > 0 a linear head reads the GRU's outputs and predicts K 
 ``policies.seen_chart``), trained beside the Q-loss so that the GRU learns to hold a map of what it has
 seen, as the auxiliary depth prediction of Mirowski et al. 2017 shapes a navigating agent's memory.
 It takes no part in acting: ``forward`` and the exported network never call it.
+
+With ``bf16_embedding`` set on a net (an attribute, not a layer: ``uanoa-train --bf16-embedding`` sets it on
+the nets it trains; loaded nets never have it), the three embedding layers multiply in bfloat16 under CPU
+autocast and hand float32 on; the GRU, the head and the loss stay float32. The embedding holds most of
+the multiply-adds of a step, and CPUs with AVX-512 BF16 run them faster so (``scripts/bench_update.py
+--bf16-embedding``); the weights stay float32, so a checkpoint acts as any other.
 """
 
 from __future__ import annotations
@@ -46,6 +52,14 @@ from sim.route import ROUTE_FEATURES
 def _embedding(n_inputs: int) -> nn.Sequential:
     return nn.Sequential(nn.Linear(n_inputs, 256), nn.ReLU(), nn.Linear(256, 256), nn.ReLU(),
                          nn.Linear(256, 128), nn.ReLU())
+
+
+def embed_laser(embed: nn.Module, laser: torch.Tensor, bf16: bool) -> torch.Tensor:
+    """The embedding of the laser input, float32 out; multiplied in bfloat16 under CPU autocast with ``bf16``."""
+    if not bf16:
+        return embed(laser)
+    with torch.autocast("cpu", dtype=torch.bfloat16):
+        return embed(laser).float()
 
 
 def split_inputs(obs: torch.Tensor, n_rays: int, memory_sectors: int, route: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
@@ -111,6 +125,7 @@ class RecurrentQNet(nn.Module):
     """
 
     recurrent = True
+    bf16_embedding = False  # training sets it (module docstring); never saved
 
     def __init__(self, n_rays: int = 13, n_actions: int = 13, hidden: int = 128, head_units: int = 64,
                  prev_action: bool = False, memory_sectors: int = 0, dueling: bool = False,
@@ -177,7 +192,7 @@ class RecurrentQNet(nn.Module):
                actions: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         """GRU outputs (B, T, hidden) and its last state (1, B, hidden)."""
         laser, position = split_inputs(obs, self.n_rays, self.memory_sectors, self.route)
-        x = torch.cat([self.embed(laser), position], dim=-1)
+        x = torch.cat([embed_laser(self.embed, laser, self.bf16_embedding), position], dim=-1)
         h = state[..., : self.hidden].contiguous()
         if not self.prev_action:
             return self.gru(x, h)
@@ -211,6 +226,7 @@ class FeedForwardQNet(nn.Module):
     """DQN network: UANOA's layers without the GRU. Same call signature; ``h`` is passed through."""
 
     recurrent = False
+    bf16_embedding = False  # as RecurrentQNet's
 
     def __init__(self, n_rays: int = 13, n_actions: int = 13, hidden: int = 128, head_units: int = 64,
                  memory_sectors: int = 0, dueling: bool = False, route_hint: bool = False) -> None:
@@ -228,7 +244,7 @@ class FeedForwardQNet(nn.Module):
     def forward(self, obs: torch.Tensor, h: torch.Tensor,
                 actions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         laser, position = split_inputs(obs, self.n_rays, self.memory_sectors, self.route)
-        return self.head(torch.cat([self.embed(laser), position], dim=-1)), h
+        return self.head(torch.cat([embed_laser(self.embed, laser, self.bf16_embedding), position], dim=-1)), h
 
     def with_action(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         return state

@@ -118,6 +118,7 @@ class TrainConfig:
     munchausen_alpha: float = 0.0  # > 0: Munchausen targets with this weight of the log-policy bonus
     #                                (Vieillard et al. 2020 use 0.9) in place of the double-DQN ones
     munchausen_tau: float = 0.03  # their soft policy's temperature, in units of Q (Vieillard et al.: 0.03)
+    bf16_embedding: bool = False  # the nets' embedding layers multiply in bfloat16 (policies.networks)
 
     @property
     def double(self) -> bool:
@@ -133,7 +134,7 @@ BEFORE_OPTION = {"lr_end_frac": 1.0, "priority_exponent": 0.0, "priority_is_star
                  "dueling": False, "route_hint": False, "aux_seen_rays": 0, "aux_weight": 1.0,
                  "aux_range_m": 0.0, "aux_true_chart": False, "aux_over_look_ahead": True, "decision_periods": 1,
                  "teacher_aux_weight": 0.0, "munchausen_alpha": 0.0, "munchausen_tau": 0.03,
-                 "quantiles": 0}
+                 "quantiles": 0, "bf16_embedding": False}
 """How runs saved before an option existed behaved (their config.json lacks the key)."""
 
 
@@ -219,6 +220,7 @@ class Trainer:
         self.online = build_net(cfg.algo, self.net_cfg)
         self.target = build_net(cfg.algo, self.net_cfg)
         self.target.load_state_dict(self.online.state_dict())
+        self.online.bf16_embedding = self.target.bf16_embedding = cfg.bf16_embedding
         self.opt = torch.optim.Adam(self.online.parameters(), lr=cfg.lr, fused=True)  # one kernel for all tensors
         # Polyak averaging of the weights (torch.optim.swa_utils): an evaluation policy that averages out
         # the update-to-update noise of the online net; it never acts during training.
@@ -495,6 +497,9 @@ OPTION_HELP = {
                         "with a soft value at the bootstrap (0 = off; they use 0.9) ",
     "quantiles": "learn this many quantiles of the return per command by quantile regression (QR-DQN, Dabney "
                  "et al. 2018) with double-DQN selection; the net acts on their mean (0 = one Q-value) ",
+    "bf16_embedding": "multiply the nets' three embedding layers in bfloat16 under CPU autocast while training "
+                      "(the GRU, head, loss and weights stay float32): faster on CPUs with AVX-512 BF16 "
+                      "(scripts/bench_update.py --bf16-embedding), slower elsewhere ",
     "munchausen_tau": "temperature of that softmax policy, in units of Q ",
     "dueling": "split the net's last layer into a state value and advantages, Q = V + A - mean(A) "
                "(Wang et al. 2016; the paper's net has one output layer) ",

@@ -9,6 +9,8 @@ its loss over the steps before the look-ahead (the default) and over the whole s
 (``--aux-over-look-ahead``). ``--compile`` also times each mode with both nets wrapped in
 ``torch.compile(net, dynamic=False)`` (their first updates, which compile, are among the 5 discarded).
 ``--quantiles N`` also times nets with an N-quantile head (``uanoa-train --quantiles``).
+``--bf16-embedding`` also times every net whose embedding multiplies in bfloat16 (``uanoa-train
+--bf16-embedding``; faster only on CPUs with AVX-512 BF16).
 The modes alternate, so that all meet the same machine load.
 
     OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 64 128
@@ -16,6 +18,7 @@ The modes alternate, so that all meet the same machine load.
     OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 --aux-rays 24 --repeats 200
     OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 --compile --repeats 100
     OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 --quantiles 32 --repeats 100
+    OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 --quantiles 16 --bf16-embedding
 """
 
 from __future__ import annotations
@@ -60,6 +63,8 @@ def main() -> None:
                          "loss before the look-ahead and over the whole sequence")
     ap.add_argument("--quantiles", type=int, default=0,
                     help="also time nets whose head gives this many quantiles per command (QR-DQN)")
+    ap.add_argument("--bf16-embedding", action="store_true",
+                    help="also time every net with its embedding layers multiplying in bfloat16")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
     cfg = TrainConfig()
@@ -78,17 +83,27 @@ def main() -> None:
         modes.update({f"{label} over the look-ahead": {**options, "aux_over_look_ahead": True}
                       for label, options in aux.items()})
     nets = {"": (online, target)}
+    configs = {"": net_cfg}
     if args.compile:  # the compiled modules share the plain ones' parameters, so the optimiser steps both
         nets[", torch.compile"] = (torch.compile(online, dynamic=False), torch.compile(target, dynamic=False))
     if args.quantiles:
         q_cfg = NetConfig(head_units=cfg.head_units, prev_action=cfg.prev_action, quantiles=args.quantiles)
         nets[f", {args.quantiles}-quantile head"] = (build_net("uanoa", q_cfg), build_net("uanoa", q_cfg))
+        configs[f", {args.quantiles}-quantile head"] = q_cfg
+    if args.bf16_embedding:  # fresh nets of each shape, with the flag that training sets
+        for label, (plain, _) in list(nets.items()):
+            if "compile" in label:
+                continue
+            pair = tuple(build_net("uanoa", plain_cfg) for plain_cfg in (configs[label], configs[label]))
+            for net in pair:
+                net.bf16_embedding = True
+            nets[f"{label}, bf16 embedding"] = pair
     # one optimiser per parameter set (a compiled pair shares the plain pair's parameters)
     optimisers = {label: torch.optim.Adam(pair[0].parameters(), lr=cfg.lr, fused=True) for label, pair in nets.items()
                   if "compile" not in label}
     optimisers[", torch.compile"] = optimisers[""]
     runs = {f"{label}{net_label}": (options, pair, optimisers[net_label]) for label, options in modes.items()
-            for net_label, pair in nets.items() if not (options and "quantile" in net_label)}
+            for net_label, pair in nets.items() if not (options and ("quantile" in net_label or "bf16" in net_label))}
     for batch in args.batch:
         times: dict[str, list[float]] = {label: [] for label in runs}
         for _ in range(args.repeats + 5):

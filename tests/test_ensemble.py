@@ -167,3 +167,40 @@ def test_shipping_two_runs_ships_their_ensemble_which_every_loader_reads(tmp_pat
     with pytest.raises(FileNotFoundError, match="--snapshots takes boat-step counts"):
         ship(runs[0], dest=tmp_path / "none", snapshot_steps=[480])
     assert not (tmp_path / "none").exists()
+
+
+def _vote_rules():
+    import importlib.util
+    spec = importlib.util.spec_from_file_location("vote_rules", "scripts/vote_rules.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_vote_rules_score_hand_made_quantiles():
+    rules = _vote_rules()
+    # two members, one boat, two commands, four quantiles each
+    z = torch.tensor([[[[0.0, 1.0, 2.0, 3.0], [1.4, 1.5, 1.5, 1.6]]],
+                      [[[3.0, 2.0, 1.0, 0.0], [1.2, 1.5, 1.5, 1.4]]]])
+    torch.testing.assert_close(rules.score(z, "mean", 0.0), torch.tensor([[1.5, 1.45]]))
+    torch.testing.assert_close(rules.score(z, "cvar", 0.5), torch.tensor([[0.5, 1.375]]))  # fears command 0's tail
+    torch.testing.assert_close(rules.score(z, "upper", 0.25), torch.tensor([[3.0, 1.55]]))
+    # members agree on command 0's Q (1.5, 1.5), not on command 1's (1.5, 1.4: sample std 0.1 / sqrt 2)
+    torch.testing.assert_close(rules.score(z, "spread", 1.0), torch.tensor([[1.5, 1.45 - 0.1 / 2 ** 0.5]]))
+    assert rules.parse_rule("cvar:0.75") == ("cvar", 0.75)
+    for bad in ("cvar:0", "cvar:1.5", "upper", "spread:x", "median"):
+        with pytest.raises(ValueError, match="is not a rule"):
+            rules.parse_rule(bad)
+
+
+def test_the_mean_rule_acts_as_the_ensembles_own_vote():
+    rules = _vote_rules()
+    cfg = NetConfig(prev_action=True, quantiles=8)
+    ensemble = QEnsemble([_member(seed, cfg) for seed in (3, 4)])
+    shipped, _, _ = run_episodes(ensemble, "medium", [10, 11])
+    mean_rule, _, _ = run_episodes(rules.RuleVote(ensemble, "mean", 0.0), "medium", [10, 11])
+    fearful, _, _ = run_episodes(rules.RuleVote(ensemble, "cvar", 0.25), "medium", [10, 11])
+    assert mean_rule == shipped
+    assert fearful != shipped  # another rule does steer otherwise
+    with pytest.raises(ValueError, match="quantile head"):
+        rules.RuleVote(QEnsemble([_member(seed) for seed in (3, 4)]), "mean", 0.0)

@@ -911,3 +911,32 @@ def test_a_quantile_net_trains_by_quantile_regression_on_replayed_sequences(tmp_
     assert policy.net.head[-1].linear.weight.grad.abs().sum() > 0
     with pytest.raises(ValueError, match="quantile head"):
         sequence_loss(policy.net, policy.net, sample, 0.99, double=True, n_step=cfg.n_step, munchausen_alpha=0.9)
+
+
+@pytest.mark.parametrize("net_class", [RecurrentQNet, FeedForwardQNet])
+def test_a_bf16_embedding_changes_the_arithmetic_not_the_values(net_class):
+    torch.manual_seed(0)
+    net = net_class()
+    obs = torch.rand(4, 6, 16)
+    h0 = net.initial_hidden(4)
+    actions = torch.randint(0, 13, (4, 6))
+    q32, _ = net(obs, h0, actions)
+    net.bf16_embedding = True
+    q16, _ = net(obs, h0, actions)
+    assert q16.dtype == torch.float32
+    # bfloat16 keeps 8 bits of mantissa: the values move, by far less than they spread
+    assert not torch.equal(q16, q32)
+    assert (q16 - q32).abs().max() < 0.02 * q32.abs().max() + 1e-3
+
+
+def test_training_with_a_bf16_embedding_sets_it_on_both_nets_and_saves_plain_weights(tmp_path):
+    cfg = TrainConfig(env_steps=640, lanes=16, replay_steps=200, warmup_steps=160, batch=8,
+                      target_sync_updates=10, checkpoint_every_s=1e9, quantiles=8, bf16_embedding=True)
+    trainer = Trainer(cfg, tmp_path)
+    assert trainer.online.bf16_embedding and trainer.target.bf16_embedding
+    trainer.run()
+    assert trainer.updates > 0
+    policy = QPolicy.load(tmp_path / "final.pt")
+    assert not policy.net.bf16_embedding  # a loaded net acts in float32 wherever it runs
+    assert all(p.dtype == torch.float32 for p in policy.net.parameters())
+    assert load_checkpoint(tmp_path / "final.pt")["config"]["train"]["bf16_embedding"] is True
