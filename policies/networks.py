@@ -54,12 +54,20 @@ def _embedding(n_inputs: int) -> nn.Sequential:
                          nn.Linear(256, 128), nn.ReLU())
 
 
-def embed_laser(embed: nn.Module, laser: torch.Tensor, bf16: bool) -> torch.Tensor:
-    """The embedding of the laser input, float32 out; multiplied in bfloat16 under CPU autocast with ``bf16``."""
-    if not bf16:
-        return embed(laser)
-    with torch.autocast("cpu", dtype=torch.bfloat16):
-        return embed(laser).float()
+class LaserEmbedding(nn.Module):
+    """Base of the Q-nets: their ``embed`` layers applied to the laser input, float32 out, multiplied in
+    bfloat16 under CPU autocast while ``bf16_embedding`` is set (module docstring). TorchScript skips the
+    bfloat16 path (``torch.jit.is_scripting``), so an exported net has the float32 one only."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.bf16_embedding = False  # training sets it; never saved
+
+    def embedded(self, laser: torch.Tensor) -> torch.Tensor:
+        if self.bf16_embedding and not torch.jit.is_scripting():
+            with torch.autocast("cpu", dtype=torch.bfloat16):
+                return self.embed(laser).float()
+        return self.embed(laser)
 
 
 def split_inputs(obs: torch.Tensor, n_rays: int, memory_sectors: int, route: int = 0) -> tuple[torch.Tensor, torch.Tensor]:
@@ -117,7 +125,7 @@ def _head(n_in: int, head_units: int, n_actions: int, dueling: bool = False, qua
     return nn.Sequential(nn.Linear(n_in, 128), nn.ReLU(), nn.Linear(128, head_units), nn.ReLU(), output)
 
 
-class RecurrentQNet(nn.Module):
+class RecurrentQNet(LaserEmbedding):
     """UANOA network. ``forward(obs (B, T, R+3), state (1, B, S), actions (B, T) | None) -> (q (B, T, A), state)``.
 
     ``actions`` (the commands taken at each step of a replayed sequence) feed the previous-action input
@@ -125,7 +133,6 @@ class RecurrentQNet(nn.Module):
     """
 
     recurrent = True
-    bf16_embedding = False  # training sets it (module docstring); never saved
 
     def __init__(self, n_rays: int = 13, n_actions: int = 13, hidden: int = 128, head_units: int = 64,
                  prev_action: bool = False, memory_sectors: int = 0, dueling: bool = False,
@@ -192,7 +199,7 @@ class RecurrentQNet(nn.Module):
                actions: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
         """GRU outputs (B, T, hidden) and its last state (1, B, hidden)."""
         laser, position = split_inputs(obs, self.n_rays, self.memory_sectors, self.route)
-        x = torch.cat([embed_laser(self.embed, laser, self.bf16_embedding), position], dim=-1)
+        x = torch.cat([self.embedded(laser), position], dim=-1)
         h = state[..., : self.hidden].contiguous()
         if not self.prev_action:
             return self.gru(x, h)
@@ -222,11 +229,10 @@ class RecurrentQNet(nn.Module):
         return torch.cat([state[..., : self.hidden], onehot.unsqueeze(0)], dim=-1)
 
 
-class FeedForwardQNet(nn.Module):
+class FeedForwardQNet(LaserEmbedding):
     """DQN network: UANOA's layers without the GRU. Same call signature; ``h`` is passed through."""
 
     recurrent = False
-    bf16_embedding = False  # as RecurrentQNet's
 
     def __init__(self, n_rays: int = 13, n_actions: int = 13, hidden: int = 128, head_units: int = 64,
                  memory_sectors: int = 0, dueling: bool = False, route_hint: bool = False) -> None:
@@ -244,7 +250,7 @@ class FeedForwardQNet(nn.Module):
     def forward(self, obs: torch.Tensor, h: torch.Tensor,
                 actions: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
         laser, position = split_inputs(obs, self.n_rays, self.memory_sectors, self.route)
-        return self.head(torch.cat([embed_laser(self.embed, laser, self.bf16_embedding), position], dim=-1)), h
+        return self.head(torch.cat([self.embedded(laser), position], dim=-1)), h
 
     def with_action(self, state: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         return state
