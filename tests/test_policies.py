@@ -940,3 +940,15 @@ def test_training_with_a_bf16_embedding_sets_it_on_both_nets_and_saves_plain_wei
     assert not policy.net.bf16_embedding  # a loaded net acts in float32 wherever it runs
     assert all(p.dtype == torch.float32 for p in policy.net.parameters())
     assert load_checkpoint(tmp_path / "final.pt")["config"]["train"]["bf16_embedding"] is True
+
+
+def test_a_net_with_the_bf16_embedding_set_still_scripts_and_scripted_runs_float32():
+    torch.manual_seed(0)
+    net = RecurrentQNet(prev_action=True)
+    net.bf16_embedding = True
+    scripted = torch.jit.script(net)
+    obs, h0 = torch.rand(2, 1, 16), net.initial_hidden(2)
+    net.bf16_embedding = False
+    q32, _ = net(obs, h0)
+    q_scripted, _ = scripted(obs, h0)
+    torch.testing.assert_close(q_scripted, q32)
