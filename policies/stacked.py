@@ -112,6 +112,11 @@ class StackedQNets(nn.Module):
         self.b_hh = nn.Parameter(torch.stack([g.bias_hh_l0.detach() for g in grus])[:, None, :], requires_grad=False)
 
     def forward(self, obs: torch.Tensor, state: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        h_next = self.gru_step(obs, state)
+        return self.head(h_next), h_next
+
+    def gru_step(self, obs: torch.Tensor, state: torch.Tensor) -> torch.Tensor:
+        """The members' GRU states (M, B, H) after one step from ``state`` (B, M·S), before the head."""
         batch = obs.shape[0]
         laser, position = split_inputs(obs, self.n_rays, self.memory_sectors, self.route)
         states = state.reshape(batch, self.members, self.state_size).transpose(0, 1)  # (M, B, S)
@@ -126,8 +131,7 @@ class StackedQNets(nn.Module):
         reset = torch.sigmoid(xr + hr)
         update = torch.sigmoid(xz + hz)
         new = torch.tanh(xn + reset * hn)
-        h_next = new + update * (h - new)
-        return self.head(h_next), h_next
+        return new + update * (h - new)
 
     def vote(self, obs: torch.Tensor, state: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
         """The members' mean Q-values (B, A) and their states side by side (B, M·S) after the command

@@ -498,8 +498,8 @@ OPTION_HELP = {
     "quantiles": "learn this many quantiles of the return per command by quantile regression (QR-DQN, Dabney "
                  "et al. 2018) with double-DQN selection; the net acts on their mean (0 = one Q-value) ",
     "bf16_embedding": "multiply the nets' three embedding layers in bfloat16 under CPU autocast while training "
-                      "(the GRU, head, loss and weights stay float32): faster on CPUs with AVX-512 BF16 "
-                      "(scripts/bench_update.py --bf16-embedding), slower elsewhere ",
+                      "(the GRU, head, loss and weights stay float32): faster on a CPU with AVX-512 BF16 "
+                      "(scripts/bench_update.py --bf16-embedding; not measured on others) ",
     "munchausen_tau": "temperature of that softmax policy, in units of Q ",
     "dueling": "split the net's last layer into a state value and advantages, Q = V + A - mean(A) "
                "(Wang et al. 2016; the paper's net has one output layer) ",

@@ -10,7 +10,7 @@ its loss over the steps before the look-ahead (the default) and over the whole s
 ``torch.compile(net, dynamic=False)`` (their first updates, which compile, are among the 5 discarded).
 ``--quantiles N`` also times nets with an N-quantile head (``uanoa-train --quantiles``).
 ``--bf16-embedding`` also times every net whose embedding multiplies in bfloat16 (``uanoa-train
---bf16-embedding``; faster only on CPUs with AVX-512 BF16).
+--bf16-embedding``; measured faster on a CPU with AVX-512 BF16, not measured on others).
 The modes alternate, so that all meet the same machine load.
 
     OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 64 128
@@ -91,10 +91,8 @@ def main() -> None:
         nets[f", {args.quantiles}-quantile head"] = (build_net("uanoa", q_cfg), build_net("uanoa", q_cfg))
         configs[f", {args.quantiles}-quantile head"] = q_cfg
     if args.bf16_embedding:  # fresh nets of each shape, with the flag that training sets
-        for label, (plain, _) in list(nets.items()):
-            if "compile" in label:
-                continue
-            pair = tuple(build_net("uanoa", plain_cfg) for plain_cfg in (configs[label], configs[label]))
+        for label in [label for label in nets if "compile" not in label]:
+            pair = (build_net("uanoa", configs[label]), build_net("uanoa", configs[label]))
             for net in pair:
                 net.bf16_embedding = True
             nets[f"{label}, bf16 embedding"] = pair

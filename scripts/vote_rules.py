@@ -85,13 +85,9 @@ class RuleVote:
         stacked = self.ensemble.stacked
         obs = torch.as_tensor(np.atleast_2d(observation), dtype=torch.float32)
         with torch.no_grad():
-            head, stacked.head = stacked.head, self.features  # the GRU step, then the head short of its output
-            try:
-                features, gru_state = stacked(obs, torch.as_tensor(state, dtype=torch.float32))
-            finally:
-                stacked.head = head
+            gru_state = stacked.gru_step(obs, torch.as_tensor(state, dtype=torch.float32))
             layer = self.quantile_layer
-            z = layer.linear(features)
+            z = layer.linear(self.features(gru_state))  # the head short of its mean over the quantiles
             z = z.view(z.shape[0], z.shape[1], layer.n_actions, layer.n_quantiles)
             actions = score(z, self.kind, self.value).argmax(dim=-1)
             return actions.numpy(), stacked.with_action(gru_state, actions).numpy()
