@@ -91,6 +91,17 @@ def targets_text(train_config: dict) -> str:
     return ("DQN" if c.get("algo") == "dqn" else "double DQN") + steps
 
 
+def exploration_text(train_config: dict) -> str:
+    """How a run explored (``policies.exploration``): the ε schedule and how long a random command is held."""
+    c = train_config
+    repeat = c.get("explore_repeat_max", 1)
+    kind = "ε-greedy" if repeat == 1 else f"ε-z-greedy, held ≤ {repeat} decisions"
+    if "eps_decay_frac" not in c:
+        return kind
+    return (f"{kind}; ε {c.get('eps_start', TrainConfig.eps_start):g} → {c.get('eps_end', TrainConfig.eps_end):g} "
+            f"over the first {100 * c['eps_decay_frac']:.0f} % of boat-steps")
+
+
 def collision_lines(table: dict) -> list[str]:
     """The failure breakdown (``sim.contact``): per scenario and policy, the share of episodes that
     ended on each kind of obstacle and the share of collisions touched abaft the beam."""
@@ -158,8 +169,6 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
         c = t.get("train_config", {})
         lr = (f"{c['lr']:g} → {c['lr'] * c.get('lr_end_frac', 1.0):g}" if c.get("lr_end_frac", 1.0) != 1.0
               else f"{c.get('lr', float('nan')):g}")
-        repeat = c.get("explore_repeat_max", 1)
-        explore = "ε-greedy" if repeat == 1 else f"ε-z-greedy, held ≤ {repeat} decisions"
         ema = c.get("ema_decay", 0.0)
         shipped = t.get("checkpoint", "final.pt")
         weights = shipped + (f" (EMA, decay {ema:g})" if "ema" in shipped else "")
@@ -169,7 +178,7 @@ def write_markdown(table: dict, episodes: int, seed: int, training: dict, path: 
         stepped = "in an actor process" if c.get("actor_process") else "in the learner's process"
         teacher = teacher_text(c)
         lines.append(f"| {name} | {c.get('seed', '?')} | {t['wall_s'] / 60:.1f} | {t['episodes']} | {t['env_steps']} | {t['updates']} | "
-                     f"{targets_text(c)} | {reward} | {c.get('batch', '?')} | {lr} | {explore} | {teacher} | {stepped} | {weights} |")
+                     f"{targets_text(c)} | {reward} | {c.get('batch', '?')} | {lr} | {exploration_text(c)} | {teacher} | {stepped} | {weights} |")
     ensembles = sorted({n.split()[0] for n, t in training.items() if " " in n or t.get("snapshots")})
     if ensembles:
         lines += ["", f"{', '.join(ensembles)} shipped as an ensemble (`uanoa-ship RUN … [--snapshots STEPS …]`, "

@@ -819,6 +819,10 @@ def test_training_figure_and_table_tell_the_teachers_part(tmp_path):
     assert targets_text({"algo": "uanoa", "n_step": 5, "quantiles": 16}) == \
         "quantile regression (16 quantiles), double-DQN selection, 5-step"
     assert targets_text({"algo": "uanoa", "munchausen_alpha": 0.9}) == "Munchausen (α 0.9, τ 0.03)"
+    from policies.results import exploration_text
+    assert exploration_text({"explore_repeat_max": 10, "eps_start": 1.0, "eps_end": 0.02, "eps_decay_frac": 0.15}) == \
+        "ε-z-greedy, held ≤ 10 decisions; ε 1 → 0.02 over the first 15 % of boat-steps"
+    assert exploration_text({"explore_repeat_max": 1}) == "ε-greedy"
     assert teacher_text({"imitation_weight": 1.0, "label_lanes": 8, "teacher_seen_only": True}) == \
         "MPC labels of 8 boats, DQfD margin 0.8 × 1; plans on the obstacles seen so far"
 
