@@ -11,6 +11,7 @@ block releases the RC channels.
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import json
 import logging
 import signal
@@ -115,8 +116,9 @@ def run(companion: Companion, link, clock, max_wait_s: float = MAX_WAIT_S, max_p
     while max_passes is None or passes < max_passes:
         passes += 1
         wait = min(max(companion.next_event_s() - last_s, 0.0), max_wait_s)
-        stood_still_from_s = _handle_received(companion, link, clock, link.recv(clock.to_wall_s(wait)))
-        last_s = _after_pause(companion, clock, last_s + wait if stood_still_from_s is None else stood_still_from_s)
+        due_s = last_s + wait  # the receive returns by then, unless the process stood still in it
+        stood_still_from_s = _handle_received(companion, link, clock, link.recv(clock.to_wall_s(wait)), due_s)
+        last_s = _after_pause(companion, clock, due_s if stood_still_from_s is None else stood_still_from_s)
         companion.tick(last_s)
         last_s = _after_pause(companion, clock, last_s)
 
@@ -133,19 +135,21 @@ def _after_pause(companion: Companion, clock, expected_s: float) -> float:
     return now
 
 
-def _handle_received(companion: Companion, link, clock, msg) -> float | None:
-    """Handle ``msg`` and every message already waiting behind it (at most ``MAX_BACKLOG_MESSAGES``). Where
-    the process stood still amid them, stop there and return the time (vehicle s) it stood still from, so
-    that the caller recovers before the rest are judged; else None."""
-    last_s = clock.now()
+def _handle_received(companion: Companion, link, clock, msg, due_s: float) -> float | None:
+    """Handle ``msg`` and every message already waiting behind it (at most ``MAX_BACKLOG_MESSAGES``), each
+    judged at the clock's time as it is taken up. ``due_s``: the time (vehicle s) by which ``msg`` was in
+    hand. Where the process stood still before a message was taken up (in the receive, or in the handling
+    of the one before), that message came before the pause: it is judged at the time the pause began, the
+    rest are left for after the recovery, and that time is returned; else None."""
     for _ in range(MAX_BACKLOG_MESSAGES):
         if msg is None:
             return None
-        companion.handle(msg)
         now = clock.now()
-        if clock.to_wall_s(now - last_s) > PAUSE_DETECT_WALL_S:
-            return last_s
-        last_s = now
+        if clock.to_wall_s(now - due_s) > PAUSE_DETECT_WALL_S:
+            companion.handle(msg, due_s)
+            return due_s
+        companion.handle(msg, now)
+        due_s = now
         msg = link.recv(0.0)
     return None
 
@@ -186,6 +190,7 @@ def main(argv: list[str] | None = None) -> int:
     companion = Companion(cfg, link, clock, PolicyRuntime(policy, cfg.fan))
     for sig in (signal.SIGTERM, signal.SIGHUP):
         signal.signal(sig, _on_signal)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: every thread's stack to stderr
     log.info("companion up: policy %s, link %s%s%s; stale limits: fan %g s, position %g s", args.policy,
              args.connect, " (dry run)" if args.dry_run else "",
              (", signed, unsigned input ignored" if args.require_signing else ", signed") if key else "",

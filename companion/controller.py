@@ -206,9 +206,10 @@ class Companion:
         return int((now - self._t0) * 1000)
 
     # =============================================================================== message intake
-    def handle(self, msg) -> None:
-        """Take one message from the link."""
-        now = self.clock.now()
+    def handle(self, msg, now: float | None = None) -> None:
+        """Take one message from the link. ``now``: the vehicle time (s) to judge it at (default the clock's;
+        the event loop passes the time it was in hand, so that a pause after its receipt does not age it)."""
+        now = self.clock.now() if now is None else now
         kind = msg.get_type()
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if kind == "HEARTBEAT":
@@ -593,17 +594,18 @@ class Companion:
 
     def recover_from_pause(self, pause_s: float, since_s: float, max_messages: int) -> None:
         """The process stood still for ``pause_s`` (vehicle s) from ``since_s`` on, perhaps with the vehicle
-        (the whole machine under SITL); the loop has handled the backlog already. A heartbeat due meanwhile
-        could not be read, so its silence counts from after the pause. Then receive, without deciding,
-        until the rangefinder and the position have both been updated after ``since_s``, for at most the
-        longer stale limit (at most ``max_messages``): a fresh fan handled before the position would
-        otherwise be judged against the old one. A real outage is judged as before, that much later."""
+        (the whole machine under SITL); the loop has handled, at ``since_s``, what it held before the pause.
+        A heartbeat due meanwhile could not be read, so its silence counts from after the pause. Then
+        receive, without deciding, until the rangefinder and the position have both been updated after
+        ``since_s``, for at most the longer stale limit (at most ``max_messages``): a fresh fan handled
+        before the position would otherwise be judged against the old one. A real outage is judged as
+        before, that much later."""
         self.vehicle_hb_s = min(self.vehicle_hb_s + pause_s, self.clock.now())
         deadline_s = self.clock.now() + max(self.cfg.sensor_stale_s, self.cfg.position_stale_s)
         self._catching_up = True
         try:
             for _ in range(max_messages):
-                if min(self.perception.last_update_s(), self.position_s) >= since_s or self.clock.now() >= deadline_s:
+                if min(self.perception.last_update_s(), self.position_s) > since_s or self.clock.now() >= deadline_s:
                     return
                 msg = self.link.recv(self.clock.to_wall_s(deadline_s - self.clock.now()))
                 if msg is not None:

@@ -8,7 +8,8 @@ the path length is Dijkstra over 16-connected moves (metric error below 3 % agai
 shortest path, against 8 % for 8-connected moves). ``goal_distance_field`` runs the same search from
 the goal circle over the whole chart: the distance still to sail from anywhere, which training can use
 as a shaping potential that leads round traps and through gaps (the geodesic-distance reward of
-navigation benchmarks such as Habitat PointNav, Savva et al. 2019).
+navigation benchmarks such as Habitat PointNav, Savva et al. 2019). Every search keeps its grid under
+``MAX_SEARCH_CELLS``, taking coarser cells on a large chart.
 """
 
 from __future__ import annotations
@@ -29,6 +30,20 @@ GOAL_FIELD_CELL_M = 2.0
 GOAL_FIELD_CLEARANCE_M = 3.0
 """Clearance the goal-distance field keeps from obstacles (m): the hull's half-beam and a margin, and
 less than half of the narrowest gap a training map keeps (12 m), so every gap stays open on the grid."""
+
+
+MAX_SEARCH_CELLS = 250_000
+"""Most grid cells a search takes; a larger chart is searched on coarser cells (``search_cell_m``). Our
+scenarios' 150 m charts (90,000 cells of 0.5 m) are below it. Uncapped, a 3 km open-water chart was 36
+million cells and tens of GB, and the simulator's background search held the GIL for seconds at a time,
+starving its MAVLink loop."""
+
+
+def search_cell_m(world: World, cell_m: float) -> float:
+    """The grid cell (m) a search over ``world`` uses: ``cell_m``, or coarser where the chart would
+    otherwise exceed ``MAX_SEARCH_CELLS``."""
+    (n0, n1), (e0, e1) = world.north_bounds_m, world.east_bounds_m
+    return max(float(cell_m), float(np.sqrt((n1 - n0) * (e1 - e0) / MAX_SEARCH_CELLS)))
 
 
 def free_space_grid(world: World, clearance_m: float, cell_m: float = 0.5) -> tuple[np.ndarray, float, float]:
@@ -98,6 +113,7 @@ def _cell(grid: np.ndarray, origin: tuple[float, float], point_ne_m: np.ndarray,
 
 def is_solvable(world: World, clearance_m: float, cell_m: float = 0.5) -> bool:
     """True if start and goal lie in one connected free region (8-connected)."""
+    cell_m = search_cell_m(world, cell_m)
     free, n0, e0 = free_space_grid(world, clearance_m, cell_m)
     labels, _ = ndimage.label(free, structure=np.ones((3, 3)))
     s = _cell(free, (n0, e0), world.start_ne_m, cell_m)
@@ -137,6 +153,7 @@ def _goal_cells(world: World, shape: tuple[int, int], n0: float, e0: float, cell
 
 def shortest_path_m(world: World, clearance_m: float, cell_m: float = 0.5) -> float:
     """Length (m) of the shortest path from the start into the goal circle keeping ``clearance_m``; inf if none."""
+    cell_m = search_cell_m(world, cell_m)
     free, n0, e0 = free_space_grid(world, clearance_m, cell_m)
     rows, cols = free.shape
     index = np.arange(rows * cols).reshape(rows, cols)
@@ -178,6 +195,7 @@ def goal_distance_field(world: World, clearance_m: float = GOAL_FIELD_CLEARANCE_
     of its nearest reached cell plus the straight way to it, so that the field stays finite and keeps
     rising into obstacles.
     """
+    cell_m = search_cell_m(world, cell_m)
     free, n0, e0 = free_space_grid(world, clearance_m, cell_m)
     goal = _goal_cells(world, free.shape, n0, e0, cell_m) & free
     if not goal.any():

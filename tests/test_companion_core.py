@@ -305,6 +305,38 @@ def test_a_pause_of_the_whole_machine_inside_a_pass_is_seen_before_the_next_judg
     assert h.companion.engaged and h.companion.failsafes == 0
 
 
+@pytest.mark.parametrize("frozen_receive", [1, 2])
+def test_a_pause_inside_the_receive_of_a_waiting_frame_does_not_age_that_frame(frozen_receive):
+    """The frames (attitude, fan, position) were waiting before the whole machine stood still, and the
+    pause falls inside the receive that hands one of them over (the pass's first receive, or one amid
+    the backlog; seen on CI as a failsafe on an 8 s old position, with no pause logged). The fan is
+    judged as of before the pause, not against a position aged by it, and the pass recovers."""
+    h = _engaged_harness()
+    h.vehicle.advance(0.02)
+    attitude, position, fan = h.vehicle.sensors(h.clock.advance(0.02))
+    h.link.inbox.extend([attitude, fan, position] if frozen_receive == 2 else [fan, attitude, position])
+    calls = {"n": 0, "resumed": False}
+
+    def recv(timeout_s: float):
+        calls["n"] += 1
+        if calls["n"] == frozen_receive:
+            h.clock.advance(3.5)
+        if h.link.inbox:
+            return h.link.inbox.popleft()
+        if not calls["resumed"] and calls["n"] > frozen_receive:
+            calls["resumed"] = True
+            h.vehicle.advance(0.02)
+            h.link.inbox.extend(reversed(h.vehicle.sensors(h.clock.advance(0.02))))
+            return h.link.inbox.popleft()
+        h.clock.advance(timeout_s)
+        return None
+
+    h.link.recv = recv
+    cli.run(h.companion, h.link, h.clock, max_passes=3)
+    assert h.companion.engaged and h.companion.failsafes == 0
+    assert calls["resumed"]
+
+
 def test_a_pause_of_the_whole_machine_still_failsafes_when_no_frame_follows():
     h = _engaged_harness()
     _freeze_whole_machine(h, 0.7, vehicle_resumes=False)

@@ -11,7 +11,8 @@ from scipy import ndimage
 
 from sim.boat import BoatParams
 from sim.geometry import hull_collides
-from sim.planning import dilate_disk, goal_distance_field, is_solvable, shortest_path_m
+from sim.planning import (MAX_SEARCH_CELLS, dilate_disk, goal_distance_field, is_solvable, search_cell_m,
+                          shortest_path_m)
 from sim.scenario import (HULL_CLEARANCE_MARGIN_M, SCHEMA, Scenario, ScenarioError, available_scenarios,
                           _clear_of, draw_value, generate_world, load_scenario)
 from sim.world import World
@@ -92,6 +93,20 @@ def test_shortest_path_of_generated_map_at_least_straight_line():
     w = generate_world(sc, np.random.default_rng(2), with_shortest_path=True)
     assert math.isfinite(w.shortest_path_m)
     assert w.shortest_path_m > 0.97 * (w.start_goal_distance_m - w.goal_radius_m)
+
+
+def test_a_large_chart_is_searched_on_coarser_cells_and_keeps_its_length():
+    """A 3 km chart at 0.5 m would be 36 million cells (tens of GB, seconds of GIL held by the
+    simulator's background search): it is searched on cells that keep the grid under the cap, and the
+    open-water path still comes out at the straight line into the goal circle."""
+    big = World((0.0, 3000.0), (0.0, 3000.0), np.zeros((0, 3)), [], np.array([1500.0, 1500.0]), 0.0,
+                np.array([2900.0, 2900.0]), 5.0)
+    cell = search_cell_m(big, 0.5)
+    assert cell > 0.5 and math.ceil(3000.0 / cell) ** 2 <= MAX_SEARCH_CELLS * 1.01
+    assert search_cell_m(open_world(), 0.5) == 0.5  # the shipped scenarios' 150 m charts keep 0.5 m cells
+    straight = math.hypot(1400.0, 1400.0) - 5.0
+    assert straight <= shortest_path_m(big, CLEARANCE_M) <= 1.01 * straight
+    assert is_solvable(big, CLEARANCE_M)
 
 
 def test_load_by_path_and_by_scenario_object(tmp_path):

@@ -12,7 +12,9 @@ Then connect a ground station (``mavproxy.py --master tcp:127.0.0.1:5760``, QGro
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import logging
+import signal
 import sys
 
 from sim.mavlink.autopilot import DEFAULT_MASTERS, RoverSitl, SitlConfig, install_signal_handlers
@@ -76,6 +78,7 @@ def main(argv: list[str] | None = None) -> int:
         log.error("%s", exc)
         return 2
     install_signal_handlers(sim)
+    faulthandler.register(signal.SIGUSR1, all_threads=True)  # `kill -USR1 PID`: every thread's stack to the log
     sim.run()
     return 0
 
