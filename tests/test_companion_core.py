@@ -261,21 +261,33 @@ def test_a_pause_of_the_whole_machine_waits_for_the_vehicles_next_frames_before_
     assert h.companion.engaged and h.companion.failsafes == 0
 
 
-def _freeze_inside(h, freeze_s: float, where: str) -> None:
+def _freeze_inside(h, freeze_s: float, where: str | int) -> dict:
     """The whole machine stands still for ``freeze_s`` inside the companion's first ``where`` ("tick":
-    the timed work, after its judgement; "handle": amid a backlog of frames that came before the pause).
-    Then the vehicle's next frames come, the fan before the position."""
-    state = {"frozen": False, "resumed": False}
-    original = getattr(h.companion, where)
+    the timed work, after its judgement; "handle": amid a backlog of frames that came before the pause),
+    or inside receive number ``where`` (an int: the pause falls while it hands over a frame that was
+    already waiting). Then the vehicle's next frames come, the fan before the position. Returns the
+    state: ``resumed`` once they came."""
+    state = {"frozen": False, "resumed": False, "receives": 0}
 
-    def frozen(*args, **kwargs):
-        result = original(*args, **kwargs)
+    def freeze() -> None:
         if not state["frozen"]:
             state["frozen"] = True
             h.clock.advance(freeze_s)
-        return result
+
+    if isinstance(where, str):
+        original = getattr(h.companion, where)
+
+        def frozen(*args, **kwargs):
+            result = original(*args, **kwargs)
+            freeze()
+            return result
+
+        setattr(h.companion, where, frozen)
 
     def recv(timeout_s: float):
+        state["receives"] += 1
+        if state["receives"] == where:
+            freeze()
         if h.link.inbox:
             return h.link.inbox.popleft()
         if state["frozen"] and not state["resumed"]:
@@ -286,8 +298,8 @@ def _freeze_inside(h, freeze_s: float, where: str) -> None:
         h.clock.advance(timeout_s)
         return None
 
-    setattr(h.companion, where, frozen)
     h.link.recv = recv
+    return state
 
 
 @pytest.mark.parametrize("where", ["tick", "handle"])
@@ -315,26 +327,10 @@ def test_a_pause_inside_the_receive_of_a_waiting_frame_does_not_age_that_frame(f
     h.vehicle.advance(0.02)
     attitude, position, fan = h.vehicle.sensors(h.clock.advance(0.02))
     h.link.inbox.extend([attitude, fan, position] if frozen_receive == 2 else [fan, attitude, position])
-    calls = {"n": 0, "resumed": False}
-
-    def recv(timeout_s: float):
-        calls["n"] += 1
-        if calls["n"] == frozen_receive:
-            h.clock.advance(3.5)
-        if h.link.inbox:
-            return h.link.inbox.popleft()
-        if not calls["resumed"] and calls["n"] > frozen_receive:
-            calls["resumed"] = True
-            h.vehicle.advance(0.02)
-            h.link.inbox.extend(reversed(h.vehicle.sensors(h.clock.advance(0.02))))
-            return h.link.inbox.popleft()
-        h.clock.advance(timeout_s)
-        return None
-
-    h.link.recv = recv
+    state = _freeze_inside(h, 3.5, frozen_receive)
     cli.run(h.companion, h.link, h.clock, max_passes=3)
     assert h.companion.engaged and h.companion.failsafes == 0
-    assert calls["resumed"]
+    assert state["resumed"]
 
 
 def test_a_pause_of_the_whole_machine_still_failsafes_when_no_frame_follows():
