@@ -34,9 +34,9 @@ less than half of the narrowest gap a training map keeps (12 m), so every gap st
 
 MAX_SEARCH_CELLS = 250_000
 """Most grid cells a search takes; a larger chart is searched on coarser cells (``search_cell_m``). Our
-scenarios' 150 m charts (90,000 cells of 0.5 m) are below it. Uncapped, a 3 km open-water chart was 36
-million cells and tens of GB, and the simulator's background search held the GIL for seconds at a time,
-starving its MAVLink loop."""
+scenarios' 150 m charts (90,000 cells of 0.5 m) are below it. Uncapped, a 3 km open-water chart is 36
+million cells and 288 million edges, and the simulator's background search held the GIL long enough to
+leave its MAVLink loop silent for over 10 s."""
 
 
 def search_cell_m(world: World, cell_m: float) -> float:
