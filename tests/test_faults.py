@@ -45,9 +45,12 @@ from sitl_helpers import SitlFactory, command, free_port, recv, set_mode, start_
 
 NAN, INF = float("nan"), float("inf")
 SPEEDUP = 5.0
-SIGNALS_SPEEDUP = 2.0  # the signal tests' boat: slower, so a loaded CI machine does not starve it ...
-SIGNALS_STALE_S = 2.0  # ... past the companion's stale limits (vehicle s; 1 s wall at 2x: a host slowed to
-#                        half speed once took longer than 0.5 s wall to resume the simulator after a pause)
+# The signal tests sail at 2x with 2 s stale limits (vehicle s; 1 s wall). They were slowed when they
+# failed together on about one CI run in three, then thought to be a loaded host; the cause proved to be
+# the simulator's path search on this 3 km chart holding the GIL for over 10 s (fixed in sim.planning by
+# capping the search grid, MAX_SEARCH_CELLS). The slower boat is kept as margin, not as the fix.
+SIGNALS_SPEEDUP = 2.0
+SIGNALS_STALE_S = 2.0
 SIGNALS_COMPANION = ("--sensor-stale", str(SIGNALS_STALE_S), "--position-stale", str(SIGNALS_STALE_S))
 CRUISE_PWM = throttle_pct_to_pwm(27.67)
 LEAVE, RELEASE = 65535, 0
@@ -692,7 +695,7 @@ def test_strays_on_a_real_link_change_nothing(boat):
 
 
 def test_a_pause_of_the_simulator_and_the_companion_together_is_not_an_outage(boat):
-    """A loaded machine stops every process at once (seen in SITL runs on CI). Afterwards the last fan is
+    """A loaded machine, or a debugger, stops every process at once. Afterwards the last fan is
     as old as the pause, but the vehicle could not have sent a newer one: the companion waits for it
     (``companion.cli.run``) instead of failsafing, and steers on."""
     sim, gcs, comp, tmp = boat["sim"], boat["gcs"], boat["comp"], boat["tmp"]
