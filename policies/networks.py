@@ -38,7 +38,8 @@ With ``bf16_embedding`` set on a net (an attribute, not a layer: ``uanoa-train -
 the nets it trains; loaded nets never have it), the three embedding layers multiply in bfloat16 under CPU
 autocast and hand float32 on; the GRU, the head and the loss stay float32. The embedding holds most of
 the multiply-adds of a step, and CPUs with AVX-512 BF16 run them faster so (``scripts/bench_update.py
---bf16-embedding``); the weights stay float32, so a checkpoint acts as any other.
+--bf16-embedding``); CPUs without it run them far slower (``cpu_has_native_bf16``). The weights stay
+float32, so a checkpoint acts as any other.
 """
 
 from __future__ import annotations
@@ -68,6 +69,15 @@ class LaserEmbedding(nn.Module):
             with torch.autocast("cpu", dtype=torch.bfloat16):
                 return self.embed(laser).float()
         return self.embed(laser)
+
+
+def cpu_has_native_bf16() -> bool:
+    """Whether this CPU multiplies bfloat16 in hardware (AVX-512 BF16 or AMX, as torch reports it).
+
+    Without it CPU autocast emulates the format: ``scripts/bench_update.py --bf16-embedding`` timed an
+    update 3.3-3.7 times slower on an AVX2-only AMD EPYC (docs/EXPERIMENTS.md, "The embedding in bfloat16")."""
+    probes = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")  # torch.cpu's own probes (private)
+    return any(getattr(torch.cpu, name, lambda: False)() for name in probes)
 
 
 def split_inputs(obs: torch.Tensor, n_rays: int, memory_sectors: int, route: int = 0) -> tuple[torch.Tensor, torch.Tensor]:

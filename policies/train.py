@@ -40,6 +40,7 @@ from policies.agents import ALGOS, NetConfig, QPolicy, build_net, net_config_fro
 from policies.base import N_ACTIONS
 from policies.actor import WEIGHT_SYNC_UPDATES, ActorProcess
 from policies.learner import sequence_loss
+from policies.networks import cpu_has_native_bf16
 from policies.replay import SequenceReplay
 from policies.rollout import Episode, Rollout
 from policies.teacher import MPCTeacher
@@ -498,8 +499,8 @@ OPTION_HELP = {
     "quantiles": "learn this many quantiles of the return per command by quantile regression (QR-DQN, Dabney "
                  "et al. 2018) with double-DQN selection; the net acts on their mean (0 = one Q-value) ",
     "bf16_embedding": "multiply the nets' three embedding layers in bfloat16 under CPU autocast while training "
-                      "(the GRU, head, loss and weights stay float32): faster on a CPU with AVX-512 BF16 "
-                      "(scripts/bench_update.py --bf16-embedding; not measured on others) ",
+                      "(the GRU, head, loss and weights stay float32): faster on a CPU with AVX-512 BF16, "
+                      "several times slower on one without (scripts/bench_update.py --bf16-embedding) ",
     "munchausen_tau": "temperature of that softmax policy, in units of Q ",
     "dueling": "split the net's last layer into a state value and advantages, Q = V + A - mean(A) "
                "(Wang et al. 2016; the paper's net has one output layer) ",
@@ -621,6 +622,10 @@ def main(argv: list[str] | None = None) -> int:
                   "use another --out or the same options", file=sys.stderr)
             return 2
     cfg_path.write_text(json.dumps(asdict(cfg), indent=2))
+    if cfg.bf16_embedding and not cpu_has_native_bf16():
+        log.warning("--bf16-embedding: this CPU has no AVX-512 BF16 or AMX, so torch emulates bfloat16 and "
+                    "each update runs several times slower (3.3-3.7x measured on an AVX2-only CPU); leave the "
+                    "option out to train in float32 here (the nets act in float32 either way)")
     try:
         trainer = Trainer(cfg, out, tensorboard=tensorboard)
     except RuntimeError as exc:

@@ -10,7 +10,7 @@ its loss over the steps before the look-ahead (the default) and over the whole s
 ``torch.compile(net, dynamic=False)`` (their first updates, which compile, are among the 5 discarded).
 ``--quantiles N`` also times nets with an N-quantile head (``uanoa-train --quantiles``).
 ``--bf16-embedding`` also times every net whose embedding multiplies in bfloat16 (``uanoa-train
---bf16-embedding``; measured faster on a CPU with AVX-512 BF16, not measured on others).
+--bf16-embedding``; measured faster on a CPU with AVX-512 BF16 and 3.3-3.7 times slower on an AVX2-only one).
 The modes alternate, so that all meet the same machine load.
 
     OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 64 128
@@ -32,6 +32,7 @@ import torch
 from policies.agents import NetConfig, build_net
 from policies.base import N_ACTIONS
 from policies.learner import sequence_loss
+from policies.networks import cpu_has_native_bf16
 from policies.replay import SequenceReplay
 from policies.train import TrainConfig
 from sim.observation import observation_size
@@ -72,7 +73,8 @@ def main() -> None:
     online, target = build_net("uanoa", net_cfg), build_net("uanoa", net_cfg)
     rng = np.random.default_rng(0)
     replay = filled_replay(cfg, observation_size(13), online.initial_hidden(1).shape[-1], rng, args.aux_rays)
-    print(f"torch threads {args.threads}; median of {args.repeats} updates")
+    print(f"torch threads {args.threads}; median of {args.repeats} updates; CPU capability "
+          f"{torch.backends.cpu.get_cpu_capability()}, native bfloat16 {'yes' if cpu_has_native_bf16() else 'no'}")
     modes = {"": {}}
     if args.detach_burn_in:
         modes[", burn-in without autograd"] = {"detach_burn_in": True}

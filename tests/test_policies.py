@@ -946,6 +946,19 @@ def test_training_with_a_bf16_embedding_sets_it_on_both_nets_and_saves_plain_wei
     assert load_checkpoint(tmp_path / "final.pt")["config"]["train"]["bf16_embedding"] is True
 
 
+@pytest.mark.parametrize("native", [True, False])
+def test_train_cli_warns_that_a_bf16_embedding_is_slow_on_a_cpu_without_bf16(tmp_path, monkeypatch, caplog, native):
+    from policies.train import main
+
+    monkeypatch.setattr("policies.train.cpu_has_native_bf16", lambda: native)
+    argv = ["--out", str(tmp_path), "--env-steps", "64", "--lanes", "4", "--warmup-steps", "64", "--bf16-embedding"]
+    with caplog.at_level("WARNING", logger="uanoa.train"):
+        assert main(argv) == 0
+    warned = [r.getMessage() for r in caplog.records if "bf16-embedding" in r.getMessage()]
+    assert bool(warned) is not native
+    assert all("leave the option out" in w for w in warned)
+
+
 def test_a_net_with_the_bf16_embedding_set_still_scripts_and_scripted_runs_float32():
     torch.manual_seed(0)
     net = RecurrentQNet(prev_action=True)
