@@ -57,7 +57,8 @@ def main() -> None:
                      np.median(encode) * 1e3, np.median(act) * 1e3, np.median(total) * 1e3,
                      np.percentile(total, 99) * 1e3))
     print(f"{'policy':8s} {'memory':>6s} {'route':>5s} {'encode ms':>10s} {'net ms':>8s} {'median ms':>10s} "
-          f"{'p99 ms':>8s}   (batch 1, 1 torch thread, {args.calls} calls)")
+          f"{'p99 ms':>8s}   (batch 1, 1 torch thread, {args.calls} calls, CPU capability "
+          f"{torch.backends.cpu.get_cpu_capability()})")
     for name, sectors, route, enc, net, med, p99 in rows:
         print(f"{name:8s} {sectors:6d} {route:>5s} {enc:10.3f} {net:8.3f} {med:10.3f} {p99:8.3f}")
 
