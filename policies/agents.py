@@ -103,6 +103,12 @@ class QPolicy:
         self.n_rays = net_config.n_rays
         self.decision_periods = net_config.decision_periods
 
+    @property
+    def rows_independent(self) -> bool:
+        """Greedy: a boat's command and state do not depend on the others in the batch (``policies.base``).
+        Exploring draws one random stream over all rows, so it does."""
+        return self.epsilon == 0
+
     def initial_state(self, n: int) -> np.ndarray:
         return self.net.initial_hidden(n)[0].numpy()
 

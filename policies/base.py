@@ -7,6 +7,9 @@ hidden state, or None for stateless policies); ``initial_state(n)`` gives a fres
 ``reset_state(state, mask)`` clears the rows of boats that start a new episode or a new goal.
 A policy that reads the remembered-return sectors of observation v2 (``sim.memory``) says how they
 are built in a ``memory`` attribute (``observation_memory``); the others see the paper's inputs.
+A policy whose ``rows_independent`` attribute is true gives each row the command and state it would
+give it in any other batch (of 16 rows or more, ``policies.evaluate.MIN_ACTING_ROWS``), so evaluation
+may leave finished boats out of the batch; without it every call gets every boat.
 A learned policy records the laser fan it was trained on in a ``trained_laser`` attribute
 (``sim.sensors.SensorConfig.laser_geometry``); ``laser_mismatch`` compares it with a scenario's.
 """

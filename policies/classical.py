@@ -175,6 +175,7 @@ class PotentialFieldPolicy:
     """
 
     name = "apf"
+    rows_independent = True  # numpy row by row (policies.base)
 
     def __init__(self, attractive_gain: float = 1.0, repulsive_gain_m3: float = 1.0e4,
                  influence_distance_m: float = 30.0, min_clearance_m: float = 0.5,
@@ -267,6 +268,7 @@ class GapFollowerPolicy:
     """
 
     name = "gap"
+    rows_independent = True  # numpy row by row (policies.base)
 
     def __init__(self, safe_distance_m: float = 30.0, margin_m: float = 0.5, min_gap_deg: float = 10.0,
                  resolution_deg: float = 2.5, side_hysteresis_deg: float = 20.0, max_block_deg: float = 80.0,

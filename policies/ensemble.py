@@ -31,6 +31,8 @@ from policies.stacked import StackedQNets, stackable
 class QEnsemble:
     """``act(observation, state)`` with the greedy command of the members' mean Q-values."""
 
+    rows_independent = True  # greedy, row by row (policies.base)
+
     def __init__(self, members: list[QPolicy]) -> None:
         if not members:
             raise ValueError("an ensemble needs at least one checkpoint")

@@ -5,16 +5,23 @@ same 1000 maps. Metrics (JSON keys): ``success_rate``, ``collision_rate``, ``tim
 ``mean_distance_sailed_m``, ``mean_closest_distance_to_goal_m``, ``rudder_switch_rate`` (rudder
 command changes per decision), ``path_efficiency`` (shortest collision-free path over the length
 sailed, mean over successes), ``episodes`` (one record per episode).
+
+Two things keep it fast without changing an episode: worker processes draw the maps while the boats
+sail (``--map-workers``, ``sim.world_prefetch``), and a policy whose rows are independent
+(``policies.base``) acts on the boats still sailing only, not on every boat of the chunk.
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
+import os
 import sys
 import time
 from pathlib import Path
+from typing import Iterator
 
 import numpy as np
 import torch
@@ -25,6 +32,7 @@ from policies.registry import POLICY_NAMES, make_policy
 from sim.contact import OBSTACLE_KINDS, contact_of, is_abaft_beam
 from sim.scenario import ScenarioError, load_scenario
 from sim.vector_env import USVNavBatch
+from sim.world_prefetch import WorldPrefetch
 
 log = logging.getLogger("uanoa.eval")
 CHUNK = 250
@@ -35,6 +43,25 @@ def contact_fields(env: USVNavBatch, boat: int) -> dict:
     the bow (deg), as ``sim.contact.contact_of`` finds them."""
     contact = contact_of(env.worlds.worlds[boat], env.state.eta[boat], env.params.length_m, env.params.beam_m)
     return {"contact_obstacle": contact.kind, "contact_bearing_deg": round(contact.bearing_deg, 1)}
+
+
+HOLD_ACTION = 6
+"""Rudder amidships (``sim.vector_env.RUDDER_ACTIONS_DEG``), the command a finished boat is given."""
+MIN_ACTING_ROWS = 16
+"""Fewest rows a row-independent policy acts on in one call. Below 4 rows the CPU matrix kernels take
+another path and the Q-values move in their 7th digit (tests/test_evaluate.py checks 16 and up), which
+would make an episode's outcome depend on how many boats still sail beside it."""
+
+
+def acting_rows(done: np.ndarray, minimum: int = MIN_ACTING_ROWS) -> np.ndarray | None:
+    """The rows to act on while some boats have finished: those still sailing, topped up with the first
+    finished ones to ``minimum`` rows; None (act on all) where that would be every row."""
+    sailing = np.flatnonzero(~done)
+    if len(sailing) == len(done) or len(done) <= minimum:
+        return None
+    if len(sailing) < minimum:
+        sailing = np.sort(np.concatenate([sailing, np.flatnonzero(done)[: minimum - len(sailing)]]))
+    return sailing
 
 
 def run_episodes(policy: Policy, scenario: str, seeds: list[int], world_cache: dict | None = None,
@@ -50,9 +77,16 @@ def run_episodes(policy: Policy, scenario: str, seeds: list[int], world_cache: d
     done = np.zeros(len(seeds), dtype=bool)
     records: list[dict | None] = [None] * len(seeds)
     tracks = [[env.state.eta[i].copy()] for i in range(min(keep_tracks, len(seeds)))]
+    row_wise = getattr(policy, "rows_independent", False)
     while not done.all():
-        actions, state = policy.act(obs, state)
-        actions = np.where(done, 6, actions)
+        rows = acting_rows(done) if row_wise else None
+        if rows is None:
+            actions, state = policy.act(obs, state)
+        else:  # the finished boats' commands are thrown away below: leave most of them out
+            sub_actions, state[rows] = policy.act(obs[rows], state[rows])
+            actions = np.full(len(seeds), HOLD_ACTION)
+            actions[rows] = sub_actions
+        actions = np.where(done, HOLD_ACTION, actions)
         obs, _, term, trunc, info = env.step(actions)
         for i in range(len(tracks)):
             if not done[i]:
@@ -105,14 +139,55 @@ def summarise(records: list[dict]) -> dict:
     }
 
 
+def seed_chunks(episodes: int, seed: int) -> list[list[int]]:
+    """The seeds seed … seed+episodes−1 in the chunks of ``CHUNK`` boats that sail together."""
+    return [list(range(seed + start, seed + min(episodes, start + CHUNK))) for start in range(0, episodes, CHUNK)]
+
+
 def evaluate_policy(policy: Policy, scenario: str, episodes: int, seed: int = 0,
-                    world_cache: dict | None = None, noise_salt: int | None = None) -> dict:
-    """Metrics over ``episodes`` seeded episodes (seeds seed … seed+episodes−1), in chunks of boats."""
+                    world_cache: dict | None = None, noise_salt: int | None = None, map_workers: int = 0) -> dict:
+    """Metrics over ``episodes`` seeded episodes (seeds seed … seed+episodes−1), in chunks of boats.
+
+    With ``map_workers`` > 0 that many processes draw the maps ahead of the boats (``WorldPrefetch``):
+    the same episodes, in less time where a core is free."""
+    chunks = seed_chunks(episodes, seed)
+    cache = {} if world_cache is None else world_cache
     records: list[dict] = []
-    for start in range(0, episodes, CHUNK):
-        seeds = list(range(seed + start, seed + min(episodes, start + CHUNK)))
-        records += run_episodes(policy, scenario, seeds, world_cache, noise_salt=noise_salt)[0]
+    with prefetch_maps(scenario, chunks, cache, map_workers) as prefetch:
+        for seeds in chunks:
+            if prefetch is not None:
+                prefetch.fill(cache, seeds)
+            records += run_episodes(policy, scenario, seeds, cache, noise_salt=noise_salt)[0]
     return {**summarise(records), "episodes": records}
+
+
+@contextlib.contextmanager
+def prefetch_maps(scenario: str, chunks: list[list[int]], cache: dict, workers: int) -> Iterator[WorldPrefetch | None]:
+    """A ``WorldPrefetch`` of the chunks' seeds whose maps ``cache`` lacks, or None with no workers or none lacking."""
+    source = load_scenario(scenario).source
+    missing = [s for seeds in chunks for s in seeds if (source, s) not in cache]
+    if workers < 1 or not missing:
+        yield None
+        return
+    with WorldPrefetch(scenario, missing, workers) as prefetch:
+        yield prefetch
+
+
+def default_map_workers() -> int:
+    """Map-drawing processes beside the one that sails the boats: the CPUs less one, at most 4."""
+    return min(4, max(0, (os.cpu_count() or 1) - 1))
+
+
+def add_map_workers_argument(ap: argparse.ArgumentParser) -> None:
+    """The ``--map-workers`` option of the commands that evaluate (``evaluate_policy``'s ``map_workers``)."""
+    def count(text: str) -> int:
+        if not text.isdigit():
+            raise argparse.ArgumentTypeError(f"{text!r} is not a whole number of processes (0 or more)")
+        return int(text)
+    ap.add_argument("--map-workers", type=count, default=default_map_workers(),
+                    help="processes that draw the maps while the boats sail; 0 draws them in this one. The "
+                         "episodes are the same either way (default: the CPUs less one, at most 4: "
+                         f"{default_map_workers()} here)")
 
 
 def check_writable(path: Path) -> None:
@@ -132,6 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seed of the first episode (default: 0)")
     ap.add_argument("--json", help="write the metrics and per-episode records here")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
+    add_map_workers_argument(ap)
     args = ap.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     if args.episodes < 1:
@@ -153,7 +229,7 @@ def main(argv: list[str] | None = None) -> int:
     if warning:
         print(f"uanoa-eval: warning: {warning}", file=sys.stderr)
     t0 = time.time()
-    result = evaluate_policy(policy, args.scenario, args.episodes, args.seed)
+    result = evaluate_policy(policy, args.scenario, args.episodes, args.seed, map_workers=args.map_workers)
     result = {"policy": args.policy, "scenario": args.scenario, "seed": args.seed,
               "wall_s": round(time.time() - t0, 2), **result}
     short = {k: v for k, v in result.items() if k != "episodes"}

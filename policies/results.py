@@ -19,7 +19,7 @@ from pathlib import Path
 import torch
 
 from policies.agents import pretrained_path
-from policies.evaluate import CHUNK, run_episodes, summarise
+from policies.evaluate import add_map_workers_argument, prefetch_maps, run_episodes, seed_chunks, summarise
 from policies.plots import plot_bars, plot_training, read_train_log
 from policies.registry import make_policy
 from policies.train import TrainConfig
@@ -38,25 +38,30 @@ PAPER_SUCCESS = {  # Yan, Huang & Kong 2021, Table 2: success over 1000 test epi
 
 
 def evaluate_all(episodes: int, seed: int, policies: tuple[str, ...], scenarios: tuple[str, ...],
-                 fig_dir: Path, tracks_per_scenario: int = 3) -> dict:
+                 fig_dir: Path, tracks_per_scenario: int = 3, map_workers: int = 0) -> dict:
+    """Every policy on every scenario's seeded episodes (the maps drawn once per scenario, by
+    ``map_workers`` processes while the first policy sails), and the trajectory figures."""
     table: dict[str, dict[str, dict]] = {}
+    chunks = seed_chunks(episodes, seed)
     for scenario in scenarios:
         cache: dict = {}
         table[scenario] = {}
         shown: dict[str, list] = {}
         worlds = None
-        for name in policies:
-            policy = make_policy(name, seed=seed)
-            t0 = time.time()
-            records: list[dict] = []
-            for start in range(0, episodes, CHUNK):
-                seeds = list(range(seed + start, seed + min(episodes, start + CHUNK)))
-                recs, tracks, w = run_episodes(policy, scenario, seeds, cache, keep_tracks=tracks_per_scenario
-                                               if start == 0 else 0)
-                records += recs
-                if start == 0:
-                    shown[name], worlds = tracks, w
-            table[scenario][name] = {**summarise(records), "wall_s": round(time.time() - t0, 1)}
+        with prefetch_maps(scenario, chunks, cache, map_workers) as prefetch:
+            for name in policies:
+                policy = make_policy(name, seed=seed)
+                t0 = time.time()
+                records: list[dict] = []
+                for k, seeds in enumerate(chunks):
+                    if prefetch is not None:
+                        prefetch.fill(cache, seeds)
+                    recs, tracks, w = run_episodes(policy, scenario, seeds, cache,
+                                                   keep_tracks=tracks_per_scenario if k == 0 else 0)
+                    records += recs
+                    if k == 0:
+                        shown[name], worlds = tracks, w
+                table[scenario][name] = {**summarise(records), "wall_s": round(time.time() - t0, 1)}
             log.info("%s %s: success %.3f (%.1f s)", scenario, name, table[scenario][name]["success_rate"],
                      time.time() - t0)
         for k, world in enumerate(worlds or []):
@@ -202,6 +207,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--policies", default=",".join(POLICIES),
                     help=f"comma-separated policies to evaluate (default: {','.join(POLICIES)})")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
+    add_map_workers_argument(ap)
     ap.add_argument("--markdown-only", action="store_true",
                     help="rewrite OUT from the results.json beside it and the shipped summaries, evaluating nothing "
                          "(--episodes and --seed must then be those the JSON was made with)")
@@ -231,7 +237,7 @@ def main(argv: list[str] | None = None) -> int:
         log.info("wrote %s from %s", out, results_json)
         return 0
     policies = tuple(p for p in args.policies.split(",") if p)
-    table = evaluate_all(args.episodes, args.seed, policies, SCENARIOS, fig_dir)
+    table = evaluate_all(args.episodes, args.seed, policies, SCENARIOS, fig_dir, map_workers=args.map_workers)
     if logs:
         plot_training(logs, fig_dir / "training.png")
     plot_bars(table, "success_rate", "success rate", fig_dir / "success_bars.png", PAPER_SUCCESS)

@@ -23,7 +23,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from companion import sitl  # noqa: E402
-from policies.evaluate import evaluate_policy  # noqa: E402
+from policies.evaluate import default_map_workers, evaluate_policy  # noqa: E402
 from policies.registry import POLICY_NAMES, make_policy  # noqa: E402
 
 
@@ -42,7 +42,9 @@ def paired_table(eval_eps: list[dict], sitl_eps: list[dict]) -> dict:
 def compare(scenario: str, args: argparse.Namespace) -> dict:
     """Both runs of ``scenario`` over the same seeds, their difference and the paired table; prints them."""
     t0 = time.monotonic()
-    ev = evaluate_policy(make_policy(args.policy, args.checkpoint), scenario, args.episodes, args.seed)
+    maps: dict = {}  # drawn once, for the runs with the noise drawn anew too
+    ev = evaluate_policy(make_policy(args.policy, args.checkpoint), scenario, args.episodes, args.seed, maps,
+                         map_workers=default_map_workers())
     eval_s = time.monotonic() - t0
     print(f"{scenario}: uanoa-eval success {ev['success_rate']:.3f} ({eval_s:.0f} s)", flush=True)
     cfg = sitl.SitlConfig(scenario, episodes=args.episodes, seed=args.seed, speedup=args.speedup,
@@ -62,7 +64,7 @@ def compare(scenario: str, args: argparse.Namespace) -> dict:
           f"{table['success_only_eval']}, only in sitl {table['success_only_sitl']}")
     print(f"{scenario}: seeds whose outcome differs (replay one with uanoa-sitl --seed S --episodes 1): "
           f"{table['seeds_that_differ']}", flush=True)
-    redraws = noise_redraws(scenario, args, ev["episodes"])
+    redraws = noise_redraws(scenario, args, ev["episodes"], maps)
     if redraws:
         print(f"{scenario}: uanoa-eval with the noise drawn anew ({len(redraws)} times): success (mean) / "
               f"episodes with the first run's outcome: {_redraw_cell(redraws)}", flush=True)
@@ -72,14 +74,15 @@ def compare(scenario: str, args: argparse.Namespace) -> dict:
             "difference_points": round(100 * diff, 2), "paired_se_points": round(100 * se, 2), **table}
 
 
-def noise_redraws(scenario: str, args: argparse.Namespace, eval_episodes: list[dict]) -> list[dict]:
+def noise_redraws(scenario: str, args: argparse.Namespace, eval_episodes: list[dict], maps: dict) -> list[dict]:
     """``uanoa-eval`` again ``args.noise_redraws`` times on the same maps (and current means and wave
     strengths) with everything else drawn anew (``USVNavBatch(noise_salt=k)``): how much a seed's outcome
-    moves with the noise alone, the yardstick for the SITL run, whose noise draws differ too."""
+    moves with the noise alone, the yardstick for the SITL run, whose noise draws differ too. ``maps`` is
+    the first run's world cache, so the maps are not drawn again."""
     policy = make_policy(args.policy, args.checkpoint)
     out = []
     for salt in range(1, args.noise_redraws + 1):
-        again = evaluate_policy(policy, scenario, args.episodes, args.seed, noise_salt=salt)
+        again = evaluate_policy(policy, scenario, args.episodes, args.seed, maps, noise_salt=salt)
         out.append({"salt": salt, "success_rate": again["success_rate"],
                     "same_outcome": paired_table(eval_episodes, again["episodes"])["same_outcome"]})
     return out

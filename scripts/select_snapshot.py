@@ -24,7 +24,7 @@ import torch
 
 from policies.checkpoint import CheckpointError
 from policies.ensemble import QEnsemble, load_q_policy
-from policies.evaluate import evaluate_policy
+from policies.evaluate import add_map_workers_argument, evaluate_policy
 from policies.results import SCENARIOS
 
 
@@ -47,6 +47,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=5000, help="first seed (default 5000, apart from RESULTS.md's 0…999)")
     ap.add_argument("--scenarios", nargs="+", default=list(SCENARIOS))
     ap.add_argument("--json", type=Path, help="also write every checkpoint's success rates here")
+    add_map_workers_argument(ap)
     ap.add_argument("--ensemble", action="store_true",
                     help="score the checkpoints together, as one policy voting by mean Q-value")
     args = ap.parse_args(argv)
@@ -70,8 +71,10 @@ def main(argv: list[str] | None = None) -> int:
             except CheckpointError as exc:
                 print(f"select_snapshot: skipping {path}: {exc}", file=sys.stderr)
     rows = []
+    maps: dict[str, dict] = {s: {} for s in args.scenarios}  # drawn for the first checkpoint, kept for the others
     for path, policy in candidates:
-        success = {s: evaluate_policy(policy, s, args.episodes, args.seed)["success_rate"] for s in args.scenarios}
+        success = {s: evaluate_policy(policy, s, args.episodes, args.seed, maps[s], map_workers=args.map_workers)
+                   ["success_rate"] for s in args.scenarios}
         rows.append({"checkpoint": str(path), "success": success, "mean": sum(success.values()) / len(success)})
         print(f"{path}: " + " ".join(f"{s} {v:.1%}" for s, v in success.items()), file=sys.stderr, flush=True)
     rows.sort(key=lambda r: -r["mean"])
