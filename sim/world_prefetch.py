@@ -44,10 +44,11 @@ def _start_context() -> multiprocessing.context.BaseContext:
 
 
 class WorldPrefetch:
-    """A pool of ``workers`` processes drawing the maps of ``seeds`` (in order) from the moment it is made.
+    """A pool of ``workers`` processes drawing the maps of ``seeds`` (in order) from the moment it is made,
+    in tasks of ``SEEDS_PER_TASK`` seeds.
 
-    ``fill(cache, seeds)`` waits for those seeds' maps and puts them into ``cache`` under the key that
-    ``USVNavBatch`` looks up. Use it as a context manager, so that the workers stop with it.
+    ``fill(cache, seeds)`` puts those seeds' maps into ``cache`` under the key that ``USVNavBatch`` looks
+    up, as soon as they are drawn. Use it as a context manager, so that the workers stop with it.
     """
 
     def __init__(self, scenario: str | Scenario, seeds: Iterable[int], workers: int,
@@ -56,6 +57,7 @@ class WorldPrefetch:
             raise ValueError(f"a prefetch needs at least 1 worker process, got {workers}")
         self.scenario = load_scenario(scenario)
         seeds = [int(s) for s in seeds]
+        self._draw_options = (with_shortest_path, params)
         self._pool = ProcessPoolExecutor(workers, mp_context=_start_context())
         self._tasks: list[tuple[list[int], Future]] = []
         self._task_of: dict[int, int] = {}  # seed -> index into _tasks
@@ -63,18 +65,28 @@ class WorldPrefetch:
             task_seeds = seeds[i:i + SEEDS_PER_TASK]
             self._task_of.update({s: len(self._tasks) for s in task_seeds})
             self._tasks.append((task_seeds, self._pool.submit(draw_seeded_worlds, self.scenario, task_seeds,
-                                                              with_shortest_path, params)))
+                                                              *self._draw_options)))
 
     def fill(self, cache: dict, seeds: Iterable[int]) -> None:
-        """Put the maps of ``seeds`` (all given when the prefetch was made) into ``cache``, waiting for them."""
-        for seed in map(int, seeds):
-            if (self.scenario.source, seed) in cache:
-                continue
-            if seed not in self._task_of:
-                raise KeyError(f"seed {seed} is not among the seeds this prefetch draws")
-            task_seeds, task = self._tasks[self._task_of[seed]]
-            for s, entry in zip(task_seeds, task.result()):
-                cache[(self.scenario.source, s)] = entry
+        """Put the maps of ``seeds`` (all given when the prefetch was made) into ``cache``.
+
+        Rather than wait idle, this process draws the needed tasks that no worker has started yet, from
+        the last one back, while the workers go on from the first."""
+        seeds = [int(s) for s in seeds]
+        unknown = [s for s in seeds if s not in self._task_of and (self.scenario.source, s) not in cache]
+        if unknown:
+            raise KeyError(f"seed {unknown[0]} is not among the seeds this prefetch draws")
+        needed = sorted({self._task_of[s] for s in seeds if (self.scenario.source, s) not in cache})
+        for index in reversed(needed):
+            task_seeds, task = self._tasks[index]
+            if not task.cancel():  # a worker has it, and so all the tasks before it
+                break
+            drawn: Future = Future()
+            drawn.set_result(draw_seeded_worlds(self.scenario, task_seeds, *self._draw_options))
+            self._tasks[index] = (task_seeds, drawn)
+        for index in needed:
+            task_seeds, task = self._tasks[index]
+            cache.update({(self.scenario.source, s): entry for s, entry in zip(task_seeds, task.result())})
 
     def close(self) -> None:
         """Stop the workers, dropping the maps not drawn yet."""

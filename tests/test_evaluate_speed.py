@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import json
+import os
 
 import numpy as np
 import pytest
@@ -14,7 +15,7 @@ from policies.classical import GapFollowerPolicy, PotentialFieldPolicy
 from policies.ensemble import load_q_policy
 from policies.evaluate import MIN_ACTING_ROWS, acting_rows, evaluate_policy, main as eval_main, run_episodes
 from sim.vector_env import USVNavBatch
-from sim.world_prefetch import WorldPrefetch
+from sim.world_prefetch import WorldPrefetch, draw_seeded_worlds
 
 
 def test_prefetched_maps_are_the_ones_the_boats_draw_themselves():
@@ -34,6 +35,32 @@ def test_prefetched_maps_are_the_ones_the_boats_draw_themselves():
     # the generators continue from the same state: currents and noise are the same too
     assert np.array_equal(own.current_mean, fed.current_mean)
     assert np.array_equal(own_obs, fed_obs)
+
+
+PARENT_PID = os.getpid()
+DRAWN_HERE: list[int] = []
+
+
+def recording_draw(scenario, seeds, *options):
+    """``draw_seeded_worlds``, noting the seeds that the test's own process draws."""
+    DRAWN_HERE.extend(seeds if os.getpid() == PARENT_PID else [])
+    return draw_seeded_worlds(scenario, seeds, *options)
+
+
+def test_a_waiting_process_draws_the_tasks_no_worker_has_started(monkeypatch):
+    import sim.world_prefetch as prefetching
+    monkeypatch.setattr(prefetching, "draw_seeded_worlds", recording_draw)
+    monkeypatch.setattr(prefetching, "SEEDS_PER_TASK", 1)
+    DRAWN_HERE.clear()
+    seeds = list(range(40))
+    cache: dict = {}
+    with WorldPrefetch("primary", seeds, workers=1) as prefetch:
+        prefetch.fill(cache, seeds)
+        prefetch.fill({}, seeds[-3:])  # a task drawn here still hands its maps to another cache
+    assert 39 in DRAWN_HERE and 0 not in DRAWN_HERE  # from the last task back; the worker took the first
+    own = USVNavBatch("primary", 1, seeds=[39], autoreset=False, with_shortest_path=True)
+    own.reset(seeds=[39])
+    assert np.array_equal(cache[(prefetch.scenario.source, 39)][0].circles, own.worlds.worlds[0].circles)
 
 
 def test_a_prefetch_names_a_seed_it_was_not_given():
