@@ -48,9 +48,10 @@ def contact_fields(env: USVNavBatch, boat: int) -> dict:
 HOLD_ACTION = 6
 """Rudder amidships (``sim.vector_env.RUDDER_ACTIONS_DEG``), the command a finished boat is given."""
 MIN_ACTING_ROWS = 16
-"""Fewest rows a row-independent policy acts on in one call. Below 4 rows the CPU matrix kernels take
-another path and the Q-values move in their 7th digit (tests/test_evaluate.py checks 16 and up), which
-would make an episode's outcome depend on how many boats still sail beside it."""
+"""Fewest rows a row-independent policy acts on in one call. With 1 to 3 rows the CPU's matrix kernels
+take another path and the shipped nets' Q-values move in their 7th digit (measured on an AVX2 host;
+tests/test_evaluate_speed.py checks that 16 rows and more give every row the same bits as the whole
+batch), which would make an episode's outcome depend on how many boats still sail beside it."""
 
 
 def acting_rows(done: np.ndarray, minimum: int = MIN_ACTING_ROWS) -> np.ndarray | None:
