@@ -62,8 +62,8 @@ def evaluate_all(episodes: int, seed: int, policies: tuple[str, ...], scenarios:
                     if k == 0:
                         shown[name], worlds = tracks, w
                 table[scenario][name] = {**summarise(records), "wall_s": round(time.time() - t0, 1)}
-            log.info("%s %s: success %.3f (%.1f s)", scenario, name, table[scenario][name]["success_rate"],
-                     time.time() - t0)
+                log.info("%s %s: success %.3f (%.1f s)", scenario, name, table[scenario][name]["success_rate"],
+                         time.time() - t0)
         for k, world in enumerate(worlds or []):
             names = [n for n in policies if n != "random"]
             save_trajectory_png(fig_dir / f"trajectories_{scenario}_{k}.png", world, [shown[n][k] for n in names],

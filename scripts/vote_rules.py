@@ -30,7 +30,7 @@ import torch
 
 from policies.checkpoint import CheckpointError
 from policies.ensemble import QEnsemble, load_q_policy
-from policies.evaluate import evaluate_policy
+from policies.evaluate import default_map_workers, evaluate_policy
 from policies.results import SCENARIOS
 from policies.stacked import StackedQuantileMean
 
@@ -113,10 +113,12 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print("| rule | " + " | ".join(f"{s} success / collision / timeout" for s in args.scenarios) + " | mean success |")
     print("|---" * (len(args.scenarios) + 2) + "|")
+    maps: dict[str, dict] = {s: {} for s in args.scenarios}  # drawn for the first rule, kept for the others
     for text, vote in votes:
         cells, success = [], []
         for scenario in args.scenarios:
-            r = evaluate_policy(vote, scenario, args.episodes, args.seed)
+            r = evaluate_policy(vote, scenario, args.episodes, args.seed, maps[scenario],
+                                map_workers=default_map_workers())
             success.append(r["success_rate"])
             cells.append(f"{r['success_rate']:.1%} / {r['collision_rate']:.1%} / {r['timeout_rate']:.1%}")
         print(f"| {text} | " + " | ".join(cells) + f" | {np.mean(success):.1%} |", flush=True)

@@ -150,3 +150,23 @@ def test_the_benchmark_times_every_mode_and_finds_the_same_episodes(capsys):
     bench_eval().main(["--policy", "gap", "--scenarios", "primary", "--episodes", "30", "--workers", "1"])
     rows = [line for line in capsys.readouterr().out.splitlines() if line.startswith("primary")]
     assert len(rows) == 3 and all(row.endswith("yes") for row in rows)
+
+
+def test_uanoa_results_evaluates_every_policy_on_shared_maps_and_says_so(tmp_path, caplog):
+    import logging
+
+    from policies.evaluate import summarise
+    from policies.results import main as results_main
+
+    out = tmp_path / "RESULTS.md"
+    with caplog.at_level(logging.INFO, logger="uanoa.results"):
+        assert results_main(["--episodes", "6", "--policies", "gap,random", "--map-workers", "1",
+                             "--out", str(out)]) == 0
+    progress = [r.getMessage() for r in caplog.records if ": success " in r.getMessage()]
+    assert [m.split(":")[0] for m in progress] == [f"{s} {p}" for s in ("primary", "medium", "advanced")
+                                                    for p in ("gap", "random")]
+    table = json.loads((tmp_path / "results.json").read_text())
+    alone = summarise(run_episodes(GapFollowerPolicy(), "medium", list(range(6)))[0])
+    assert table["medium"]["gap"]["success_rate"] == alone["success_rate"]
+    assert table["medium"]["gap"]["mean_distance_sailed_m"] == alone["mean_distance_sailed_m"]
+    assert "| medium | gap |" in out.read_text()
