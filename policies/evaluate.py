@@ -152,22 +152,28 @@ def evaluate_policy(policy: Policy, scenario: str, episodes: int, seed: int = 0,
     With ``map_workers`` > 0 that many processes draw the maps ahead of the boats (``WorldPrefetch``):
     the same episodes, in less time where a core is free."""
     chunks = seed_chunks(episodes, seed)
-    cache = {} if world_cache is None else world_cache
+    cache = {} if world_cache is None and map_workers > 0 else world_cache  # ours: a chunk's maps go once sailed
     records: list[dict] = []
     with prefetch_maps(scenario, chunks, cache, map_workers) as prefetch:
         for seeds in chunks:
             if prefetch is not None:
                 prefetch.fill(cache, seeds)
             records += run_episodes(policy, scenario, seeds, cache, noise_salt=noise_salt)[0]
+            if world_cache is None and cache is not None:
+                cache.clear()
     return {**summarise(records), "episodes": records}
 
 
 @contextlib.contextmanager
-def prefetch_maps(scenario: str, chunks: list[list[int]], cache: dict, workers: int) -> Iterator[WorldPrefetch | None]:
+def prefetch_maps(scenario: str, chunks: list[list[int]], cache: dict | None,
+                  workers: int) -> Iterator[WorldPrefetch | None]:
     """A ``WorldPrefetch`` of the chunks' seeds whose maps ``cache`` lacks, or None with no workers or none lacking."""
+    if workers < 1 or cache is None:
+        yield None
+        return
     source = load_scenario(scenario).source
     missing = [s for seeds in chunks for s in seeds if (source, s) not in cache]
-    if workers < 1 or not missing:
+    if not missing:
         yield None
         return
     with WorldPrefetch(scenario, missing, workers) as prefetch:

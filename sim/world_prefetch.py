@@ -1,11 +1,13 @@
 """Draw the maps of seeded episodes in worker processes, ahead of the boats that will sail them.
 
 A seeded episode's map is a pure function of the scenario and the seed (``USVNavBatch.reset_boat``),
-and drawing one is costly: the solvability test and the shortest path take about 45 ms a map on the
-advanced scenario, near half of an evaluation's time on one core (docs/EXPERIMENTS.md). ``WorldPrefetch``
-draws them in a process pool while the caller's process sails the boats, and hands them over as entries
-of ``USVNavBatch``'s ``world_cache``, (world, generator state after drawing it), so the episodes are the
-same, bit for bit, as when the boats draw their own maps (tests/test_world_prefetch.py).
+and drawing one is costly: with the solvability test and the shortest path that path efficiency needs,
+tens of milliseconds a map on the advanced scenario, about as much as sailing it (``scripts/bench_maps.py``
+times the draw without the shortest path; ``scripts/bench_eval.py`` the evaluation with and without
+workers). ``WorldPrefetch`` draws them in a process pool while the caller's process sails the boats, and
+hands them over as entries of ``USVNavBatch``'s ``world_cache``, (world, generator state after drawing
+it), so the episodes are the same, bit for bit, as when the boats draw their own maps
+(tests/test_evaluate_speed.py).
 """
 
 from __future__ import annotations
