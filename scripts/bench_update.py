@@ -9,6 +9,7 @@ its loss over the steps before the look-ahead (the default) and over the whole s
 (``--aux-over-look-ahead``). ``--compile`` also times each mode with both nets wrapped in
 ``torch.compile(net, dynamic=False)`` (their first updates, which compile, are among the 5 discarded).
 ``--quantiles N`` also times nets with an N-quantile head (``uanoa-train --quantiles``).
+The first line names the CPU's kind and its float32 matrix-product throughput, which bounds an update.
 ``--bf16-embedding`` also times every net whose embedding multiplies in bfloat16 (``uanoa-train
 --bf16-embedding``; measured faster on a CPU with AVX-512 BF16 and 3.3-3.7 times slower on an AVX2-only one).
 The modes alternate, so that all meet the same machine load.
@@ -50,6 +51,20 @@ def filled_replay(cfg: TrainConfig, obs_size: int, hidden: int, rng: np.random.G
     return replay
 
 
+def matmul_gflops(threads: int, repeats: int = 200) -> float:
+    """float32 matrix-product throughput (GFLOPS, median) at the shape of the embedding's middle layer
+    over one update's rows (32 sequences × 18 steps = 576 rows, 256 → 256): what bounds an update on
+    this CPU once the layers are large enough to keep it busy."""
+    torch.set_num_threads(threads)
+    a, b = torch.randn(576, 256), torch.randn(256, 256)
+    times = []
+    for _ in range(repeats + 20):
+        t0 = time.perf_counter()
+        a @ b
+        times.append(time.perf_counter() - t0)
+    return 2 * 576 * 256 * 256 / float(np.median(times[20:])) / 1e9
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--threads", type=int, default=1)
@@ -74,7 +89,8 @@ def main() -> None:
     rng = np.random.default_rng(0)
     replay = filled_replay(cfg, observation_size(13), online.initial_hidden(1).shape[-1], rng, args.aux_rays)
     print(f"torch threads {args.threads}; median of {args.repeats} updates; CPU capability "
-          f"{torch.backends.cpu.get_cpu_capability()}, native bfloat16 {'yes' if cpu_has_native_bf16() else 'no'}")
+          f"{torch.backends.cpu.get_cpu_capability()}, native bfloat16 {'yes' if cpu_has_native_bf16() else 'no'}; "
+          f"float32 matrix products (576 × 256 × 256) at {matmul_gflops(args.threads):.1f} GFLOPS")
     modes = {"": {}}
     if args.detach_burn_in:
         modes[", burn-in without autograd"] = {"detach_burn_in": True}
