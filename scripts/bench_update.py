@@ -2,7 +2,7 @@
 
 Prints the median over ``--repeats`` updates per batch size, for the torch thread count given. The
 replay is filled with random transitions of the training shape (64 lanes, 4000 steps, 13 rays);
-sequences are the shipped recipe's 5 burn-in + 10 trained + 5 look-ahead steps. ``--detach-burn-in``
+sequences are 5 burn-in + 10 trained + n look-ahead steps (`--n-step`, 5 by default, 3 in the shipped recipe). ``--detach-burn-in``
 also times each batch size with the burn-in run without autograd (``uanoa-train --detach-burn-in``);
 ``--aux-rays K`` also times updates that train a K-ray auxiliary head (``uanoa-train --aux-seen-rays``),
 its loss over the steps before the look-ahead (the default) and over the whole sequence
@@ -20,6 +20,7 @@ The modes alternate, so that all meet the same machine load.
     OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 --compile --repeats 100
     OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 --quantiles 32 --repeats 100
     OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 --quantiles 16 --bf16-embedding
+    OMP_NUM_THREADS=1 python scripts/bench_update.py --threads 1 --batch 32 --quantiles 16 --n-step 3 --profile
 """
 
 from __future__ import annotations
@@ -49,6 +50,10 @@ def filled_replay(cfg: TrainConfig, obs_size: int, hidden: int, rng: np.random.G
                    np.arange(cfg.lanes) + cfg.lanes * (t // 40), np.full(cfg.lanes, t % 40),
                    aux_targets=rng.random((cfg.lanes, aux_rays), dtype=np.float32))
     return replay
+
+
+MATRIX_PRODUCTS = ("aten::mm", "aten::addmm", "aten::bmm", "aten::baddbmm")
+"""The profiler's names of the matrix-product kernels (self time, so none is counted twice)."""
 
 
 def matmul_gflops(threads: int, repeats: int = 200) -> float:
@@ -81,9 +86,15 @@ def main() -> None:
                     help="also time nets whose head gives this many quantiles per command (QR-DQN)")
     ap.add_argument("--bf16-embedding", action="store_true",
                     help="also time every net with its embedding layers multiplying in bfloat16")
+    ap.add_argument("--n-step", type=int, default=TrainConfig.n_step,
+                    help=f"n-step return, which sets the look-ahead steps (default: TrainConfig's, {TrainConfig.n_step}; "
+                         "the shipped recipe's is 3)")
+    ap.add_argument("--profile", action="store_true",
+                    help="also run --repeats updates of each mode under torch's profiler and print the share of "
+                         "their time in matrix products (" + ", ".join(MATRIX_PRODUCTS) + ")")
     args = ap.parse_args()
     torch.set_num_threads(args.threads)
-    cfg = TrainConfig()
+    cfg = TrainConfig(n_step=args.n_step)
     net_cfg = NetConfig(head_units=cfg.head_units, prev_action=cfg.prev_action, aux_outputs=args.aux_rays)
     online, target = build_net("uanoa", net_cfg), build_net("uanoa", net_cfg)
     rng = np.random.default_rng(0)
@@ -120,19 +131,31 @@ def main() -> None:
     optimisers[", torch.compile"] = optimisers[""]
     runs = {f"{label}{net_label}": (options, pair, optimisers[net_label]) for label, options in modes.items()
             for net_label, pair in nets.items() if not (options and ("quantile" in net_label or "bf16" in net_label))}
+    def update(batch: int, options: dict, run_online, run_target, opt) -> None:
+        b = replay.sample(rng, batch, cfg.burn_in, cfg.learn_len, cfg.n_step)
+        loss, _ = sequence_loss(run_online, run_target, b, cfg.gamma, True, cfg.n_step, **options)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+
     for batch in args.batch:
         times: dict[str, list[float]] = {label: [] for label in runs}
         for _ in range(args.repeats + 5):
             for label, (options, (run_online, run_target), opt) in runs.items():
                 t0 = time.perf_counter()
-                b = replay.sample(rng, batch, cfg.burn_in, cfg.learn_len, cfg.n_step)
-                loss, _ = sequence_loss(run_online, run_target, b, cfg.gamma, True, cfg.n_step, **options)
-                opt.zero_grad()
-                loss.backward()
-                opt.step()
+                update(batch, options, run_online, run_target, opt)
                 times[label].append(time.perf_counter() - t0)
         for label in runs:
             print(f"batch {batch:4d}: {1e3 * np.median(times[label][5:]):6.1f} ms per update{label}")
+        if args.profile:
+            for label, (options, (run_online, run_target), opt) in runs.items():
+                with torch.profiler.profile() as prof:
+                    for _ in range(args.repeats):
+                        update(batch, options, run_online, run_target, opt)
+                events = prof.key_averages()
+                total = sum(e.self_cpu_time_total for e in events)
+                products = sum(e.self_cpu_time_total for e in events if e.key in MATRIX_PRODUCTS)
+                print(f"batch {batch:4d}: {100 * products / total:5.1f} % of the time in matrix products{label}")
 
 
 if __name__ == "__main__":
