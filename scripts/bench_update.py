@@ -2,7 +2,7 @@
 
 Prints the median over ``--repeats`` updates per batch size, for the torch thread count given. The
 replay is filled with random transitions of the training shape (64 lanes, 4000 steps, 13 rays);
-sequences are 5 burn-in + 10 trained + n look-ahead steps (`--n-step`, 5 by default, 3 in the shipped recipe). ``--detach-burn-in``
+sequences are 5 burn-in + 10 trained + n look-ahead steps (``--n-step``, 5 by default, 3 in the shipped recipe). ``--detach-burn-in``
 also times each batch size with the burn-in run without autograd (``uanoa-train --detach-burn-in``);
 ``--aux-rays K`` also times updates that train a K-ray auxiliary head (``uanoa-train --aux-seen-rays``),
 its loss over the steps before the look-ahead (the default) and over the whole sequence
