@@ -121,26 +121,43 @@ def is_solvable(world: World, clearance_m: float, cell_m: float = 0.5) -> bool:
     return bool(labels[s] and labels[s] == labels[g])
 
 
-def _grid_graph(free: np.ndarray, cell_m: float) -> csr_matrix:
-    """16-connected moves between free cells (weights in m), a knight move only over free cells."""
+def _both_ways(moves: list[tuple[int, int]]) -> list[tuple[int, int, tuple[int, int] | None]]:
+    """Each move (dr, dc) and its reverse, with the cell a knight move passes over as an offset from
+    the cell it starts from (None for the others). The reverse passes over the same cell as the move,
+    so a pair of cells is joined both ways or neither."""
+    out = []
+    for dr, dc in moves:
+        over = None
+        if abs(dr) + abs(dc) == 3:
+            over = (int(np.sign(dr)), 0) if abs(dr) == 2 else (0, int(np.sign(dc)))
+        out.append((dr, dc, over))
+        out.append((-dr, -dc, None if over is None else (over[0] - dr, over[1] - dc)))
+    return out
+
+
+_GRAPH_MOVES = _both_ways(_MOVES)
+
+
+def _grid_graph(free: np.ndarray, cell_m: float) -> tuple[csr_matrix, np.ndarray]:
+    """16-connected moves between free cells (weights in m), a knight move only over free cells: a
+    directed graph over the free cells with every move both ways, written row by row straight into CSR
+    (no sort of an edge list), and each cell's node number (rows, cols), −1 where not free."""
     rows, cols = free.shape
-    index = np.arange(rows * cols).reshape(rows, cols)
-    src, dst, cost = [], [], []
-    for dr, dc in _MOVES:
-        a = free[max(0, -dr): rows - max(0, dr), max(0, -dc): cols - max(0, dc)]
-        b = free[max(0, dr): rows - max(0, -dr) or None, max(0, dc): cols - max(0, -dc) or None]
-        ok = a & b
-        if abs(dr) + abs(dc) == 3:  # knight move: both cells it passes over must be free
-            mr, mc = (np.sign(dr), 0) if abs(dr) == 2 else (0, np.sign(dc))
-            mid = np.roll(np.roll(free, -mr, axis=0), -mc, axis=1)
-            ok &= mid[max(0, -dr): rows - max(0, dr), max(0, -dc): cols - max(0, dc)]
-        ia = index[max(0, -dr): rows - max(0, dr), max(0, -dc): cols - max(0, dc)][ok]
-        ib = index[max(0, dr): rows - max(0, -dr) or None, max(0, dc): cols - max(0, -dc) or None][ok]
-        src.append(ia)
-        dst.append(ib)
-        cost.append(np.full(ia.size, np.hypot(dr, dc) * cell_m))
-    return csr_matrix((np.concatenate(cost), (np.concatenate(src), np.concatenate(dst))),
-                      shape=(rows * cols, rows * cols))
+    n = int(np.count_nonzero(free))
+    node = np.full((rows + 4, cols + 4), -1, dtype=np.int32)  # a margin of 2 for the knight moves
+    node[2:-2, 2:-2][free] = np.arange(n, dtype=np.int32)
+    padded_free = node >= 0
+    targets = np.empty((n, len(_GRAPH_MOVES)), dtype=np.int32)
+    ok = np.empty(targets.shape, dtype=bool)
+    for k, (dr, dc, over) in enumerate(_GRAPH_MOVES):
+        targets[:, k] = node[2 + dr: 2 + dr + rows, 2 + dc: 2 + dc + cols][free]
+        ok[:, k] = targets[:, k] >= 0
+        if over is not None:
+            ok[:, k] &= padded_free[2 + over[0]: 2 + over[0] + rows, 2 + over[1]: 2 + over[1] + cols][free]
+    row_start = np.zeros(n + 1, dtype=np.int32)
+    np.cumsum(ok.sum(axis=1), out=row_start[1:])
+    length_m = np.broadcast_to([np.hypot(dr, dc) * cell_m for dr, dc, _ in _GRAPH_MOVES], ok.shape)[ok]
+    return csr_matrix((length_m, targets[ok], row_start), shape=(n, n)), node[2:-2, 2:-2]
 
 
 def _goal_cells(world: World, shape: tuple[int, int], n0: float, e0: float, cell_m: float) -> np.ndarray:
@@ -155,16 +172,15 @@ def shortest_path_m(world: World, clearance_m: float, cell_m: float = 0.5) -> fl
     """Length (m) of the shortest path from the start into the goal circle keeping ``clearance_m``; inf if none."""
     cell_m = search_cell_m(world, cell_m)
     free, n0, e0 = free_space_grid(world, clearance_m, cell_m)
-    rows, cols = free.shape
-    index = np.arange(rows * cols).reshape(rows, cols)
-    s = index[_cell(free, (n0, e0), world.start_ne_m, cell_m)]
-    g = index[_cell(free, (n0, e0), world.goal_ne_m, cell_m)]
-    if not (free.flat[s] and free.flat[g]):
+    s = _cell(free, (n0, e0), world.start_ne_m, cell_m)
+    g = _cell(free, (n0, e0), world.goal_ne_m, cell_m)
+    if not (free[s] and free[g]):
         return float("inf")
-    dist = dijkstra(_grid_graph(free, cell_m), directed=False, indices=s).reshape(rows, cols)
+    graph, node = _grid_graph(free, cell_m)
+    dist = dijkstra(graph, directed=True, indices=node[s])
     # The episode ends on entering the goal circle: the path ends at its nearest cell.
-    in_goal = _goal_cells(world, free.shape, n0, e0, cell_m)
-    return float(dist[in_goal].min()) if in_goal.any() else float(dist.flat[g])
+    in_goal = _goal_cells(world, free.shape, n0, e0, cell_m) & free
+    return float(dist[node[in_goal]].min()) if in_goal.any() else float(dist[node[g]])
 
 
 @dataclass(frozen=True)
@@ -201,9 +217,12 @@ def goal_distance_field(world: World, clearance_m: float = GOAL_FIELD_CLEARANCE_
     if not goal.any():
         goal = np.zeros_like(free)
         goal[_cell(free, (n0, e0), world.goal_ne_m, cell_m)] = True
-    sources = np.flatnonzero(goal)
-    dist = dijkstra(_grid_graph(free, cell_m), directed=False, indices=sources, min_only=True).reshape(free.shape)
-    reached = np.isfinite(dist) & free
+    graph, node = _grid_graph(free, cell_m)
+    dist = np.full(free.shape, np.inf)
+    sources = node[goal & free]
+    if sources.size:
+        dist[free] = dijkstra(graph, directed=True, indices=sources, min_only=True)
+    reached = np.isfinite(dist)
     if not reached.any():  # the goal cell itself lies within the clearance
         reached = goal
     away, (nr, nc) = ndimage.distance_transform_edt(~reached, return_indices=True)

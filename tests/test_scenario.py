@@ -11,7 +11,7 @@ from scipy import ndimage
 
 from sim.boat import BoatParams
 from sim.geometry import hull_collides
-from sim.planning import (MAX_SEARCH_CELLS, dilate_disk, goal_distance_field, is_solvable, search_cell_m,
+from sim.planning import (MAX_SEARCH_CELLS, _grid_graph, dilate_disk, goal_distance_field, is_solvable, search_cell_m,
                           shortest_path_m)
 from sim.scenario import (HULL_CLEARANCE_MARGIN_M, SCHEMA, Scenario, ScenarioError, available_scenarios,
                           _clear_of, draw_value, generate_world, load_scenario)
@@ -409,6 +409,29 @@ def test_disk_dilation_marks_the_cells_the_distance_transform_puts_within_the_ra
         occ[0, 0] = True
         expected = ndimage.distance_transform_edt(~occ) * cell_m <= radius_m
         assert np.array_equal(dilate_disk(occ, radius_m, cell_m), expected)
+
+
+def test_search_graph_joins_exactly_the_free_cells_a_move_may_pass_between():
+    """Each of the 16 moves joins two free cells, both ways with one length; a knight move (2, 1)
+    also needs free the cell it passes over, (1, 0) from its start, whichever end it starts from."""
+    rng = np.random.default_rng(11)
+    for density in (0.0, 0.2, 0.5):
+        free = rng.random((9, 12)) >= density
+        graph, node = _grid_graph(free, 0.5)
+        assert np.array_equal(node >= 0, free) and sorted(node[free]) == list(range(free.sum()))
+        expected = {}
+        cells = [(r, c) for r in range(9) for c in range(12) if free[r, c]]
+        for r, c in cells:
+            for dr, dc in [(1, 0), (0, 1), (1, 1), (1, -1), (2, 1), (1, 2), (2, -1), (1, -2)]:
+                r2, c2 = r + dr, c + dc
+                if not (0 <= r2 < 9 and 0 <= c2 < 12 and free[r2, c2]):
+                    continue
+                if abs(dr) + abs(dc) == 3 and not free[(r + 1, c) if dr == 2 else (r, c + (1 if dc > 0 else -1))]:
+                    continue
+                length = 0.5 * math.hypot(dr, dc)
+                expected[node[r, c], node[r2, c2]] = expected[node[r2, c2], node[r, c]] = length
+        coo = graph.tocoo()
+        assert dict(zip(zip(coo.row.tolist(), coo.col.tolist()), coo.data.tolist())) == expected
 
 
 def test_clear_of_drops_exactly_the_obstacles_within_the_clearance():
