@@ -396,10 +396,16 @@ def _inside(points: np.ndarray, poly: np.ndarray) -> bool:
     return bool(MplPath(poly).contains_points(points).any())
 
 
+def hull_clearance_m(params: BoatParams = BoatParams()) -> float:
+    """Clearance (m) a path keeps from obstacles: the hull's half-beam and ``HULL_CLEARANCE_MARGIN_M``
+    (the shortest path that path efficiency divides by)."""
+    return 0.5 * params.beam_m + HULL_CLEARANCE_MARGIN_M
+
+
 def solvability_clearance_m(scenario: Scenario, params: BoatParams = BoatParams()) -> float:
     """Clearance (m) the solvability test keeps from obstacles: the hull's half-beam and a margin, or half
     the scenario's ``passage_width_m`` where that is more (the narrowest gap a map keeps open)."""
-    return max(0.5 * params.beam_m + HULL_CLEARANCE_MARGIN_M, 0.5 * scenario.spec["procedural"]["passage_width_m"])
+    return max(hull_clearance_m(params), 0.5 * scenario.spec["procedural"]["passage_width_m"])
 
 
 def generate_world(scenario: Scenario, rng: np.random.Generator, with_shortest_path: bool = False,
@@ -407,7 +413,7 @@ def generate_world(scenario: Scenario, rng: np.random.Generator, with_shortest_p
     """Draw one solvable map of ``scenario`` from ``rng`` (resampling unsolvable draws)."""
     sp = scenario.spec
     bounds = (tuple(sp["bounds"]["north_m"]), tuple(sp["bounds"]["east_m"]))
-    clearance = 0.5 * params.beam_m + HULL_CLEARANCE_MARGIN_M
+    clearance = hull_clearance_m(params)
     passage_clearance = solvability_clearance_m(scenario, params)
     margin = 0.5 * params.length_m + 2.0
     pr = sp["procedural"]

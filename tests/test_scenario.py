@@ -11,15 +11,15 @@ from scipy import ndimage
 
 from sim.boat import BoatParams
 from sim.geometry import hull_collides
-from sim.planning import (MAX_SEARCH_CELLS, _grid_graph, dilate_disk, goal_distance_field, is_solvable, search_cell_m,
-                          shortest_path_m)
-from sim.scenario import (HULL_CLEARANCE_MARGIN_M, SCHEMA, Scenario, ScenarioError, available_scenarios,
-                          _clear_of, draw_value, generate_world, load_scenario)
+from sim.planning import (MAX_SEARCH_CELLS, _grid_graph, dilate_disk, goal_distance_field, is_solvable,
+                          search_cell_m, shortest_path_m)
+from sim.scenario import (SCHEMA, Scenario, ScenarioError, available_scenarios, _clear_of, draw_value,
+                          generate_world, hull_clearance_m, load_scenario)
 from sim.world import World
 
 SHIPPED = ("primary", "medium", "advanced", "train")
 P = BoatParams()
-CLEARANCE_M = 0.5 * P.beam_m + HULL_CLEARANCE_MARGIN_M
+CLEARANCE_M = hull_clearance_m(P)
 
 
 def write(tmp_path: Path, text: str, name: str = "case.toml") -> Path:

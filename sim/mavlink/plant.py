@@ -22,7 +22,7 @@ from sim.boat import PHYSICS_DT_S, BoatParams, BoatState, step_boats
 from sim.geometry import hull_collides
 from sim.noise import gauss_markov_step
 from sim.planning import shortest_path_m
-from sim.scenario import HULL_CLEARANCE_MARGIN_M, Scenario, draw_value, generate_world
+from sim.scenario import Scenario, draw_value, generate_world, hull_clearance_m
 from sim.sensors import gnss_compass, laser_ranges
 from sim.vector_env import DECISION_PERIOD_S, seed_generator
 from sim.world import World
@@ -49,7 +49,7 @@ class Plant:
         self.base_seed = int(seed)
         self.params = params
         self.sensors = scenario.sensors
-        self.clearance_m = 0.5 * params.beam_m + HULL_CLEARANCE_MARGIN_M
+        self.clearance_m = hull_clearance_m(params)
         compile_kernels(params)
         self.new_episode(episode)
 
