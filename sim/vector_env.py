@@ -111,7 +111,13 @@ def seed_generator(seed: int | None) -> np.random.Generator:
 
 
 class USVNavBatch:
-    """N boats of one scenario. Arrays are (N, ...) throughout."""
+    """N boats of one scenario. Arrays are (N, ...) throughout.
+
+    With ``autoreset`` a boat whose episode ends starts the next one in the same step. Without it, a
+    boat that has ended stays as it ended until ``reset_boat``: later steps neither sail nor sense it
+    (its observation and info stay those of its last step, with terminated and truncated False), and
+    the boats still sailing get the same draws as if it had sailed on, so evaluating many boats costs
+    only what they sail."""
 
     def __init__(self, scenario: str | Scenario, num_boats: int = 1, seeds: list[int] | None = None,
                  reward: RewardWeights = RewardWeights(), autoreset: bool = True,
@@ -163,6 +169,7 @@ class USVNavBatch:
         self.obs = np.zeros((num_boats, self.obs_size), dtype=np.float32)
         self.all_boats = np.arange(num_boats)
         self.ranges_m = np.full((num_boats, self.n_rays), np.inf)
+        self.ended = np.zeros(num_boats, dtype=bool)  # without autoreset: episode over, boat left as it ended
 
     # ----------------------------------------------------------------------------------------- reset
     def reset(self, seeds: list[int] | None = None) -> tuple[np.ndarray, dict]:
@@ -209,6 +216,7 @@ class USVNavBatch:
         self.state.rudder_rad[i] = 0.0
         self.rudder_cmd_rad[i] = 0.0
         self.steps[i] = 0
+        self.ended[i] = False
         self.prev_dist[i] = world.start_goal_distance_m
         if self.reward_weights.geodesic and world.goal_field is None:
             world.goal_field = goal_distance_field(world)
@@ -230,14 +238,18 @@ class USVNavBatch:
         collided, reached = np.zeros(self.n, dtype=bool), np.zeros(self.n, dtype=bool)
         dist = self.prev_dist.copy()
         for _ in range(self.decision_periods):
-            normal, uniform = self.noise.take(self.all_boats)
+            normal, uniform = self.noise.take(self.all_boats)  # every boat's draws, so streams stay aligned
             self._advance_environment(normal[:, self.n_rays + 3:])
-            sailing = np.flatnonzero(~(collided | reached) & (self.steps < self.scenario.step_limit))
+            sailing = np.flatnonzero(~(collided | reached | self.ended) & (self.steps < self.scenario.step_limit))
             c, r, d = self._sail_decision_period(sailing)
             collided[sailing], reached[sailing], dist[sailing] = c, r, d
             self.steps[sailing] += 1
         w, k = self.reward_weights, self.decision_periods
-        self.obs = self._observe(self.all_boats, normal, uniform)
+        if self.ended.any():
+            live = np.flatnonzero(~self.ended)
+            self.obs[live] = self._observe(live, normal[live], uniform[live])
+        else:
+            self.obs = self._observe(self.all_boats, normal, uniform)
         potential = self._potential_m(self.all_boats) if w.geodesic \
             else self.encoder.route.length_m.copy() if w.route else dist
         reward = (k * w.step + np.where(dist < self.prev_dist, w.closer, w.farther)
@@ -245,7 +257,7 @@ class USVNavBatch:
         reward = np.where(collided, w.collision, np.where(reached, w.goal, reward))
         self.prev_dist, self.prev_potential_m = dist, potential
         terminated = collided | reached
-        truncated = (self.steps >= self.scenario.step_limit) & ~terminated
+        truncated = (self.steps >= self.scenario.step_limit) & ~terminated & ~self.ended
         outcome = np.full(self.n, None, dtype=object)
         outcome[reached], outcome[collided], outcome[truncated] = "success", "collision", "timeout"
         if w.near:
@@ -255,6 +267,8 @@ class USVNavBatch:
         info = self._info()
         info["outcome"] = outcome
         done = terminated | truncated
+        if not self.autoreset:
+            self.ended |= done
         if self.autoreset and done.any():
             info["final_observation"] = self.obs.copy()
             info["final"] = {k: info[k].copy() for k in ("distance_sailed_m", "closest_distance_to_goal_m",

@@ -157,6 +157,41 @@ def test_vector_equals_single(scenario):
     assert episodes_ended >= 4
 
 
+def test_without_autoreset_an_ended_boat_waits_and_the_others_sail_as_if_alone():
+    """A boat whose episode is over is neither sailed nor sensed again; the boats still sailing get
+    the same observations, rewards and outcomes, bit for bit, as each one sailing alone."""
+    seeds = [21, 22, 23, 24, 25]
+    batch = USVNavBatch("advanced", len(seeds), seeds=seeds, autoreset=False)
+    alone = [USVNavBatch("advanced", 1, seeds=[s], autoreset=False) for s in seeds]
+    b_obs, _ = batch.reset(seeds=seeds)
+    a_obs = [env.reset(seeds=[s])[0][0] for env, s in zip(alone, seeds)]
+    rng = np.random.default_rng(5)
+    ended_at: dict[int, tuple] = {}
+    for _ in range(400):
+        actions = rng.integers(0, 13, len(seeds))
+        b_obs, b_rew, b_term, b_trunc, info = batch.step(actions)
+        for i, env in enumerate(alone):
+            if i in ended_at:  # waits where it ended, neither terminated nor truncated again
+                assert not (b_term[i] or b_trunc[i])
+                np.testing.assert_array_equal(b_obs[i], ended_at[i][0])
+                np.testing.assert_array_equal(info["position_ne_m"][i], ended_at[i][1])
+                assert info["steps"][i] == ended_at[i][2]
+                continue
+            obs, reward, term, trunc, a_info = env.step(actions[i:i + 1])
+            np.testing.assert_array_equal(b_obs[i], obs[0])
+            assert b_rew[i] == reward[0] and b_term[i] == term[0] and b_trunc[i] == trunc[0]
+            np.testing.assert_array_equal(info["position_ne_m"][i], a_info["position_ne_m"][0])
+            if term[0] or trunc[0]:
+                assert info["outcome"][i] == a_info["outcome"][0]
+                ended_at[i] = (b_obs[i].copy(), info["position_ne_m"][i].copy(), info["steps"][i])
+        if len(ended_at) == len(seeds):
+            break
+    assert len(ended_at) == len(seeds)
+    batch.reset_boat(0, seeds[0])  # a reset boat sails again
+    _, _, _, _, info = batch.step(np.full(len(seeds), 6))
+    assert info["steps"][0] == 1 and info["steps"][1] == ended_at[1][2]
+
+
 def test_info_keys_and_values(calm_path):
     env = USVNavEnv(calm_path)
     obs, info = env.reset(seed=0)
