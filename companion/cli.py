@@ -16,15 +16,16 @@ import json
 import logging
 import signal
 import sys
-from pathlib import Path
 
 from companion.clock import Clock
 from companion.controller import Companion, CompanionConfig
-from companion.help_format import DefaultsHelpFormatter, positive_float
+from companion.help_format import DefaultsHelpFormatter, mavlink_id, percent, positive_float
 from companion.link import MavlinkLink, connection_problem
 from companion.perception import FanConfig
 from companion.policy_runtime import POLICY_NAMES, PolicyLoadError, PolicyRuntime, load_policy, policy_fan
 from companion.protocol import MAV_COMP_ID_ONBOARD_COMPUTER
+from sim.atomic_file import write_text_atomic
+from sim.cli_paths import output_file, output_folder
 from sim.mavlink.signing import SigningKeyError, load_key
 
 log = logging.getLogger("companion")
@@ -59,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--goal", type=parse_latlon, metavar="LAT,LON",
                    help="sail to this point instead of the vehicle's mission")
     p.add_argument("--arm", action="store_true", help="set MANUAL and arm the vehicle once everything is ready")
-    p.add_argument("--sysid", type=int, default=None,
+    p.add_argument("--sysid", type=mavlink_id, default=None,
                    help="sysid to send as (default: the vehicle's SYSID_MYGCS, the only sysid whose RC "
                         "overrides it obeys)")
     p.add_argument("--baud", type=int, default=921600, help="serial baud rate when not given in --connect")
@@ -71,16 +72,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="range (m) beyond which a return reads 'nothing seen' (default: the range the "
                         f"checkpoint was trained with, else {FanConfig.max_range_m:g})")
     p.add_argument("--seed", type=int, default=0, help="seed of the random policy")
-    p.add_argument("--cruise-throttle", type=float, default=None, metavar="PCT",
+    p.add_argument("--cruise-throttle", type=percent, default=None, metavar="PCT",
                    help="throttle (%%) to hold while steering (default: the vehicle's CRUISE_THROTTLE)")
     p.add_argument("--sensor-stale", type=positive_float, default=0.5, metavar="S",
                    help="rangefinder age (s) that triggers the failsafe")
     p.add_argument("--position-stale", type=positive_float, default=0.5, metavar="S",
                    help="position age (s) that triggers the failsafe")
-    p.add_argument("--compid", type=int, default=MAV_COMP_ID_ONBOARD_COMPUTER, help="component id to send as")
-    p.add_argument("--target-system", type=int, default=None,
+    p.add_argument("--compid", type=mavlink_id, default=MAV_COMP_ID_ONBOARD_COMPUTER, help="component id to send as")
+    p.add_argument("--target-system", type=mavlink_id, default=None,
                    help="sysid of the vehicle to steer (default: the first autopilot heard)")
-    p.add_argument("--target-component", type=int, default=None, help="compid of the vehicle's autopilot")
+    p.add_argument("--target-component", type=mavlink_id, default=None, help="compid of the vehicle's autopilot")
     p.add_argument("--dry-run", action="store_true",
                    help="decide and report (STATUSTEXT, NAMED_VALUE_FLOAT) but send no RC override, mode or arm command")
     p.add_argument("--signing-key", metavar="FILE", default=None,
@@ -88,8 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
                         "line hashed with SHA-256 as MAVProxy does); the vehicle must have the same key")
     p.add_argument("--require-signing", action="store_true",
                    help="with --signing-key: ignore every unsigned or wrongly signed message from the link")
-    p.add_argument("--log-dir", default=None, help="also write the log to DIR/companion.log")
-    p.add_argument("--stats-json", metavar="FILE", help="at exit, write counters and decision latencies here")
+    p.add_argument("--log-dir", type=output_folder, default=None, help="also write the log to DIR/companion.log")
+    p.add_argument("--stats-json", type=output_file(), metavar="FILE",
+                   help="at exit, write counters and decision latencies here")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     return p
 
@@ -164,8 +166,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--connect: {problem}")
     handlers: list[logging.Handler] = [logging.StreamHandler()]
     if args.log_dir:
-        Path(args.log_dir).mkdir(parents=True, exist_ok=True)
-        handlers.append(logging.FileHandler(Path(args.log_dir) / "companion.log"))
+        args.log_dir.mkdir(parents=True, exist_ok=True)
+        handlers.append(logging.FileHandler(args.log_dir / "companion.log"))
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         handlers=handlers)
     try:
@@ -214,7 +216,7 @@ def main(argv: list[str] | None = None) -> int:
             log.info("%d decisions; sensor frame in -> override out: p50 %.2f ms, p99 %.2f ms, max %.2f ms",
                      stats["decisions"], lat["p50"], lat["p99"], lat["max"])
         if args.stats_json:
-            Path(args.stats_json).write_text(json.dumps(stats, indent=1))
+            write_text_atomic(args.stats_json, json.dumps(stats, indent=1))
         log.info("companion stopped (exit status %d)", code)
     return code
 

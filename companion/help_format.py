@@ -1,4 +1,4 @@
-"""``--help`` layout shared by the companion's commands."""
+"""``--help`` layout and option types shared by the companion's commands."""
 
 from __future__ import annotations
 
@@ -22,4 +22,23 @@ def positive_float(text: str) -> float:
     value = float(text)
     if not value > 0:
         raise argparse.ArgumentTypeError(f"must be above 0, got {text}")
+    return value
+
+
+def mavlink_id(text: str) -> int:
+    """argparse type: a MAVLink system or component id a sender may use, 1 to 255 (0 means broadcast)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number from 1 to 255, got {text!r}") from None
+    if not 1 <= value <= 255:
+        raise argparse.ArgumentTypeError(f"a MAVLink id lies from 1 to 255 (0 is broadcast), got {text}")
+    return value
+
+
+def percent(text: str) -> float:
+    """argparse type: a percentage from 0 to 100."""
+    value = float(text)
+    if not 0.0 <= value <= 100.0:
+        raise argparse.ArgumentTypeError(f"a percentage lies from 0 to 100, got {text}")
     return value

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import time
 from typing import Any, Protocol
 
@@ -34,14 +35,18 @@ MAVSDK_PREFIXES = {"serial://": "/dev/ttyUSB0,921600", "udpin://": "udpin:0.0.0.
 
 
 def connection_problem(connection: str) -> str | None:
-    """What is wrong with a connection string, or None: a MAVSDK URL, or a network form that is not
-    PREFIX:HOST:PORT (pymavlink would retry that for ever). Serial devices pass through unchecked."""
+    """What is wrong with a connection string, or None: a MAVSDK URL, a network form that is not
+    PREFIX:HOST:PORT, or anything else that is not a serial device (pymavlink would retry those for
+    ever). A serial device is only checked for its form, since a USB adapter may be plugged in later."""
     for prefix, instead in MAVSDK_PREFIXES.items():
         if connection.startswith(prefix):
             return f"that is a MAVSDK URL; the companion uses pymavlink strings, e.g. \"{instead}\""
     prefix = next((p for p in NETWORK_PREFIXES if connection.startswith(p)), None)
     if prefix is None:
-        return None
+        if connection.startswith("/dev/") or re.fullmatch(r"COM\d+(,\d+)?", connection):
+            return None
+        return ("expected a serial device under /dev/ (e.g. /dev/ttyUSB0,921600) or tcp:HOST:PORT, "
+                "udpin:0.0.0.0:PORT, udpout:HOST:PORT")
     host, _, port = connection[len(prefix):].rpartition(":")
     if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
         return f"expected {prefix}HOST:PORT with a port from 1 to 65535 (e.g. tcp:127.0.0.1:5760, udpin:0.0.0.0:14550)"

@@ -29,7 +29,9 @@ from pathlib import Path
 
 from companion.help_format import DefaultsHelpFormatter
 from companion.policy_runtime import POLICY_NAMES
+from sim.atomic_file import write_text_atomic
 from sim.boat import CRUISE_SPEED_MPS
+from sim.cli_paths import output_file, output_folder
 from sim.vector_env import DECISION_PERIOD_S
 
 log = logging.getLogger("uanoa.sitl")
@@ -169,7 +171,7 @@ def run_episode(cfg: SitlConfig, index: int, workdir: Path, step_limit: int) -> 
             if time.monotonic() - t0 > timeout_s:
                 raise TimeoutError(f"no result after {timeout_s:.0f} s wall")
             if sim.poll() is not None:
-                raise RuntimeError(f"simulator exited with {sim.returncode}")
+                raise RuntimeError(f"simulator exited with {sim.returncode}:\n{_read(sim_log)[-2000:]}")
             if companion.poll() is not None:
                 raise RuntimeError(f"companion exited with {companion.returncode}:\n{_read(comp_log)[-2000:]}")
             time.sleep(0.05)
@@ -178,7 +180,8 @@ def run_episode(cfg: SitlConfig, index: int, workdir: Path, step_limit: int) -> 
         record["shortest_path_m"] = _number(record["shortest_path_m"])
         record["trajectory"] = result.get("trajectory", [])
     except (RuntimeError, TimeoutError, OSError, ValueError) as exc:
-        log.warning("episode seed %d failed: %s (logs: %s, %s)", seed, exc, sim_log, comp_log)
+        kept = f"logs: {sim_log}, {comp_log}" if cfg.log_dir else "rerun with --log-dir DIR to keep the logs"
+        log.warning("episode seed %d failed: %s (%s)", seed, exc, kept)
         record.update(outcome="error", error=str(exc).splitlines()[0], steps=0, distance_sailed_m=math.nan,
                       closest_distance_to_goal_m=math.nan, rudder_switches=0, shortest_path_m=math.nan,
                       trajectory=[])
@@ -271,6 +274,20 @@ def _json_safe(v):
     return v
 
 
+def gcs_output(text: str) -> str:
+    """argparse type: a UDP output of the simulator's telemetry (``uanoa-sim --out``), ``udp:HOST:PORT``."""
+    from sim.mavlink.links import parse_endpoint
+
+    try:
+        endpoint = parse_endpoint(text, "udpout")
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"{exc}; a ground station listens on e.g. udp:127.0.0.1:14550") from None
+    if endpoint.kind != "udpout" or not 1 <= endpoint.port <= 65535:
+        raise argparse.ArgumentTypeError(f"{text!r}: the simulator sends to a ground station over UDP, "
+                                         "udp:HOST:PORT with a port from 1 to 65535 (e.g. udp:127.0.0.1:14550)")
+    return text
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="uanoa-sitl", description=__doc__.split("\n\n")[0],
                                 formatter_class=DefaultsHelpFormatter)
@@ -281,12 +298,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--policy", choices=POLICY_NAMES, default="uanoa", help="which policy the companion runs")
     p.add_argument("--checkpoint", help="checkpoint for uanoa/dqn (default: the shipped one)")
     p.add_argument("--jobs", type=int, default=1, help="episodes run at once (each is two processes)")
-    p.add_argument("--json", required=True, metavar="OUT", help="write the metrics and episode records here")
-    p.add_argument("--png-dir", help="write one trajectory PNG per episode here")
-    p.add_argument("--log-dir", help="keep the simulator and companion logs and results here")
+    p.add_argument("--json", type=output_file(), required=True, metavar="OUT",
+                   help="write the metrics and episode records here")
+    p.add_argument("--png-dir", type=output_folder, help="write one trajectory PNG per episode here")
+    p.add_argument("--log-dir", type=output_folder, help="keep the simulator and companion logs and results here")
     p.add_argument("--start-speed", type=float, default=CRUISE_SPEED_MPS,
                    help="surge speed (m/s) the boat has at arming (SIM_START_SPD), as in the training env")
-    p.add_argument("--gcs", action="append", default=[], metavar="udp:HOST:PORT",
+    p.add_argument("--gcs", type=gcs_output, action="append", default=[], metavar="udp:HOST:PORT",
                    help="also send the simulator's telemetry here, for a ground station (repeatable), "
                         "e.g. udp:127.0.0.1:14550 for QGroundControl or MAVProxy")
     p.add_argument("--signing-key", metavar="FILE", default=None,
@@ -329,8 +347,7 @@ def main(argv: list[str] | None = None) -> int:
                      signing_key=str(Path(args.signing_key).resolve()) if args.signing_key else None)
     result = _json_safe(run(cfg))
     print(json.dumps({k: v for k, v in result.items() if k != "episodes"}, indent=2))
-    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.json).write_text(json.dumps(result, indent=2))
+    write_text_atomic(args.json, json.dumps(result, indent=2))
     return 0 if result.get("n_errors", 0) == 0 else 1
 
 

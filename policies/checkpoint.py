@@ -35,6 +35,9 @@ def save_checkpoint(path: str | Path, algo: str, config: dict, model_state: dict
 
 def load_checkpoint(path: str | Path) -> dict[str, Any]:
     path = Path(path)
+    if path.is_dir():
+        raise CheckpointError(f"checkpoint {path} is a folder; pass --checkpoint with a file in it, e.g. "
+                              f"{path / 'final_ema.pt'} of a uanoa-train run")
     if not path.is_file():
         raise CheckpointError(f"checkpoint {path} does not exist; pass --checkpoint with a file written by "
                               "uanoa-train (uanoa-eval, uanoa-sitl and uanoa-companion use the shipped one "

@@ -20,7 +20,6 @@ import logging
 import os
 import sys
 import time
-from pathlib import Path
 from typing import Iterator
 
 import numpy as np
@@ -29,6 +28,8 @@ import torch
 from policies.base import Policy, decision_periods, laser_mismatch, observation_memory
 from policies.checkpoint import CheckpointError
 from policies.registry import POLICY_NAMES, make_policy
+from sim.atomic_file import write_text_atomic
+from sim.cli_paths import output_file
 from sim.contact import OBSTACLE_KINDS, contact_of, is_abaft_beam
 from sim.scenario import ScenarioError, load_scenario
 from sim.vector_env import USVNavBatch
@@ -197,13 +198,6 @@ def add_map_workers_argument(ap: argparse.ArgumentParser) -> None:
                          f"{default_map_workers()} here)")
 
 
-def check_writable(path: Path) -> None:
-    """Raise OSError now, not after the episodes, where ``path`` cannot be written (its folder is made)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("a"):
-        pass
-
-
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="uanoa-eval", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -212,7 +206,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default="primary", help="scenario name or .toml path (default: primary)")
     ap.add_argument("--episodes", type=int, default=1000, help="(default: 1000)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the first episode (default: 0)")
-    ap.add_argument("--json", help="write the metrics and per-episode records here")
+    ap.add_argument("--json", type=output_file(), help="write the metrics and per-episode records here")
     ap.add_argument("--threads", type=int, default=1, help="torch threads (default: 1)")
     add_map_workers_argument(ap)
     args = ap.parse_args(argv)
@@ -228,8 +222,6 @@ def main(argv: list[str] | None = None) -> int:
         scenario = load_scenario(args.scenario)
         policy = make_policy(args.policy, args.checkpoint, args.seed)
         warning = laser_mismatch(policy, scenario.sensors)
-        if args.json:
-            check_writable(Path(args.json))
     except (ScenarioError, CheckpointError, ValueError, OSError) as exc:
         print(f"uanoa-eval: {exc}", file=sys.stderr)
         return 2
@@ -242,7 +234,7 @@ def main(argv: list[str] | None = None) -> int:
     short = {k: v for k, v in result.items() if k != "episodes"}
     print(json.dumps(short, indent=2))
     if args.json:
-        Path(args.json).write_text(json.dumps(result, indent=2))
+        write_text_atomic(args.json, json.dumps(result, indent=2))
     return 0
 
 

@@ -23,6 +23,7 @@ from policies.evaluate import add_map_workers_argument, prefetch_maps, run_episo
 from policies.plots import plot_bars, plot_training, read_train_log
 from policies.registry import make_policy
 from policies.train import TrainConfig
+from sim.cli_paths import output_file
 from sim.contact import OBSTACLE_KINDS
 from sim.render import save_trajectory_png
 
@@ -202,7 +203,7 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--episodes", type=int, default=1000, help="episodes per scenario and policy (default: 1000)")
     ap.add_argument("--seed", type=int, default=0, help="seed of the first episode (default: 0)")
-    ap.add_argument("--out", default="docs/RESULTS.md",
+    ap.add_argument("--out", type=output_file(".md"), default="docs/RESULTS.md",
                     help="markdown to write; results.json and figures/ go beside it (default: docs/RESULTS.md)")
     ap.add_argument("--policies", default=",".join(POLICIES),
                     help=f"comma-separated policies to evaluate (default: {','.join(POLICIES)})")
@@ -217,9 +218,11 @@ def main(argv: list[str] | None = None) -> int:
     unknown = sorted({p for p in args.policies.split(",") if p} - set(POLICIES))
     if unknown:
         ap.error(f"--policies: unknown {', '.join(unknown)}; choose from {','.join(POLICIES)}")
+    if not any(args.policies.split(",")) and not args.markdown_only:
+        ap.error(f"--policies names no policy; give one or more of {','.join(POLICIES)}")
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     torch.set_num_threads(args.threads)
-    out = Path(args.out)
+    out = args.out
     fig_dir = out.parent / "figures"
     fig_dir.mkdir(parents=True, exist_ok=True)
     training, logs = {}, {}

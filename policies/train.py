@@ -44,6 +44,7 @@ from policies.networks import cpu_has_native_bf16
 from policies.replay import SequenceReplay
 from policies.rollout import Episode, Rollout
 from policies.teacher import MPCTeacher
+from sim.cli_paths import output_folder
 from sim.memory import MemoryConfig
 from sim.scenario import ScenarioError, load_scenario
 from sim.vector_env import REWARD_PRESETS, RewardWeights
@@ -514,7 +515,7 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path, bool]:
     ap.add_argument("--algo", choices=ALGOS, default="uanoa", help="uanoa: GRU double DQN; dqn: the baseline")
     ap.add_argument("--scenario", default="train", help="scenario name or .toml path (default: train)")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", required=True, help="run folder (created; re-run to resume)")
+    ap.add_argument("--out", type=output_folder, required=True, help="run folder (created; re-run to resume)")
     ap.add_argument("--tensorboard", action="store_true",
                     help="also write TensorBoard event files to OUT/tensorboard (needs the tensorboard package)")
     defaults = TrainConfig()
@@ -542,6 +543,30 @@ def parse_args(argv: list[str] | None) -> tuple[TrainConfig, Path, bool]:
 
 def config_problem(cfg: TrainConfig) -> str | None:
     """What is wrong with a config that argparse's types let through, phrased as the fix; None if fine."""
+    for name, low in (("lanes", 1), ("batch", 1), ("threads", 1), ("n_step", 1), ("learn_len", 1),
+                      ("burn_in", 0), ("target_sync_updates", 1)):
+        if getattr(cfg, name) < low:
+            return f"--{name.replace('_', '-')} must be at least {low}, got {getattr(cfg, name)}"
+    if not cfg.lr > 0 or not 0.0 <= cfg.lr_end_frac <= 1.0 or not cfg.grad_clip > 0:
+        return (f"--lr and --grad-clip must be above 0 and --lr-end-frac in [0, 1] (1 = constant), "
+                f"got {cfg.lr}, {cfg.grad_clip} and {cfg.lr_end_frac}")
+    if not 0.0 < cfg.gamma <= 1.0:
+        return f"--gamma is a discount in (0, 1] (the recipe uses 0.99), got {cfg.gamma}"
+    if not 0.0 <= cfg.eps_end <= cfg.eps_start <= 1.0 or not 0.0 <= cfg.eps_decay_frac <= 1.0:
+        return (f"--eps-start and --eps-end are probabilities with 0 <= end <= start <= 1, and --eps-decay-frac "
+                f"a fraction of the run in [0, 1]; got {cfg.eps_start}, {cfg.eps_end} and {cfg.eps_decay_frac}")
+    if not 0.0 <= cfg.priority_exponent <= 1.0 or not 0.0 <= cfg.priority_is_start <= 1.0:
+        return (f"--priority-exponent and --priority-is-start lie in [0, 1] (R2D2: 0.9 and 0.6), "
+                f"got {cfg.priority_exponent} and {cfg.priority_is_start}")
+    window = cfg.burn_in + cfg.learn_len + cfg.n_step
+    if cfg.replay_steps < window:
+        return (f"--replay-steps ({cfg.replay_steps}) must hold at least one sequence of --burn-in + --learn-len "
+                f"+ --n-step = {window} steps per lane")
+    if cfg.warmup_steps < 2 * cfg.lanes:
+        return (f"--warmup-steps must be at least 2 steps of every lane, 2 x --lanes = {2 * cfg.lanes} boat-steps, "
+                f"got {cfg.warmup_steps}")
+    if cfg.checkpoint_every_s <= 0:
+        return f"--checkpoint-every-s must be above 0, got {cfg.checkpoint_every_s}"
     if cfg.explore_repeat_max < 1:
         return f"--explore-repeat-max must be at least 1 (1 = plain epsilon-greedy), got {cfg.explore_repeat_max}"
     if not 0.0 <= cfg.ema_decay < 1.0:

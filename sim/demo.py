@@ -1,4 +1,9 @@
-"""``uanoa-demo``: sail one episode in a scenario and write a PNG of the run."""
+"""``uanoa-demo``: sail one episode in a scenario and write a PNG of the run.
+
+The boat is steered by a simple hand-written controller (head for the goal, turn away from the nearer
+side of the laser fan), not by a trained policy, and without MAVLink: a look at a scenario's maps and
+the boat in a second. For the trained policies use ``uanoa-eval``; for the MAVLink loop ``scripts/demo.sh``
+or ``uanoa-sitl``."""
 
 from __future__ import annotations
 
@@ -7,6 +12,7 @@ import logging
 
 import numpy as np
 
+from sim.cli_paths import output_file
 from sim.env import USVNavEnv
 from sim.render import save_trajectory_png
 from sim.scenario import ScenarioError, available_scenarios
@@ -25,11 +31,16 @@ def goal_seeking_action(obs: np.ndarray) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--scenario", default="primary", help=f"name ({', '.join(available_scenarios())}) or .toml path")
-    ap.add_argument("--seed", type=int, default=0, help="episode seed (map layout and noise)")
-    ap.add_argument("--png", default="out/demo.png", help="where to write the picture")
+    ap = argparse.ArgumentParser(prog="uanoa-demo", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--scenario", default="primary",
+                    help=f"name ({', '.join(available_scenarios())}) or .toml path (default: primary)")
+    ap.add_argument("--seed", type=int, default=0, help="episode seed, 0 or more: map layout and noise (default: 0)")
+    ap.add_argument("--png", type=output_file(".png"), default="out/demo.png",
+                    help="where to write the picture (default: out/demo.png, under the current folder)")
     args = ap.parse_args(argv)
+    if args.seed < 0:
+        ap.error("--seed must be 0 or more")
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     try:
         env = USVNavEnv(args.scenario, with_shortest_path=True)

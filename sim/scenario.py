@@ -110,6 +110,8 @@ def load_scenario(name_or_path: str | Path | Scenario) -> Scenario:
         if not path.exists():
             raise ScenarioError(f"unknown scenario {text!r}: use one of {available_scenarios()} "
                                 "or the path of a .toml file")
+    if path.is_dir():
+        raise ScenarioError(f"scenario {path} is a folder; give a .toml file or one of {available_scenarios()}")
     if not path.is_file():
         raise ScenarioError(f"scenario file {path} does not exist")
     try:

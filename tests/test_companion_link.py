@@ -88,7 +88,10 @@ def test_malformed_connection_strings_are_refused_at_start(capsys):
     for bad in ("tcp:localhost", "udp:1.2.3", "udpin:0.0.0.0:99999", "udpout::14550", "tcp:host:port"):
         assert "HOST:PORT" in connection_problem(bad), bad
     assert "MAVSDK URL" in connection_problem("udp://:14540")
-    for good in ("tcp:127.0.0.1:5760", "udpin:0.0.0.0:14550", "/dev/ttyUSB0,921600", "/dev/serial/by-id/usb-x"):
+    for bad in ("nonsense", "foo:bar:baz", "ttyUSB0", "127.0.0.1:5760"):
+        assert "serial device under /dev/" in connection_problem(bad), bad
+    for good in ("tcp:127.0.0.1:5760", "udpin:0.0.0.0:14550", "/dev/ttyUSB0,921600", "/dev/serial/by-id/usb-x",
+                 "COM3", "COM3,57600"):
         assert connection_problem(good) is None, good
     with pytest.raises(SystemExit) as exit_:  # before any connection attempt: nothing retries for ever
         companion_main(["--connect", "tcp:localhost"])

@@ -302,7 +302,7 @@ def test_torchscript_export_acts_like_the_checkpoint(tmp_path, algo, prev_action
 def test_export_errors_are_clear(tmp_path, capsys, checkpoint):
     bad = tmp_path / "bad.pt"
     bad.write_bytes(b"not a checkpoint" * 8)
-    assert main(["export", "--checkpoint", str(bad)]) == 1
+    assert main(["export", "--checkpoint", str(bad)]) == 2  # a bad option, as --help says
     assert "corrupted" in capsys.readouterr().err
     with pytest.raises(CheckpointError, match="not a loadable TorchScript"):
         TorchScriptPolicy.load(checkpoint)

@@ -399,6 +399,8 @@ def test_learning_rate_decays_linearly_to_its_end_fraction(tmp_path):
 def test_checkpoint_loading_rejects_bad_files(tmp_path):
     with pytest.raises(CheckpointError, match="does not exist"):
         load_checkpoint(tmp_path / "missing.pt")
+    with pytest.raises(CheckpointError, match="is a folder; pass --checkpoint with a file in it"):
+        load_checkpoint(tmp_path)
     junk = tmp_path / "junk.pt"
     junk.write_bytes(np.random.default_rng(0).bytes(4096))
     with pytest.raises(CheckpointError, match="corrupted"):
@@ -607,13 +609,32 @@ def test_epsilon_z_greedy_holds_random_commands_and_plain_mode_is_epsilon_greedy
                                          (["--decision-periods", "0"], "at least 1"),
                                          (["--teacher-aux-weight", "1", "--aux-seen-rays", "8"],
                                           "no --aux-seen-rays"),
-                                         (["--quantiles", "8", "--dueling"], "a quantile head goes with")])
+                                         (["--quantiles", "8", "--dueling"], "a quantile head goes with"),
+                                         (["--lanes", "0"], "--lanes must be at least 1"),
+                                         (["--batch", "0"], "--batch must be at least 1"),
+                                         (["--threads", "0"], "--threads must be at least 1"),
+                                         (["--n-step", "0"], "--n-step must be at least 1"),
+                                         (["--lr", "-1"], "must be above 0"),
+                                         (["--gamma", "1.5"], "discount in (0, 1]"),
+                                         (["--eps-start", "2"], "0 <= end <= start <= 1"),
+                                         (["--eps-end", "0.5", "--eps-start", "0.1"], "0 <= end <= start <= 1"),
+                                         (["--warmup-steps", "1"], "2 x --lanes"),
+                                         (["--replay-steps", "10"], "at least one sequence")])
 def test_train_cli_rejects_bad_options_before_creating_the_run(tmp_path, capsys, option, fix):
     from policies.train import main
 
     assert main(["--out", str(tmp_path / "run"), *option]) == 2
     assert fix in capsys.readouterr().err
     assert not (tmp_path / "run").exists()
+
+
+def test_train_cli_rejects_an_out_that_is_a_file(tmp_path, capsys):
+    from policies.train import main
+
+    (tmp_path / "run").write_text("not a folder")
+    with pytest.raises(SystemExit) as exit_:
+        main(["--out", str(tmp_path / "run")])
+    assert exit_.value.code == 2 and "is a file; name a folder" in capsys.readouterr().err
 
 
 def test_collision_and_goal_reward_options_replace_only_the_presets_terminal_terms(tmp_path):

@@ -148,6 +148,8 @@ def test_unknown_scenario_name_lists_available():
 def test_missing_file(tmp_path):
     with pytest.raises(ScenarioError, match="does not exist"):
         load_scenario(tmp_path / "nope.toml")
+    with pytest.raises(ScenarioError, match="is a folder; give a .toml file"):
+        load_scenario(tmp_path)
 
 
 def test_bad_toml(tmp_path):

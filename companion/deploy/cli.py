@@ -16,6 +16,10 @@ import argparse
 import sys
 from pathlib import Path
 
+from companion.help_format import DefaultsHelpFormatter, mavlink_id
+from companion.policy_runtime import POLICY_NAMES
+from sim.cli_paths import output_file
+
 EXIT_OK, EXIT_FAIL, EXIT_USAGE = 0, 1, 2
 
 
@@ -25,23 +29,28 @@ def build_parser() -> argparse.ArgumentParser:
                                 epilog="\n\n".join(__doc__.split("\n\n")[1:]))
     sub = p.add_subparsers(dest="command", required=True)
 
-    s = sub.add_parser("install", help="validate the config, write it, the systemd unit and the service user entry")
+    def command(name: str, text: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=text, description=text[0].upper() + text[1:] + ".",
+                              formatter_class=DefaultsHelpFormatter)
+
+    s = command("install", "validate the config, write it, the systemd unit and the service user entry")
     s.add_argument("--config", required=True, help="companion config (TOML, see docs/deployment.md)")
     s.add_argument("--root", help="write under this folder instead of / (never touches the real /etc)")
     s.add_argument("--force", action="store_true", help="replace existing files whose content differs")
 
-    s = sub.add_parser("export", help="a checkpoint as a self-contained TorchScript (or ONNX) decision net")
+    s = command("export", "write a checkpoint as a self-contained TorchScript (or ONNX) decision net")
     s.add_argument("--checkpoint", required=True, help="checkpoint written by uanoa-train (.pt)")
-    s.add_argument("--format", choices=("torchscript", "onnx"), default="torchscript")
-    s.add_argument("--out", help="output file (default: the checkpoint's name with .ts or .onnx)")
+    s.add_argument("--format", choices=("torchscript", "onnx"), default="torchscript",
+                   help="TorchScript runs with torch alone; ONNX needs the onnx package")
+    s.add_argument("--out", type=output_file(example="uanoa.ts"), help="output file (default: the checkpoint's name with .ts or .onnx)")
 
-    s = sub.add_parser("preflight", help="PASS/FAIL checks against the live vehicle before the first launch")
+    s = command("preflight", "PASS/FAIL checks against the live vehicle before the first launch")
     s.add_argument("--connect", help="pymavlink connection string (default: [link] connection of --config)")
     s.add_argument("--config", help="companion config: sysids, policy, checkpoint, link")
     s.add_argument("--checkpoint", help="checkpoint or TorchScript file to load (default: the config's)")
-    s.add_argument("--policy", help="policy name (default: the config's, else uanoa)")
+    s.add_argument("--policy", choices=POLICY_NAMES, help="policy name (default: the config's, else uanoa)")
     s.add_argument("--baud", type=int, help="serial baud rate (default: the config's, else 921600)")
-    s.add_argument("--sysid", type=int, help="the companion's sysid (default: the config's, else 255)")
+    s.add_argument("--sysid", type=mavlink_id, help="the companion's sysid (default: the config's, else 255)")
     s.add_argument("--timeout", type=float, default=10.0, help="longest time (s) spent listening to the vehicle")
     return p
 
@@ -82,7 +91,10 @@ def _export(args) -> int:
     torch.set_num_threads(1)
     try:
         out = export(args.checkpoint, args.format, args.out)
-    except (CheckpointError, ExportError) as exc:
+    except CheckpointError as exc:  # the file given is no checkpoint: a bad option
+        print(f"uanoa-deploy export: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except ExportError as exc:
         print(f"uanoa-deploy export: {exc}", file=sys.stderr)
         return EXIT_FAIL
     print(f"wrote {out} ({Path(out).stat().st_size / 1e6:.2f} MB, {args.format})")

@@ -169,9 +169,12 @@ def export_torchscript(checkpoint: str | Path, out: str | Path | None = None) ->
     out = Path(out) if out is not None else default_out(checkpoint, "torchscript")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
-    with _quiet_jit():
-        torch.jit.save(scripted, str(tmp), _extra_files={META_NAME: json.dumps(meta, indent=1)})
-    tmp.replace(out)
+    try:
+        with _quiet_jit():
+            torch.jit.save(scripted, str(tmp), _extra_files={META_NAME: json.dumps(meta, indent=1)})
+        tmp.replace(out)
+    finally:
+        tmp.unlink(missing_ok=True)  # a failed save or rename leaves no half file behind
     return out
 
 

@@ -19,6 +19,7 @@ import sys
 
 from sim.mavlink.autopilot import DEFAULT_MASTERS, RoverSitl, SitlConfig, install_signal_handlers
 from sim.mavlink.signing import SigningKeyError
+from sim.cli_paths import output_file
 from sim.scenario import ScenarioError
 
 
@@ -39,7 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", default=None, metavar="FILE",
                    help="parameter file (ArduPilot .parm): loaded at start, rewritten on every PARAM_SET")
     p.add_argument("--wipe", action="store_true", help="ignore the values in --params (start from defaults)")
-    p.add_argument("--result-json", default=None, metavar="FILE", help="write the episode result here")
+    p.add_argument("--result-json", type=output_file(), default=None, metavar="FILE",
+                   help="write the episode result here")
     p.add_argument("--on-end", choices=("hold", "restart"), default="hold",
                    help="after goal/collision/timeout: hold (default), or restart with the next map")
     p.add_argument("--max-episodes", type=int, default=None, help="with --on-end restart: stop restarting after N")
@@ -66,6 +68,9 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.seed < 0:
         log.error("--seed must be 0 or more")
+        return 2
+    if args.max_episodes is not None and (args.max_episodes < 1 or args.on_end != "restart"):
+        log.error("--max-episodes N (N at least 1) limits the restarts of --on-end restart; give both, or neither")
         return 2
     cfg = SitlConfig(scenario=args.scenario, seed=args.seed, masters=tuple(args.master or DEFAULT_MASTERS),
                      outs=tuple(args.out), speedup=args.speedup, params_path=args.params,

@@ -352,7 +352,15 @@ class TcpServer:
         self.endpoint = endpoint
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-        self.sock.bind((endpoint.host, endpoint.port))
+        try:
+            self.sock.bind((endpoint.host, endpoint.port))
+        except OSError as exc:
+            self.sock.close()
+            if exc.errno != errno.EADDRINUSE:
+                raise
+            raise OSError(exc.errno, f"{endpoint}: port {endpoint.port} is already in use (another uanoa-sim or "
+                                     "ArduPilot SITL?); stop that one, or listen elsewhere with --master "
+                                     f"tcp:{endpoint.host}:PORT") from None
         self.sock.listen(8)
         self.sock.setblocking(False)
         self.port = self.sock.getsockname()[1]
