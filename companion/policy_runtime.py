@@ -17,12 +17,11 @@ from typing import Any
 import numpy as np
 
 from companion.perception import FanConfig
-from policies.base import decision_periods, observation_memory
+from policies.base import POLICY_NAMES, decision_periods, observation_memory
 from sim.observation import ObservationEncoder
 from sim.sensors import BEAM_RESOLUTION_DEG
 from sim.vector_env import DECISION_PERIOD_S, RUDDER_ACTIONS_DEG
 
-POLICY_NAMES = ("uanoa", "dqn", "apf", "gap", "random")
 log = logging.getLogger("companion")
 
 

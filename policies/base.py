@@ -25,6 +25,9 @@ from sim.sensors import SensorConfig
 from sim.vector_env import RUDDER_ACTIONS_DEG
 
 N_ACTIONS = len(RUDDER_ACTIONS_DEG)
+POLICY_NAMES = ("uanoa", "dqn", "random", "apf", "gap")
+"""Every policy a command can name: the learned nets (``policies.agents.ALGOS``), then the baselines
+(``policies.registry.make_policy`` builds each; kept here, where no torch is imported)."""
 
 
 class Policy(Protocol):

@@ -5,11 +5,10 @@ from __future__ import annotations
 from pathlib import Path
 
 from policies.agents import ALGOS, pretrained_path
-from policies.base import Policy, RandomPolicy
+from policies.base import POLICY_NAMES, Policy, RandomPolicy
 from policies.checkpoint import CheckpointError
 from policies.ensemble import load_q_policy
 
-POLICY_NAMES = ("uanoa", "dqn", "random", "apf", "gap")
 
 
 def make_policy(name: str, checkpoint: str | Path | None = None, seed: int = 0) -> Policy:

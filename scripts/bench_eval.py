@@ -5,7 +5,8 @@ For each scenario it times ``policies.evaluate.evaluate_policy`` on ``--episodes
 a policy (default: the shipped UANOA):
 
 * ``whole batch, maps here``: every boat of a chunk in every call to the policy, the maps drawn in this
-  process (the evaluator before the two speed-ups);
+  process (the evaluator before the two speed-ups; the batched env leaves finished boats unsailed in
+  every mode, ``sim.vector_env.USVNavBatch``);
 * ``sailing boats, maps here``: finished boats left out of a row-independent policy's batch;
 * ``sailing boats, W map workers``: also W worker processes drawing the maps (``--map-workers``).
 

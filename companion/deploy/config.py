@@ -16,9 +16,8 @@ from pathlib import Path
 from typing import Any
 
 from companion.link import NETWORK_PREFIXES, connection_problem
+from policies.base import POLICY_NAMES
 
-POLICY_NAMES = ("uanoa", "dqn", "apf", "gap", "random")
-"""As ``companion.policy_runtime.POLICY_NAMES`` (held equal by a test; kept here to validate without torch)."""
 LEARNED_POLICIES = ("uanoa", "dqn")
 STANDARD_BAUDS = (9600, 19200, 38400, 57600, 111100, 115200, 230400, 256000, 460800, 500000, 921600, 1500000,
                   2000000)
