@@ -28,6 +28,8 @@ RECONNECT_BACKOFF_S = 0.5
 
 NETWORK_PREFIXES = ("tcp:", "tcpin:", "udp:", "udpin:", "udpout:", "udpbcast:")
 """pymavlink's network connection forms; each takes HOST:PORT after the prefix."""
+OTHER_PREFIXES = ("mcast:", "uds:", "unix:", "ws:", "wss:", "wsserver:")
+"""pymavlink's other connection forms (multicast, Unix sockets, WebSockets), passed through unchecked."""
 MAVSDK_PREFIXES = {"serial://": "/dev/ttyUSB0,921600", "udpin://": "udpin:0.0.0.0:14540",
                    "udpout://": "udpout:HOST:14540", "tcpout://": "tcp:HOST:5760", "tcpin://": "tcpin:0.0.0.0:5760",
                    "udp://": "udpin:0.0.0.0:14540", "tcp://": "tcp:HOST:5760"}
@@ -35,22 +37,31 @@ MAVSDK_PREFIXES = {"serial://": "/dev/ttyUSB0,921600", "udpin://": "udpin:0.0.0.
 
 
 def connection_problem(connection: str) -> str | None:
-    """What is wrong with a connection string, or None: a MAVSDK URL, a network form that is not
-    PREFIX:HOST:PORT, or anything else that is not a serial device (pymavlink would retry those for
-    ever). A serial device is only checked for its form, since a USB adapter may be plugged in later."""
+    """What is wrong with a connection string, or None, by the rules of pymavlink's
+    ``mavlink_connection``: a MAVSDK URL, a network form whose HOST:PORT is malformed (a string with a
+    colon and no known prefix is UDP there too), or a serial device that is neither under /dev/ nor a
+    Windows COM port nor an existing file (pymavlink would retry each of those for ever). A device under
+    /dev/ is taken even when absent, since a USB adapter may be plugged in later."""
     for prefix, instead in MAVSDK_PREFIXES.items():
         if connection.startswith(prefix):
             return f"that is a MAVSDK URL; the companion uses pymavlink strings, e.g. \"{instead}\""
+    if connection.startswith(OTHER_PREFIXES):
+        return None
+    if connection.startswith("/dev/"):
+        return None
     prefix = next((p for p in NETWORK_PREFIXES if connection.startswith(p)), None)
-    if prefix is None:
-        if connection.startswith("/dev/") or re.fullmatch(r"COM\d+(,\d+)?", connection):
-            return None
-        return ("expected a serial device under /dev/ (e.g. /dev/ttyUSB0,921600) or tcp:HOST:PORT, "
-                "udpin:0.0.0.0:PORT, udpout:HOST:PORT")
-    host, _, port = connection[len(prefix):].rpartition(":")
-    if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
-        return f"expected {prefix}HOST:PORT with a port from 1 to 65535 (e.g. tcp:127.0.0.1:5760, udpin:0.0.0.0:14550)"
-    return None
+    if prefix is not None or (":" in connection and not re.match(r"\\\\\.\\", connection)):
+        host, _, port = connection[len(prefix or ""):].rpartition(":")
+        if not host or not port.isdigit() or not 1 <= int(port) <= 65535:
+            return (f"expected {prefix or ''}HOST:PORT with a port from 1 to 65535 "
+                    "(e.g. tcp:127.0.0.1:5760, udpin:0.0.0.0:14550)")
+        return None
+    device = connection.split(",", 1)[0]
+    if re.fullmatch(r"(\\\\\.\\)?COM\d+", device, re.IGNORECASE) \
+            or os.path.exists(device):
+        return None
+    return (f"no serial device {device!r}; expected one under /dev/ (e.g. /dev/ttyUSB0,921600), a COM port, "
+            "or tcp:HOST:PORT, udpin:0.0.0.0:PORT, udpout:HOST:PORT")
 
 
 class Link(Protocol):

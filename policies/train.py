@@ -558,14 +558,14 @@ def config_problem(cfg: TrainConfig) -> str | None:
     if not 0.0 <= cfg.priority_exponent <= 1.0 or not 0.0 <= cfg.priority_is_start <= 1.0:
         return (f"--priority-exponent and --priority-is-start lie in [0, 1] (R2D2: 0.9 and 0.6), "
                 f"got {cfg.priority_exponent} and {cfg.priority_is_start}")
-    window = cfg.burn_in + cfg.learn_len + cfg.n_step
+    window = max(cfg.burn_in + cfg.learn_len + cfg.n_step, 4)
     if cfg.replay_steps < window:
         return (f"--replay-steps ({cfg.replay_steps}) must hold at least one sequence of --burn-in + --learn-len "
-                f"+ --n-step = {window} steps per lane")
+                f"+ --n-step steps per lane, and 4 at the least: {window}")
     if cfg.warmup_steps < 2 * cfg.lanes:
         return (f"--warmup-steps must be at least 2 steps of every lane, 2 x --lanes = {2 * cfg.lanes} boat-steps, "
                 f"got {cfg.warmup_steps}")
-    if cfg.checkpoint_every_s <= 0:
+    if not cfg.checkpoint_every_s > 0:
         return f"--checkpoint-every-s must be above 0, got {cfg.checkpoint_every_s}"
     if cfg.explore_repeat_max < 1:
         return f"--explore-repeat-max must be at least 1 (1 = plain epsilon-greedy), got {cfg.explore_repeat_max}"

@@ -35,6 +35,8 @@ def output_file(suffix: str = "", example: str = "out.json") -> Callable[[str], 
         example_path = f"e.g. {path / (('out' + suffix) if suffix else example)}"
         if path.is_dir():
             raise argparse.ArgumentTypeError(f"{text} is a folder; name a file in it, {example_path}")
+        if path.exists() and not path.resolve().is_file():  # /dev/stdout, /dev/null, a pipe: written straight
+            return path
         if suffix and path.suffix.lower() != suffix:
             raise argparse.ArgumentTypeError(f"{text}: the file is written as {suffix[1:].upper()}; "
                                              f"give a name ending in {suffix}")

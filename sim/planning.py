@@ -179,8 +179,11 @@ def shortest_path_m(world: World, clearance_m: float, cell_m: float = 0.5) -> fl
     graph, node = _grid_graph(free, cell_m)
     dist = dijkstra(graph, directed=True, indices=node[s])
     # The episode ends on entering the goal circle: the path ends at its nearest cell.
-    in_goal = _goal_cells(world, free.shape, n0, e0, cell_m) & free
-    return float(dist[node[in_goal]].min()) if in_goal.any() else float(dist[node[g]])
+    in_goal = _goal_cells(world, free.shape, n0, e0, cell_m)
+    if not in_goal.any():
+        return float(dist[node[g]])
+    in_goal &= free
+    return float(dist[node[in_goal]].min()) if in_goal.any() else float("inf")
 
 
 @dataclass(frozen=True)
@@ -219,10 +222,11 @@ def goal_distance_field(world: World, clearance_m: float = GOAL_FIELD_CLEARANCE_
         goal[_cell(free, (n0, e0), world.goal_ne_m, cell_m)] = True
     graph, node = _grid_graph(free, cell_m)
     dist = np.full(free.shape, np.inf)
+    dist[goal] = 0.0  # a source, free or not (the goal cell itself may lie within the clearance)
     sources = node[goal & free]
     if sources.size:
         dist[free] = dijkstra(graph, directed=True, indices=sources, min_only=True)
-    reached = np.isfinite(dist)
+    reached = np.isfinite(dist) & free
     if not reached.any():  # the goal cell itself lies within the clearance
         reached = goal
     away, (nr, nc) = ndimage.distance_transform_edt(~reached, return_indices=True)

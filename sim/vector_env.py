@@ -115,7 +115,8 @@ class USVNavBatch:
 
     With ``autoreset`` a boat whose episode ends starts the next one in the same step. Without it, a
     boat that has ended stays as it ended until ``reset_boat``: later steps neither sail nor sense it
-    (its observation and info stay those of its last step, with terminated and truncated False), and
+    (its observation, position and episode statistics stay those of its last step; its reward is 0, its
+    outcome None, terminated and truncated False), and
     the boats still sailing get the same draws as if it had sailed on, so evaluating many boats costs
     only what they sail."""
 
@@ -232,7 +233,7 @@ class USVNavBatch:
         actions = np.asarray(actions, dtype=int).reshape(self.n)
         if ((actions < 0) | (actions >= len(RUDDER_ACTIONS_DEG))).any():
             raise ValueError(f"actions must be integers in [0, {len(RUDDER_ACTIONS_DEG) - 1}], got {actions}")
-        self.switches += (self.last_action >= 0) & (actions != self.last_action)
+        self.switches += ~self.ended & (self.last_action >= 0) & (actions != self.last_action)
         self.last_action = actions.copy()
         self.rudder_cmd_rad = np.deg2rad(RUDDER_ACTIONS_DEG[actions])
         collided, reached = np.zeros(self.n, dtype=bool), np.zeros(self.n, dtype=bool)
@@ -247,14 +248,15 @@ class USVNavBatch:
         w, k = self.reward_weights, self.decision_periods
         if self.ended.any():
             live = np.flatnonzero(~self.ended)
-            self.obs[live] = self._observe(live, normal[live], uniform[live])
+            if len(live):
+                self.obs[live] = self._observe(live, normal[live], uniform[live])
         else:
             self.obs = self._observe(self.all_boats, normal, uniform)
         potential = self._potential_m(self.all_boats) if w.geodesic \
             else self.encoder.route.length_m.copy() if w.route else dist
         reward = (k * w.step + np.where(dist < self.prev_dist, w.closer, w.farther)
                   + w.progress_per_m * (self.prev_potential_m - potential))
-        reward = np.where(collided, w.collision, np.where(reached, w.goal, reward))
+        reward = np.where(collided, w.collision, np.where(reached, w.goal, np.where(self.ended, 0.0, reward)))
         self.prev_dist, self.prev_potential_m = dist, potential
         terminated = collided | reached
         truncated = (self.steps >= self.scenario.step_limit) & ~terminated & ~self.ended
@@ -263,7 +265,7 @@ class USVNavBatch:
         if w.near:
             nearest_m = np.min(self.ranges_m, axis=1)  # inf when nothing is seen
             closeness = np.clip(1.0 - nearest_m / w.near_range_m, 0.0, 1.0)
-            reward = np.where(terminated, reward, reward + k * w.near * closeness)
+            reward = np.where(terminated | self.ended, reward, reward + k * w.near * closeness)
         info = self._info()
         info["outcome"] = outcome
         done = terminated | truncated

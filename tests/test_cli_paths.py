@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 import pytest
 
@@ -35,7 +36,7 @@ def test_an_output_folder_is_no_file_and_lies_under_folders_only(tmp_path):
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--connect", "nonsense"], "--connect: expected a serial device under /dev/"),
+    (["--connect", "nonsense"], "--connect: no serial device 'nonsense'; expected one under /dev/"),
     (["--connect", "tcp:127.0.0.1:5760", "--sysid", "300"], "a MAVLink id lies from 1 to 255"),
     (["--connect", "tcp:127.0.0.1:5760", "--compid", "0"], "0 is broadcast"),
     (["--connect", "tcp:127.0.0.1:5760", "--cruise-throttle", "200"], "a percentage lies from 0 to 100"),
@@ -64,3 +65,26 @@ def test_sitl_results_and_demo_refuse_bad_options_before_any_episode(tmp_path, c
             main(argv)
         assert exit_.value.code == 2 and message in capsys.readouterr().err, argv
     assert list(tmp_path.iterdir()) == []  # nothing written
+
+
+def test_an_atomic_write_keeps_the_mode_follows_links_and_writes_devices_straight(tmp_path):
+    import os
+    import stat
+
+    from sim.atomic_file import write_text_atomic
+
+    fresh = write_text_atomic(tmp_path / "new.json", "{}")
+    mask = os.umask(0)
+    os.umask(mask)
+    assert stat.S_IMODE(fresh.stat().st_mode) == 0o666 & ~mask  # as open() would make it, not mkstemp's 0600
+    kept = tmp_path / "kept.json"
+    kept.write_text("old")
+    kept.chmod(0o640)
+    write_text_atomic(kept, "new")
+    assert kept.read_text() == "new" and stat.S_IMODE(kept.stat().st_mode) == 0o640
+    link = tmp_path / "link.json"
+    link.symlink_to(kept)
+    write_text_atomic(link, "through the link")
+    assert link.is_symlink() and kept.read_text() == "through the link"
+    assert write_text_atomic("/dev/null", "gone") == Path("/dev/null")  # no rename over a device
+    assert output_file()("/dev/null") == Path("/dev/null")

@@ -84,14 +84,17 @@ def test_link_keeps_trying_while_nothing_listens():
         srv2.close()
 
 
-def test_malformed_connection_strings_are_refused_at_start(capsys):
+def test_malformed_connection_strings_are_refused_at_start(capsys, tmp_path):
     for bad in ("tcp:localhost", "udp:1.2.3", "udpin:0.0.0.0:99999", "udpout::14550", "tcp:host:port"):
         assert "HOST:PORT" in connection_problem(bad), bad
     assert "MAVSDK URL" in connection_problem("udp://:14540")
-    for bad in ("nonsense", "foo:bar:baz", "ttyUSB0", "127.0.0.1:5760"):
-        assert "serial device under /dev/" in connection_problem(bad), bad
+    assert "HOST:PORT" in connection_problem("foo:bar:baz")  # a colon and no prefix: pymavlink's UDP
+    for bad in ("nonsense", "ttyUSB0", "COM", str(tmp_path / "no-pty")):
+        assert "no serial device" in connection_problem(bad), bad
+    (tmp_path / "pty").touch()  # a socat pty outside /dev
     for good in ("tcp:127.0.0.1:5760", "udpin:0.0.0.0:14550", "/dev/ttyUSB0,921600", "/dev/serial/by-id/usb-x",
-                 "COM3", "COM3,57600"):
+                 "COM3", "com3,57600", "\\\\.\\COM10", "127.0.0.1:14550", "mcast:", "ws:127.0.0.1:5760",
+                 str(tmp_path / "pty")):
         assert connection_problem(good) is None, good
     with pytest.raises(SystemExit) as exit_:  # before any connection attempt: nothing retries for ever
         companion_main(["--connect", "tcp:localhost"])

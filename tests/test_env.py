@@ -172,7 +172,8 @@ def test_without_autoreset_an_ended_boat_waits_and_the_others_sail_as_if_alone()
         b_obs, b_rew, b_term, b_trunc, info = batch.step(actions)
         for i, env in enumerate(alone):
             if i in ended_at:  # waits where it ended, neither terminated nor truncated again
-                assert not (b_term[i] or b_trunc[i])
+                assert not (b_term[i] or b_trunc[i]) and b_rew[i] == 0.0 and info["outcome"][i] is None
+                assert info["rudder_switches"][i] == ended_at[i][3]
                 np.testing.assert_array_equal(b_obs[i], ended_at[i][0])
                 np.testing.assert_array_equal(info["position_ne_m"][i], ended_at[i][1])
                 assert info["steps"][i] == ended_at[i][2]
@@ -183,13 +184,30 @@ def test_without_autoreset_an_ended_boat_waits_and_the_others_sail_as_if_alone()
             np.testing.assert_array_equal(info["position_ne_m"][i], a_info["position_ne_m"][0])
             if term[0] or trunc[0]:
                 assert info["outcome"][i] == a_info["outcome"][0]
-                ended_at[i] = (b_obs[i].copy(), info["position_ne_m"][i].copy(), info["steps"][i])
+                ended_at[i] = (b_obs[i].copy(), info["position_ne_m"][i].copy(), info["steps"][i],
+                               info["rudder_switches"][i])
         if len(ended_at) == len(seeds):
             break
     assert len(ended_at) == len(seeds)
     batch.reset_boat(0, seeds[0])  # a reset boat sails again
     _, _, _, _, info = batch.step(np.full(len(seeds), 6))
     assert info["steps"][0] == 1 and info["steps"][1] == ended_at[1][2]
+
+
+def test_stepping_on_after_every_boat_has_ended_keeps_them_as_they_ended():
+    """With nothing left to sense, a step (here of a memory observation) changes nothing."""
+    from sim.memory import MemoryConfig
+
+    env = USVNavEnv("primary", memory=MemoryConfig(sectors=16))
+    obs, _ = env.reset(seed=2)
+    done = False
+    while not done:
+        obs, _, terminated, truncated, info = env.step(0)  # hard to port: ends soon
+        done = terminated or truncated
+    again, reward, terminated, truncated, later = env.step(6)
+    np.testing.assert_array_equal(again, obs)
+    assert (reward, terminated, truncated) == (0.0, False, False)
+    assert later["position_ne_m"].tolist() == info["position_ne_m"].tolist()
 
 
 def test_info_keys_and_values(calm_path):

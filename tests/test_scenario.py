@@ -333,6 +333,16 @@ def test_goal_distance_field_is_the_way_still_to_sail():
     assert np.isfinite(field.distance_m).all()
 
 
+def test_goal_distance_field_stays_finite_when_the_goal_lies_within_the_clearance():
+    """A goal 2 m off a circle, inside the field's 3 m clearance: the field grows from the goal's own
+    cell as the straight way there, finite everywhere (a shaping reward on it never meets inf)."""
+    w = World((0.0, 150.0), (0.0, 150.0), np.array([[121.0, 129.0, 6.0]]), [], np.array([20.0, 20.0]), 0.0,
+              np.array([121.0, 121.0]), 0.5)
+    field = goal_distance_field(w)
+    assert np.isfinite(field.distance_m).all()
+    assert field.at(np.array([[121.0, 101.0]]))[0] == pytest.approx(20.0, abs=2.5)
+
+
 def test_goal_enclosed_is_unsolvable():
     ring = [rect(100.0, 102.0, 100.0, 140.0), rect(138.0, 140.0, 100.0, 140.0),
             rect(100.0, 140.0, 100.0, 102.0), rect(100.0, 140.0, 138.0, 140.0)]
