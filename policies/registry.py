@@ -10,7 +10,6 @@ from policies.checkpoint import CheckpointError
 from policies.ensemble import load_q_policy
 
 
-
 def make_policy(name: str, checkpoint: str | Path | None = None, seed: int = 0) -> Policy:
     """``uanoa``/``dqn`` load ``checkpoint`` (default: the shipped one); the others need none."""
     if name in ALGOS:

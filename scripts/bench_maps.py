@@ -62,14 +62,16 @@ def main() -> None:
             t0 = time.perf_counter()
             worlds.append(generate_world(scenario, rng))
             times.append(time.perf_counter() - t0)
-        path = [median_ms(lambda w=w: shortest_path_m(w, hull_clearance_m(), SHORTEST_PATH_CELL_M), 1) for w in worlds]
+        path = [median_ms(lambda w=w: shortest_path_m(w, hull_clearance_m(), SHORTEST_PATH_CELL_M), 1)
+                for w in worlds]
         grids = [padded_occupancy(w, cell_m) for w in worlds[:50]]
         same = all(np.array_equal(dilate_disk(g, clearance_m, cell_m),
                                   ndimage.distance_transform_edt(~g) * cell_m <= clearance_m) for g in grids)
         disk = statistics.median(median_ms(lambda g=g: dilate_disk(g, clearance_m, cell_m), 5) for g in grids)
         edt = statistics.median(median_ms(lambda g=g: ndimage.distance_transform_edt(~g) * cell_m <= clearance_m, 5)
                                 for g in grids)
-        print(f"{name:10s} {1e3 * statistics.median(times):8.2f} {statistics.median(path):17.2f} {disk:19.3f} {edt:8.3f}  {'yes' if same else 'NO'}")
+        print(f"{name:10s} {1e3 * statistics.median(times):8.2f} {statistics.median(path):17.2f} {disk:19.3f} "
+              f"{edt:8.3f}  {'yes' if same else 'NO'}")
 
 
 if __name__ == "__main__":
