@@ -87,4 +87,5 @@ def test_an_atomic_write_keeps_the_mode_follows_links_and_writes_devices_straigh
     write_text_atomic(link, "through the link")
     assert link.is_symlink() and kept.read_text() == "through the link"
     assert write_text_atomic("/dev/null", "gone") == Path("/dev/null")  # no rename over a device
+    assert Path("/dev/null").is_char_device()
     assert output_file()("/dev/null") == Path("/dev/null")
