@@ -33,7 +33,8 @@ MAX_WAIT_S = 0.02
 """Longest receive wait (vehicle seconds) between two passes of the timed work."""
 MAX_BACKLOG_MESSAGES = 200
 """Most messages handled in one pass before the timed work runs again: about 4 vehicle seconds of the
-streams the companion asks for (``companion.controller.STREAMS_HZ``, 47 Hz in all)."""
+streams the companion takes in (``companion.controller.STREAMS_HZ``, 37 Hz in all, and the fan's
+OBSTACLE_DISTANCE at 10 Hz)."""
 PAUSE_DETECT_WALL_S = 0.05
 """A pass that ends this many wall seconds after its receive wait should have: the process, or the whole
 machine with the vehicle on it (SITL), stood still."""

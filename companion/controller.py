@@ -8,7 +8,7 @@ failsafe checks). Time comes from a clock in vehicle seconds (``companion.clock`
 Rules (MAVLINK-ROVER.md §7, §9):
 - it steers only while the vehicle is armed in MANUAL, has a goal, and rangefinder and position are
   fresh; with ``arm`` it sets MANUAL and arms once by itself when everything else is ready;
-- a mode change by the pilot (or disarming) releases every channel at once (0 on ch1-8) and it stands by;
+- a mode change by the pilot (or disarming) releases its channels at once (0 on ch1 and ch3) and it stands by;
 - rangefinder older than ``sensor_stale_s`` or position older than ``position_stale_s``: rudder amidships, HOLD, channels released,
   STATUSTEXT; it steers again only after the pilot leaves MANUAL and selects it again;
 - at the last waypoint it releases and sets HOLD; ``shutdown`` releases whatever way the process ends.
@@ -33,13 +33,18 @@ from sim.mavlink.rc import ChannelCal, rudder_deg_to_pwm, throttle_pct_to_pwm
 
 log = logging.getLogger(__name__)
 
-STREAMS_HZ = {P.MSG_OBSTACLE_DISTANCE: 10.0, P.MSG_GLOBAL_POSITION_INT: 10.0, P.MSG_ATTITUDE: 10.0,
-              P.MSG_HEARTBEAT: 1.0, P.MSG_VFR_HUD: 5.0, P.MSG_DISTANCE_SENSOR: 10.0, P.MSG_MISSION_CURRENT: 1.0}
-"""Message rates the companion asks for with MAV_CMD_SET_MESSAGE_INTERVAL (Hz, vehicle time)."""
-STREAM_NAMES = {P.MSG_OBSTACLE_DISTANCE: "OBSTACLE_DISTANCE", P.MSG_GLOBAL_POSITION_INT: "GLOBAL_POSITION_INT",
-                P.MSG_ATTITUDE: "ATTITUDE", P.MSG_HEARTBEAT: "HEARTBEAT", P.MSG_VFR_HUD: "VFR_HUD",
-                P.MSG_DISTANCE_SENSOR: "DISTANCE_SENSOR", P.MSG_MISSION_CURRENT: "MISSION_CURRENT"}
-REQUIRED_STREAMS = (P.MSG_OBSTACLE_DISTANCE, P.MSG_GLOBAL_POSITION_INT, P.MSG_ATTITUDE, P.MSG_HEARTBEAT)
+STREAMS_HZ = {P.MSG_GLOBAL_POSITION_INT: 10.0, P.MSG_ATTITUDE: 10.0, P.MSG_HEARTBEAT: 1.0, P.MSG_VFR_HUD: 5.0,
+              P.MSG_DISTANCE_SENSOR: 10.0, P.MSG_MISSION_CURRENT: 1.0}
+"""Message rates the companion asks the autopilot for with MAV_CMD_SET_MESSAGE_INTERVAL (Hz, vehicle time).
+OBSTACLE_DISTANCE is not among them: ArduPilot does not send it (it refuses the request), the proximity
+sensor does at its own rate, and its frames, routed on by the autopilot, carry the sensor's component id."""
+STREAM_NAMES = {P.MSG_GLOBAL_POSITION_INT: "GLOBAL_POSITION_INT", P.MSG_ATTITUDE: "ATTITUDE",
+                P.MSG_HEARTBEAT: "HEARTBEAT", P.MSG_VFR_HUD: "VFR_HUD", P.MSG_DISTANCE_SENSOR: "DISTANCE_SENSOR",
+                P.MSG_MISSION_CURRENT: "MISSION_CURRENT"}
+REQUIRED_STREAMS = (P.MSG_GLOBAL_POSITION_INT, P.MSG_ATTITUDE, P.MSG_HEARTBEAT)
+FAN_SOURCE_ANY_COMPONENT = ("OBSTACLE_DISTANCE",)
+"""Messages taken from any component of the vehicle's system, not only the autopilot: the fan's proximity
+sensor is a component of its own (the simulator's is ``sim.mavlink.links.LIDAR_COMPID``)."""
 PARAMS = ("SYSID_MYGCS", "RC1_MIN", "RC1_TRIM", "RC1_MAX", "RC1_DZ", "RC1_REVERSED", "RC3_MIN", "RC3_TRIM",
           "RC3_MAX", "RC3_DZ", "RC3_REVERSED", "CRUISE_THROTTLE", "RC_OVERRIDE_TIME", "SIM_SPEEDUP")
 DEFAULT_CRUISE_THROTTLE_PCT = 50.0  # ArduPilot Rover's CRUISE_THROTTLE default
@@ -215,8 +220,9 @@ class Companion:
         if kind == "HEARTBEAT":
             self._on_heartbeat(msg, src, now)
             return
-        if src != self.vehicle:
-            return  # only the autopilot locked onto at start: not a second vehicle, a GCS or another component
+        if src != self.vehicle and not (kind in FAN_SOURCE_ANY_COMPONENT and self.vehicle is not None
+                                        and src[0] == self.vehicle[0]):
+            return  # only the autopilot locked onto at start (and its fan): not a second vehicle or a GCS
         self._stream_seen_s[msg.get_msgId()] = now
         handler = getattr(self, f"_on_{kind.lower()}", None)
         if handler is not None:
@@ -513,7 +519,7 @@ class Companion:
         self._status(severity, f"disengaged: {why}"[:P.STATUSTEXT_MAX_CHARS - len(PREFIX)])
 
     def _release(self, now: float, repeats: int = 3) -> None:
-        """0 on ch1-8 now and ``repeats - 1`` more times one override period apart (lossy links)."""
+        """0 on ch1 and ch3 now and ``repeats - 1`` more times one override period apart (lossy links)."""
         if self.vehicle is None:
             return
         self._send(self.build.rc_release(*self.vehicle))
@@ -677,6 +683,12 @@ class Companion:
                     if msg_id in REQUIRED_STREAMS:
                         log.info("no %s for 2 s: requesting it again", STREAM_NAMES[msg_id])
                     self._send(self.build.set_message_interval(*self.vehicle, msg_id, 1.0 / hz))
+            if now - self._stream_seen_s.get(P.MSG_OBSTACLE_DISTANCE, -np.inf) > 2.0:
+                fallback = now - self.perception.bank.newest_s() <= self.perception.max_age_s
+                log.warning("no OBSTACLE_DISTANCE from system %d for 2 s (the proximity sensor sends it, not the "
+                            "autopilot: check that it runs and that its frames are routed to this link); %s",
+                            self.vehicle[0], "steering on DISTANCE_SENSOR's 45° sectors, coarser than the fan the "
+                            "policy was trained on" if fallback else "no DISTANCE_SENSOR either")
         if self.origin is None and now - self._home_request_s >= 1.0:
             self._send(self.build.request_message(*self.vehicle, P.MSG_HOME_POSITION))
             self._home_request_s = now

@@ -64,8 +64,10 @@ class MessageBuilder:
                                                     int(ch3_us), RC_LEAVE, RC_LEAVE, RC_LEAVE, RC_LEAVE, RC_LEAVE)
 
     def rc_release(self, target_system: int, target_component: int) -> mavlink2.MAVLink_message:
-        """0 on ch1-8: every channel goes back to the radio; ch9-18 left alone (0)."""
-        return self.mav.rc_channels_override_encode(target_system, target_component, *([RC_RELEASE] * 8))
+        """0 on ch1 and ch3, the channels the companion drives: they go back to the radio. Every other
+        channel is left (65535 on ch2, ch4-8, 0 on ch9-18), so an override of another sender and the mode
+        switch on ch8 stay as they are (MAVLINK-ROVER.md §7)."""
+        return self.rc_override(target_system, target_component, RC_RELEASE, RC_RELEASE)
 
     def statustext(self, severity: int, text: str) -> mavlink2.MAVLink_message:
         return self.mav.statustext_encode(severity, text[:STATUSTEXT_MAX_CHARS].encode())

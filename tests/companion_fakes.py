@@ -92,6 +92,7 @@ class FakeVehicle:
 
     def __init__(self, origin: GeoOrigin = DEFAULT_ORIGIN, sysid: int = 1) -> None:
         self.tx = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=1)
+        self.fan_tx = mavlink2.MAVLink(None, srcSystem=sysid, srcComponent=158)  # the fan: its own component
         self.rx = mavlink2.MAVLink(None)
         self.sysid = sysid
         self.origin = origin
@@ -118,9 +119,11 @@ class FakeVehicle:
         self.yaw_rate = 0.0
 
     # ----------------------------------------------------------------------------------- messages
-    def make(self, name: str, *args, **kw):
-        msg = getattr(self.tx, name + "_encode")(*args, **kw)
-        return self.rx.decode(bytearray(msg.pack(self.tx)))
+    def make(self, name: str, *args, tx=None, **kw):
+        """The message ``name`` as the autopilot sends it (or as the encoder ``tx``), decoded as received."""
+        tx = tx or self.tx
+        msg = getattr(tx, name + "_encode")(*args, **kw)
+        return self.rx.decode(bytearray(msg.pack(tx)))
 
     def heartbeat(self):
         base = 1 | (64 if self.mode == MANUAL else 0) | (128 if self.armed else 0)
@@ -130,7 +133,7 @@ class FakeVehicle:
         d = [65535] * 72
         for i, r in enumerate(self.ranges_m):
             d[i] = 3001 if not np.isfinite(r) else int(round(r * 100))
-        return self.make("obstacle_distance", int(t_s * 1e6), 0, d, 15, 20, 3000, 15.0, -90.0, 12)
+        return self.make("obstacle_distance", int(t_s * 1e6), 0, d, 15, 20, 3000, 15.0, -90.0, 12, tx=self.fan_tx)
 
     def global_position_int(self, t_s: float):
         lat, lon = self.origin.to_latlon_e7(*(self.ne + self.gnss_offset))

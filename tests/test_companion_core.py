@@ -25,7 +25,9 @@ def _steering(msgs) -> list:
 
 
 def _is_release(m) -> bool:
-    return all(getattr(m, f"chan{i}_raw") == 0 for i in range(1, 9))
+    """0 on the companion's channels (ch1 steering, ch3 throttle), the others left: ch8 is the mode switch."""
+    left = (2, 4, 5, 6, 7, 8)
+    return (m.chan1_raw, m.chan3_raw) == (0, 0) and all(getattr(m, f"chan{i}_raw") == 65535 for i in left)
 
 
 def _engaged_harness(cfg=CompanionConfig(), policy=None, moving=False) -> Harness:
@@ -425,7 +427,7 @@ def test_heartbeat_identifies_an_onboard_controller():
     assert hb and (hb[0].type, hb[0].autopilot) == (18, 8)
     assert {src[1] for src, _ in h.link.sent} == {191}
     ids = {int(m.param1) for m in h.link.of_type("COMMAND_LONG") if m.command == 511}
-    assert {330, 33, 30, 0} <= ids
+    assert {33, 30, 0} <= ids and 330 not in ids  # OBSTACLE_DISTANCE is the sensor's, not asked of the autopilot
 
 
 # ------------------------------------------------------------------------------------------- exits
@@ -518,6 +520,21 @@ def test_target_system_picks_the_vehicle_among_several():
     h.deliver(other.heartbeat())
     h.run(1.5)
     assert h.companion.vehicle == (1, 1)
+
+
+def test_the_fan_is_taken_from_the_vehicles_sensor_component_and_not_from_another_system():
+    """ArduPilot routes a MAVLink proximity sensor's OBSTACLE_DISTANCE on with the sensor's own ids: the
+    companion steers on it (FakeVehicle sends it as compid 158), but a fan from another system is not this
+    boat's and leaves it to the rangefinder failsafe."""
+    h = _engaged_harness()
+    assert h.vehicle.obstacle_distance(0.0).get_srcComponent() != h.companion.vehicle[1]
+    other = FakeVehicle(sysid=7)
+    h.vehicle.send_ranges = False
+    for k in range(10):
+        h.deliver(other.obstacle_distance(h.clock.now()))
+        h.run(0.1)
+    assert not h.companion.engaged and h.companion.failsafes == 1
+    assert any("rangefinder" in t for _, t in h.companion.events)
 
 
 def test_position_staleness_has_its_own_limit():

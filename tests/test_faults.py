@@ -61,15 +61,13 @@ def figure(name: str, value, unit: str = "") -> None:
 
 
 def override_problems(overrides) -> list[str]:
-    """Every RC_CHANNELS_OVERRIDE must be a full release or ch1/ch3 in 1000-2000 with 65535 on ch2, ch4-8
-    and 0 on ch9-18."""
+    """Every RC_CHANNELS_OVERRIDE must give ch1 and ch3 both back (0) or both in 1000-2000, with 65535 on
+    ch2, ch4-8 and 0 on ch9-18."""
     bad = []
     for m in overrides:
         ch = [getattr(m, f"chan{i}_raw") for i in range(1, 19)]
-        if all(c == RELEASE for c in ch[:8]) and all(c == 0 for c in ch[8:]):
-            continue
-        ok = 1000 <= ch[0] <= 2000 and 1000 <= ch[2] <= 2000 and all(ch[i] == LEAVE for i in (1, 3, 4, 5, 6, 7)) \
-            and all(c == 0 for c in ch[8:])
+        ours = (ch[0], ch[2]) == (RELEASE, RELEASE) or (1000 <= ch[0] <= 2000 and 1000 <= ch[2] <= 2000)
+        ok = ours and all(ch[i] == LEAVE for i in (1, 3, 4, 5, 6, 7)) and all(c == 0 for c in ch[8:])
         if not ok:
             bad.append(str(ch))
     return bad

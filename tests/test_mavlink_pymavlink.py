@@ -198,6 +198,12 @@ def test_stream_rates_in_simulation_time(shared):
     assert _rate_hz(by["ATTITUDE"], "time_boot_ms", 1e-3) == pytest.approx(5.0, rel=0.2)
     assert _rate_hz(by["GLOBAL_POSITION_INT"], "time_boot_ms", 1e-3) == pytest.approx(4.0, rel=0.2)
     assert _rate_hz(by["OBSTACLE_DISTANCE"], "time_usec", 1e-6) == pytest.approx(10.0, rel=0.2)
+    # the fan is its own component (a MAVLink proximity sensor), with its own sequence and no heartbeat
+    fan = by["OBSTACLE_DISTANCE"]
+    assert {(m.get_srcSystem(), m.get_srcComponent()) for m in fan} == {(1, 158)}
+    assert all((b.get_seq() - a.get_seq()) % 256 == 1 for a, b in zip(fan, fan[1:]))
+    assert {m.get_srcComponent() for m in by["HEARTBEAT"]} == {1}
+    assert command(conn, 511, 330, 100_000).result == mavlink.MAV_RESULT_DENIED  # as ArduPilot: not its message
     sim_s = (by["ATTITUDE"][-1].time_boot_ms - by["ATTITUDE"][0].time_boot_ms) * 1e-3
     assert len(by["SYS_STATUS"]) == pytest.approx(sim_s * 1.0, rel=0.2)  # EXT_STAT stays at its default 1 Hz
     assert "VFR_HUD" not in by

@@ -124,16 +124,13 @@ def test_stream_rates_groups_and_intervals():
     s = st.StreamSchedule()
     assert _count(s, st.ATTITUDE, 10.0) == 10  # groups default to 1 Hz
     s = st.StreamSchedule()
-    assert _count(s, st.OBSTACLE_DISTANCE, 10.0) == 100  # 10 Hz by default
-    s = st.StreamSchedule()
     s.request_data_stream(st.POSITION, 4, True, 0.0)
     assert _count(s, st.GLOBAL_POSITION_INT, 10.0) == 40 and _count(st.StreamSchedule(), st.SYS_STATUS, 10.0) == 10
     s.request_data_stream(0, 0, False, 0.0)  # all off
-    assert s.next_time() is not None  # OBSTACLE_DISTANCE is not in a group
-    assert all(s.intervals[m] is None for g in st.GROUPS.values() for m in g)
+    assert s.next_time() is None and all(s.intervals[m] is None for g in st.GROUPS.values() for m in g)
     assert s.set_interval(st.ATTITUDE, 200_000, 0.0) and s.interval_us(st.ATTITUDE) == 200_000
-    assert s.set_interval(st.OBSTACLE_DISTANCE, -1, 0.0) and s.interval_us(st.OBSTACLE_DISTANCE) == -1
-    assert s.set_interval(st.OBSTACLE_DISTANCE, 0, 0.0) and s.interval_us(st.OBSTACLE_DISTANCE) == 100_000
+    assert s.set_interval(st.ATTITUDE, 0, 0.0) and s.interval_us(st.ATTITUDE) == 1_000_000
+    assert not s.set_interval(330, 1000, 0.0)  # OBSTACLE_DISTANCE is the fan's, not a stream of the autopilot
     assert not s.set_interval(9999, 1000, 0.0)
     # a stalled loop does not produce a burst afterwards
     s = st.StreamSchedule()

@@ -1,10 +1,12 @@
 """``uanoa-deploy preflight``: what must hold on the live vehicle before the companion may steer it.
 
 One pymavlink connection as the companion (its sysid, compid 191) listens for the autopilot's
-HEARTBEAT, asks for OBSTACLE_DISTANCE at 10 Hz and GPS_RAW_INT at 5 Hz (MAV_CMD_SET_MESSAGE_INTERVAL),
-reads the parameters below with PARAM_REQUEST_READ (re-asked while unanswered) and measures the
-rangefinder rate over a window. Nothing else on the vehicle is changed; no RC override is sent. Every
-receive has a timeout and the whole probe ends by ``timeout_s``. Each check comes back PASS or FAIL with
+HEARTBEAT, asks for GPS_RAW_INT at 5 Hz (MAV_CMD_SET_MESSAGE_INTERVAL), reads the parameters below with
+PARAM_REQUEST_READ (re-asked while unanswered) and measures the rate of OBSTACLE_DISTANCE over a window,
+from any component of the vehicle's system as the companion takes it: the proximity sensor sends it at
+its own rate, and ArduPilot routes it on (it neither sends it nor takes a rate request for it). Nothing
+else on the vehicle is changed; no RC override is sent. Every receive has a timeout and the whole probe
+ends by ``timeout_s``. Each check comes back PASS or FAIL with
 the fix. Figures: MAVLINK-ROVER.md §1 (identity), §5 (parameters), §7 (RC override), §8 (rangefinder),
 ArduPilot Rover's MODE_CH / MODE1..MODE6 (Rover/Parameters.cpp).
 """
@@ -24,7 +26,7 @@ MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_INVALID = 3, 8
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 MAV_COMP_ID_ONBOARD_COMPUTER = 191
 MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MSG_GPS_RAW_INT, MSG_OBSTACLE_DISTANCE = 24, 330
+MSG_GPS_RAW_INT = 24
 GPS_FIX_3D = 3
 FIX_NAMES = {0: "no GPS", 1: "no fix", 2: "2D fix", 3: "3D fix", 4: "DGPS", 5: "RTK float", 6: "RTK fixed",
              7: "static", 8: "PPP"}
@@ -64,7 +66,6 @@ class PreflightOptions:
     timeout_s: float = 10.0
     rate_window_s: float = 1.5
     min_rate_hz: float = 8.0
-    obstacle_rate_hz: float = 10.0
     decision_budget_s: float = 0.5  # the decision period (sim.vector_env.DECISION_PERIOD_S)
     signing_key: str | None = None  # key file: sign what preflight sends, as the companion will
 
@@ -95,7 +96,6 @@ class Probe:
     obstacle_times: list[float] = field(default_factory=list)
     obstacle_last: object | None = None
     window_start: float | None = None
-    interval_acks: list[int] = field(default_factory=list)  # COMMAND_ACK results of SET_MESSAGE_INTERVAL
     elapsed_s: float = 0.0
 
 
@@ -174,8 +174,7 @@ def _listen(conn, opts: PreflightOptions, probe: Probe, clock, deadline: float) 
     target = (probe.heartbeat.get_srcSystem(), probe.heartbeat.get_srcComponent())
 
     # 2. requests
-    for msg_id, hz in ((MSG_OBSTACLE_DISTANCE, opts.obstacle_rate_hz), (MSG_GPS_RAW_INT, 5.0)):
-        mav.command_long_send(*target, MAV_CMD_SET_MESSAGE_INTERVAL, 0, msg_id, 1e6 / hz, 0, 0, 0, 0, 0)
+    mav.command_long_send(*target, MAV_CMD_SET_MESSAGE_INTERVAL, 0, MSG_GPS_RAW_INT, 1e6 / 5.0, 0, 0, 0, 0, 0)
     t_req = clock()
     sent: dict[str, tuple[int, float]] = {}  # name -> (tries, last sent)
 
@@ -211,7 +210,7 @@ def _listen(conn, opts: PreflightOptions, probe: Probe, clock, deadline: float) 
             own_hb_s = own_heartbeat(now)
         if (params_done(now) and obstacle_done(now) and gps_done(now)) or now >= deadline:
             return
-        msg = conn.recv_match(type=["HEARTBEAT", "PARAM_VALUE", "GPS_RAW_INT", "OBSTACLE_DISTANCE", "COMMAND_ACK"],
+        msg = conn.recv_match(type=["HEARTBEAT", "PARAM_VALUE", "GPS_RAW_INT", "OBSTACLE_DISTANCE"],
                               blocking=True, timeout=min(0.1, max(deadline - now, 0.0)))
         if msg is None or msg.get_srcSystem() != target[0]:
             continue
@@ -229,8 +228,6 @@ def _listen(conn, opts: PreflightOptions, probe: Probe, clock, deadline: float) 
                 probe.window_start = t
             if probe.window_start is not None and t < probe.window_start + opts.rate_window_s:
                 probe.obstacle_times.append(t)
-        elif kind == "COMMAND_ACK" and msg.command == MAV_CMD_SET_MESSAGE_INTERVAL:
-            probe.interval_acks.append(int(msg.result))
         elif kind == "HEARTBEAT" and _is_vehicle(msg, opts):
             probe.heartbeat = msg
 
@@ -318,18 +315,15 @@ def check_rangefinder(probe: Probe, opts: PreflightOptions) -> CheckResult:
     fix = ("check the proximity sensor driver (PRX1_TYPE) or the program that sends OBSTACLE_DISTANCE, and that "
            "the autopilot forwards it to this port")
     if probe.obstacle_last is None:
-        return CheckResult(name, False, "no OBSTACLE_DISTANCE received (requested at "
-                           f"{opts.obstacle_rate_hz:g} Hz)", fix)
+        return CheckResult(name, False, "no OBSTACLE_DISTANCE received from any component of the vehicle's system",
+                           fix)
     rate = measured_rate_hz(probe.obstacle_times, opts.rate_window_s)
     covered, layout = _fan_coverage(probe.obstacle_last)
     detail = f"OBSTACLE_DISTANCE {rate:.1f} Hz over {opts.rate_window_s:g} s ({layout}; {covered}/13 rays covered)"
     if rate < opts.min_rate_hz:
-        refused = [r for r in probe.interval_acks if r != 0]
-        if refused:
-            detail += f", SET_MESSAGE_INTERVAL answered {refused[0]} (not ACCEPTED)"
         return CheckResult(name, False, detail + f", below {opts.min_rate_hz:g} Hz",
-                           "raise the rate (MAV_CMD_SET_MESSAGE_INTERVAL is honoured? SR2_EXTRA3), use a faster "
-                           "link (SERIAL2_BAUD=921) or a faster sensor; the policy decides on 10 Hz data")
+                           "the sensor sets its own rate: raise it in its driver, or use a faster link "
+                           "(SERIAL2_BAUD=921) or a faster sensor; the policy decides on 10 Hz data")
     if covered < len(FAN_BEARINGS_DEG):
         return CheckResult(name, False, detail, "the sensor must cover -90°..+90° from the bow in the body frame "
                                                 "(MAV_FRAME_BODY_FRD); check its orientation settings")

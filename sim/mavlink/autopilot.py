@@ -8,7 +8,9 @@ arming, navigation), ``ParamStore``, ``MissionStore``/``MissionProtocol``, ``Com
    (a sleep-based scheduler: ``select`` waits for input until the next step or message is due; when the
    machine cannot keep up, it steps as fast as it can and message rates stay correct in simulation time);
 2. every link's due telemetry is sent, right after the physics step it reports (so streams run at
-   most at the physics rate, 10 Hz), HEARTBEAT at 1 Hz;
+   most at the physics rate, 10 Hz), HEARTBEAT at 1 Hz, and each new laser scan as OBSTACLE_DISTANCE
+   from the fan's own component (``links.LIDAR_COMPID``, as a MAVLink proximity sensor's frames reach
+   an ArduPilot's links);
 3. received messages are routed (MAVLink routing as in ArduPilot: messages for other systems or
    components are forwarded to the link where that system was seen, broadcasts to every other link)
    and handled; a handler that fails is logged and the loop goes on.
@@ -35,7 +37,7 @@ from sim.mavlink import mission as ms
 from sim.mavlink import vehicle as vh
 from sim.mavlink.commands import CommandHandler
 from sim.mavlink.episode import EpisodeRecorder, write_json
-from sim.mavlink.links import Link, LinkManager, parse_endpoint
+from sim.mavlink.links import LIDAR_COMPID, Link, LinkManager, parse_endpoint
 from sim.mavlink.params import ParamStore
 from sim.mavlink.plant import DECISION_STEPS, Plant
 from sim.mavlink.rc import RcInput
@@ -116,6 +118,7 @@ class RoverSitl:
         self._hb_wall = -math.inf
         self._last_gps_s = -math.inf
         self._last_laser_s = -math.inf
+        self._scan_unsent = False
         self._ignored_rc_from: set[int] = set()
         self._anchor(time.monotonic())
         self._initial_mission()
@@ -284,6 +287,7 @@ class RoverSitl:
         if self.t - self._last_laser_s >= 1.0 / self.params["SIM_LASER_HZ"] - 1e-9:
             p.measure_laser(noise=self.noise_on)
             self._last_laser_s = self.t
+            self._scan_unsent = True
         v.observe(self.kinematics())
         self.process_events()
         self.recorder.after_physics_step(p.state.eta[0], DECISION_STEPS, v.rudder_cmd_deg)
@@ -304,6 +308,11 @@ class RoverSitl:
             for msgid in link.streams.due(self.t):
                 for m in self.telemetry.build(msgid):
                     link.send(m)
+        if self._scan_unsent:  # the fan's component sends each scan once, after the streams of its step
+            self._scan_unsent = False
+            scan = self.telemetry.obstacle_distance()
+            for link in self.links.links:
+                link.send_as_lidar(scan)
 
     def broadcast(self, msg) -> None:
         for link in self.links.links:
@@ -426,7 +435,7 @@ class RoverSitl:
         if not link.peer_seen:
             link.peer_seen = True
             log.info("%s: first message from %d/%d (%s)", link, msg.get_srcSystem(), msg.get_srcComponent(), kind)
-        if (msg.get_srcSystem(), msg.get_srcComponent()) == (self.sysid, self.compid):
+        if msg.get_srcSystem() == self.sysid and msg.get_srcComponent() in (self.compid, LIDAR_COMPID):
             return  # our own echo
         if self.signing is not None and not msg.get_signed() and kind not in UNSIGNED_OK:
             self._refuse_unsigned(link, msg)

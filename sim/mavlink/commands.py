@@ -207,7 +207,10 @@ class CommandHandler:
             return DENIED
         msgid, interval = int(c.p(1)), c.p(2)
         if not link.streams.set_interval(msgid, interval, self.core.clock_s):
-            return UNSUPPORTED if msgid not in self.core.telemetry.builders else FAILED
+            if msgid not in self.core.telemetry.builders:  # as GCS_MAVLINK::set_mavlink_message_id_interval
+                self.core.statustext(6, f"No ap_message for mavlink id ({msgid})")
+                return DENIED
+            return FAILED
         log.info("%s: message %d interval set to %s", link, msgid,
                  "default" if interval == 0 else "off" if interval < 0 else f"{interval:.0f} us")
         return ACCEPTED

@@ -77,8 +77,16 @@ class _Sink:
         self.link.queue(data)
 
 
+LIDAR_COMPID = 158
+"""MAV_COMP_ID_PERIPHERAL: the laser fan as a MAVLink proximity sensor of the vehicle's system. ArduPilot only
+receives OBSTACLE_DISTANCE (from a PRX1_TYPE=2 sensor) and routes it on to its other links with the
+sensor's own ids (MAVLINK-ROVER.md §8); the simulator sends it the same way, with no HEARTBEAT of its own
+so that clients locking onto the first heartbeat still find the autopilot."""
+
+
 class Link:
-    """One MAVLink channel: encoder (own sequence numbers), decoder, buffers and its stream rates."""
+    """One MAVLink channel: encoders (own sequence numbers for the autopilot and for the laser fan's
+    component), decoder, buffers and its stream rates."""
 
     _next_id = 0
 
@@ -87,12 +95,14 @@ class Link:
         self.id = Link._next_id
         self.name = name
         self.tx = mavlink.MAVLink(_Sink(self), srcSystem=sysid, srcComponent=compid)
+        self.lidar_tx = mavlink.MAVLink(_Sink(self), srcSystem=sysid, srcComponent=LIDAR_COMPID)
         self.rx = mavlink.MAVLink(None)
         self.signing = signing
         if signing is not None:
             # sign everything sent; take every frame in and let the autopilot decide on unsigned ones
             # (it looks at msg.get_signed() and the message kind)
             signing.attach(self.tx, self.id, None)
+            signing.attach(self.lidar_tx, self.id, None)
             signing.attach(self.rx, self.id, lambda mav, msg_id: True)
         self.rxbuf = bytearray()
         self.outbuf = bytearray()
@@ -112,11 +122,18 @@ class Link:
 
     # ------------------------------------------------------------------------------------ output
     def send(self, msg) -> None:
-        """Encode and queue ``msg`` (a pymavlink message object)."""
+        """Encode and queue ``msg`` (a pymavlink message object) as the autopilot."""
+        self._send_with(self.tx, msg)
+
+    def send_as_lidar(self, msg) -> None:
+        """Encode and queue ``msg`` as the laser fan's component (``LIDAR_COMPID``)."""
+        self._send_with(self.lidar_tx, msg)
+
+    def _send_with(self, encoder, msg) -> None:
         if not self.closed:
             if self.signing is not None:
-                Signing.keep_up(self.tx)
-            self.tx.send(msg)
+                Signing.keep_up(encoder)
+            encoder.send(msg)
 
     def queue(self, data: bytes) -> None:
         if self.closed:

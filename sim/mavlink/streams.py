@@ -3,8 +3,9 @@
 Stream groups as Rover/GCS_Mavlink.cpp lays them out (REQUEST_DATA_STREAM ids), default 1 Hz each.
 REQUEST_DATA_STREAM sets a whole group (id 0 = every group; start_stop 0 = off);
 MAV_CMD_SET_MESSAGE_INTERVAL sets one message (µs; 0 = back to default, −1 = stop). OBSTACLE_DISTANCE
-is outside the groups (ArduPilot only receives it): it runs at 10 Hz by default and is changed with
-SET_MESSAGE_INTERVAL only. HEARTBEAT is not scheduled here (always 1 Hz).
+is not the autopilot's (ArduPilot only receives it): the laser fan's own component sends each scan
+(``links.LIDAR_COMPID``, rate ``SIM_LASER_HZ``), and SET_MESSAGE_INTERVAL for it is refused as ArduPilot
+refuses a message it has no id for. HEARTBEAT is not scheduled here (always 1 Hz).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from dataclasses import dataclass, field
 # message ids
 SYS_STATUS, SYSTEM_TIME, GPS_RAW_INT, ATTITUDE, LOCAL_POSITION_NED, GLOBAL_POSITION_INT = 1, 2, 24, 30, 32, 33
 SERVO_OUTPUT_RAW, MISSION_CURRENT, NAV_CONTROLLER_OUTPUT, RC_CHANNELS, VFR_HUD = 36, 42, 62, 65, 74
-DISTANCE_SENSOR, BATTERY_STATUS, EKF_STATUS_REPORT, OBSTACLE_DISTANCE = 132, 147, 193, 330
+DISTANCE_SENSOR, BATTERY_STATUS, EKF_STATUS_REPORT = 132, 147, 193
 
 # MAV_DATA_STREAM ids
 EXTENDED_STATUS, RC_CHANNELS_STREAM, POSITION, EXTRA1, EXTRA2, EXTRA3 = 2, 3, 6, 10, 11, 12
@@ -27,15 +28,12 @@ GROUPS: dict[int, tuple[int, ...]] = {
     EXTRA3: (DISTANCE_SENSOR, SYSTEM_TIME, BATTERY_STATUS, EKF_STATUS_REPORT),
 }
 GROUP_DEFAULT_HZ = 1.0
-EXTRA_DEFAULTS_S: dict[int, float] = {OBSTACLE_DISTANCE: 0.1}
 MAX_RATE_HZ = 50.0
 
 
 def default_intervals() -> dict[int, float | None]:
     """Message id → interval (s) or None (off), as a fresh link starts."""
-    out: dict[int, float | None] = {m: 1.0 / GROUP_DEFAULT_HZ for msgs in GROUPS.values() for m in msgs}
-    out.update(EXTRA_DEFAULTS_S)
-    return out
+    return {m: 1.0 / GROUP_DEFAULT_HZ for msgs in GROUPS.values() for m in msgs}
 
 
 @dataclass

@@ -3,9 +3,11 @@
 What a client sees is what ArduPilot Rover sends (Rover/GCS_Mavlink.cpp, GCS_Common.cpp), with the
 simulated sensors behind it: GNSS position (scenario noise, held between fixes at SIM_GPS_HZ) in
 GPS_RAW_INT, GLOBAL_POSITION_INT and LOCAL_POSITION_NED; compass heading (with noise) in ATTITUDE,
-GLOBAL_POSITION_INT and VFR_HUD; the laser fan as OBSTACLE_DISTANCE (§8 of MAVLINK-ROVER.md:
-BODY_FRD, angle_offset −span/2, increment_f span/(rays−1), centimetres, max+1 = nothing seen,
-65535 = unused) and as DISTANCE_SENSOR per covered 45° sector (id 10 + orientation).
+GLOBAL_POSITION_INT and VFR_HUD; the laser fan as DISTANCE_SENSOR per covered 45° sector (id 10 +
+orientation), as ArduPilot reports its proximity sensor. ``obstacle_distance`` builds the fan's own
+OBSTACLE_DISTANCE (§8 of MAVLINK-ROVER.md: BODY_FRD, angle_offset −span/2, increment_f span/(rays−1),
+centimetres, max+1 = nothing seen, 65535 = unused), which the autopilot does not send: its proximity
+sensor's component does, once a scan (``links.LIDAR_COMPID``).
 """
 
 from __future__ import annotations
@@ -64,7 +66,7 @@ class Telemetry:
             st.MISSION_CURRENT: self.mission_current, st.NAV_CONTROLLER_OUTPUT: self.nav_controller_output,
             st.RC_CHANNELS: self.rc_channels, st.VFR_HUD: self.vfr_hud, st.DISTANCE_SENSOR: self.distance_sensor,
             st.BATTERY_STATUS: self.battery_status, st.EKF_STATUS_REPORT: self.ekf_status_report,
-            st.OBSTACLE_DISTANCE: self.obstacle_distance, 0: self.heartbeat, 148: self.autopilot_version,
+            0: self.heartbeat, 148: self.autopilot_version,
             242: self.home_position, 49: self.gps_global_origin,
         }
 
