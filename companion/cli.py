@@ -14,6 +14,7 @@ import argparse
 import faulthandler
 import json
 import logging
+import logging.handlers
 import signal
 import sys
 
@@ -35,6 +36,9 @@ MAX_BACKLOG_MESSAGES = 200
 """Most messages handled in one pass before the timed work runs again: about 4 vehicle seconds of the
 streams the companion takes in (``companion.controller.STREAMS_HZ``, 37 Hz in all, and the fan's
 OBSTACLE_DISTANCE at 10 Hz)."""
+LOG_FILE_BYTES, LOG_FILE_BACKUPS = 20_000_000, 4
+"""companion.log rolls over at 20 MB and keeps 4 old files (companion.log.1 …): at most 100 MB on a boat's SD
+card, about three days of DEBUG lines."""
 PAUSE_DETECT_WALL_S = 0.05
 """A pass that ends this many wall seconds after its receive wait should have: the process, or the whole
 machine with the vehicle on it (SITL), stood still."""
@@ -168,7 +172,8 @@ def main(argv: list[str] | None = None) -> int:
     handlers: list[logging.Handler] = [logging.StreamHandler()]
     if args.log_dir:
         args.log_dir.mkdir(parents=True, exist_ok=True)
-        handlers.append(logging.FileHandler(args.log_dir / "companion.log"))
+        handlers.append(logging.handlers.RotatingFileHandler(args.log_dir / "companion.log", maxBytes=LOG_FILE_BYTES,
+                                                             backupCount=LOG_FILE_BACKUPS))
     logging.basicConfig(level=args.log_level, format="%(asctime)s %(name)s %(levelname)s %(message)s",
                         handlers=handlers)
     try:

@@ -249,9 +249,22 @@ class Companion:
             self._setup_due = True
         self.vehicle_hb_s = now
         self._stream_seen_s[P.MSG_HEARTBEAT] = now
+        first = self.mode is None
         self.mode = int(msg.custom_mode)
         self.armed = bool(msg.base_mode & P.MAV_MODE_FLAG_SAFETY_ARMED)
+        if first and self.armed and self.mode == P.MODE_MANUAL and not self.cfg.arm:
+            self._latch_at_start()
         self._update_engagement(now)
+
+    def _latch_at_start(self) -> None:
+        """A boat first heard armed in MANUAL is the pilot's: this process may be a restart (systemd after
+        a crash, a cable plugged back in) onto a boat the radio has taken back, so it stands by, as after a
+        failsafe, until the pilot leaves MANUAL and selects it again (``--arm`` asks to sail at once)."""
+        self.latched = True
+        self._latch_reason, self._latch_noted_s = "started with the boat already armed in MANUAL", -np.inf
+        self._status(P.SEV_WARNING, "armed in MANUAL at start: standing by")
+        log.warning("the boat was armed in MANUAL when this companion started: it steers once the pilot leaves "
+                    "MANUAL and selects it again")
 
     def _bad_input(self, what: str, now: float, detail: str = "") -> None:
         """Count a field the companion refuses to use (NaN, inf, out of range); log each kind every 10 s."""
@@ -571,8 +584,10 @@ class Companion:
         action = self.runtime.decide(obs[0])
         self.last_observation = obs[0]
         self.rudder_deg = self.runtime.rudder_deg(action)
-        log.debug("decision t=%.2f pos=(%.1f, %.1f) psi=%.1f° goal=(%.1f, %.1f) ranges=%s -> rudder %+.0f°", now,
-                  pos[0], pos[1], np.rad2deg(heading), goal[0], goal[1], np.round(ranges, 1).tolist(), self.rudder_deg)
+        # every decision at INFO in a dry run: shadow mode's log is the record to compare with the pilot's
+        log.log(logging.INFO if self.cfg.dry_run else logging.DEBUG,
+                "decision t=%.2f pos=(%.1f, %.1f) psi=%.1f° goal=(%.1f, %.1f) ranges=%s -> rudder %+.0f°", now,
+                pos[0], pos[1], np.rad2deg(heading), goal[0], goal[1], np.round(ranges, 1).tolist(), self.rudder_deg)
         self.steer_pwm = rudder_deg_to_pwm(self.rudder_deg, ChannelCal.from_params(self.params, 1))
         self._send_override(now)
         if self._new_range and self._range_rx_perf is not None:

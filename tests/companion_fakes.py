@@ -200,12 +200,17 @@ class FakeVehicle:
 class Harness:
     """A companion wired to a FakeVehicle through a FakeLink, on a manual clock."""
 
-    def __init__(self, cfg: CompanionConfig = CompanionConfig(), policy=None, vehicle: FakeVehicle | None = None):
+    def __init__(self, cfg: CompanionConfig = CompanionConfig(), policy=None, vehicle: FakeVehicle | None = None,
+                 heard_disarmed: bool = True):
         self.clock = ManualClock(100.0)
         self.link = FakeLink()
         self.vehicle = vehicle or FakeVehicle()
         self.policy = policy or FixedPolicy()
         self.companion = Companion(cfg, self.link, self.clock, PolicyRuntime(self.policy))
+        if heard_disarmed:  # the companion is up before the pilot arms (one that starts on an armed boat waits)
+            armed, self.vehicle.armed = self.vehicle.armed, False
+            self.companion.handle(self.vehicle.heartbeat())
+            self.vehicle.armed = armed
         self._answered = 0
         self._next_sensor = self.clock.now()
         self._next_hb = self.clock.now()

@@ -202,6 +202,28 @@ def test_stale_sensor_failsafe_centres_the_rudder_holds_releases_and_waits_for_t
     assert h.companion.engaged
 
 
+@pytest.mark.parametrize("arm", [False, True])
+def test_a_companion_started_on_a_boat_armed_in_manual_waits_for_the_pilot_unless_asked_to_arm(arm):
+    """A restart (systemd after a crash, the autopilot's cable plugged back in) must not take the helm back
+    from a pilot who has the boat on the radio: it stands by until MANUAL is selected again. ``--arm``
+    (the companion starts the boat itself) engages at once."""
+    vehicle = FakeVehicle()
+    vehicle.mission, vehicle.armed = [(200.0, 0.0)], True
+    h = Harness(CompanionConfig(arm=arm), vehicle=vehicle, heard_disarmed=False)
+    h.run(3.0)
+    assert h.companion.engaged == arm
+    if arm:
+        return
+    assert not _steering(h.link.of_type("RC_CHANNELS_OVERRIDE"))
+    assert any(m.text == "UANOA: armed in MANUAL at start: standing by" for m in h.link.of_type("STATUSTEXT"))
+    h.vehicle.mode = HOLD
+    h.run(1.0)
+    assert not h.companion.engaged
+    h.vehicle.mode = MANUAL
+    h.run(1.0)
+    assert h.companion.engaged
+
+
 def test_a_vehicle_whose_heartbeat_stops_is_given_up_after_three_seconds_and_counted_as_a_failsafe():
     """Sensors still stream, heartbeats stop (an autopilot whose main loop hangs): steering on would
     command a vehicle that may not obey, so the companion stops after VEHICLE_TIMEOUT_S."""
@@ -438,7 +460,7 @@ class LiveFakeLink(FakeLink):
     def __init__(self, exit_how: str) -> None:
         super().__init__()
         self.vehicle = FakeVehicle()
-        self.vehicle.mission, self.vehicle.armed = [(200.0, 0.0)], True
+        self.vehicle.mission = [(200.0, 0.0)]  # armed by the pilot after the first heartbeat
         self.exit_how = exit_how
         self._answered = 0
         self._queue: list = []
@@ -463,7 +485,9 @@ class LiveFakeLink(FakeLink):
         time.sleep(0.002)
         self._k += 1
         if self._k % 20 == 0:
-            return self.vehicle.heartbeat()
+            heartbeat = self.vehicle.heartbeat()
+            self.vehicle.armed = True
+            return heartbeat
         return self.vehicle.sensors(self._k * 0.01)[self._k % 3]
 
     def close(self) -> None:
@@ -495,15 +519,19 @@ def test_every_way_out_releases_the_channels(monkeypatch, exit_how, code):
 
 
 # ----------------------------------------------------------------------------------- field options
-def test_dry_run_decides_and_reports_but_never_touches_sticks_mode_or_arming():
+def test_dry_run_decides_and_reports_but_never_touches_sticks_mode_or_arming(caplog):
     h = Harness(CompanionConfig(dry_run=True, arm=True))
     h.vehicle.mission = [(200.0, 0.0)]
     h.vehicle.mode = HOLD
     h.run(3.0)
     assert h.vehicle.mode == HOLD and not h.vehicle.armed  # --arm ignored in a dry run
     h.vehicle.mode, h.vehicle.armed = MANUAL, True
-    h.run(3.0)
+    with caplog.at_level("INFO", logger="companion.controller"):
+        h.run(3.0)
     assert h.companion.engaged and h.companion.runtime.decisions >= 5
+    logged = [r for r in caplog.records if r.getMessage().startswith("decision t=")]
+    assert len(logged) >= 5  # shadow mode's record of its decisions, at INFO
+    assert all(r.levelname == "INFO" and "-> rudder" in r.getMessage() for r in logged)
     assert h.link.of_type("NAMED_VALUE_FLOAT")
     assert h.link.of_type("RC_CHANNELS_OVERRIDE") == []
     assert all(m.command not in (176, 400) for m in h.link.of_type("COMMAND_LONG"))

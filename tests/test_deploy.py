@@ -79,6 +79,7 @@ def test_relative_checkpoint_is_taken_from_the_config_folder(tmp_path):
     ('[link]\nconnection = "/dev/ttyUSB0"\n[failsafe]\nposition_stale_s = true\n',
      ["[failsafe] position_stale_s", "must be a number"]),
     ('[link]\nconnection = "/dev/ttyUSB0"\n[log]\nfolder = "logs"\n', ["[log] folder", "absolute path"]),
+    ('[link]\nconnection = "/dev/ttyUSB0"\n[log]\nfolder = "/var/log/uanoa logs"\n', ["[log] folder", "no spaces"]),
     ('[link]\nconnection = "/dev/ttyUSB0"\n[companion]\ndry_run = "yes"\n', ["[companion] dry_run", "true or false"]),
     ('[link]\nconnection = "/dev/ttyUSB0"\n[service]\nuser = "root"\n', ["[service] user", "other than root"]),
     ('[link]\nconnection = "/dev/ttyUSB0"\n[companion]\nsysid = 1\ncompid = 1\n', ["[companion] compid", "191"]),
@@ -184,7 +185,8 @@ def test_install_writes_unit_and_config_idempotently_and_refuses_to_overwrite(tm
     unit, config, users = (root / p.lstrip("/") for p in (UNIT_PATH, CONFIG_PATH, SYSUSERS_PATH))
     lines = _unit_lines(unit)
     for expected in ("User=uanoa", "Group=uanoa", "SupplementaryGroups=dialout", "Restart=on-failure", "RestartSec=3",
-                     "BindsTo=dev-ttyACM0.device", "After=dev-ttyACM0.device", "KillSignal=SIGTERM"):
+                     "BindsTo=dev-ttyACM0.device", "After=dev-ttyACM0.device", "KillSignal=SIGTERM",
+                     "CacheDirectory=uanoa", "Environment=NUMBA_CACHE_DIR=/var/cache/uanoa/numba"):
         assert expected in lines, expected
     assert any(line.startswith("WantedBy=") and "dev-ttyACM0.device" in line for line in lines)
     argv = _exec_argv(unit)

@@ -167,6 +167,9 @@ class FuzzRig:
         self.vehicle.moving = True
         self.policy = RecordingRandomPolicy(seed)
         self.companion = Companion(CompanionConfig(), self.link, self.clock, PolicyRuntime(self.policy))
+        self.vehicle.armed = False  # heard first disarmed: a companion started on an armed boat waits for the pilot
+        self.companion.handle(self.vehicle.heartbeat())
+        self.vehicle.armed = True
         self.parser = mavlink2.MAVLink(None)  # reads what the companion sends
         self.sent: list = []
         self.rng = np.random.default_rng(seed)

@@ -245,6 +245,9 @@ def parse_config(data: dict[str, Any], path: str | Path = "<config>", base_dir: 
     for field in ("log_folder", "exec_path"):
         if field in values and not Path(values[field]).is_absolute():
             raise fail(field, values[field], "must be an absolute path (the service starts in /)")
+    if any(c.isspace() for c in values.get("log_folder", "")):  # systemd's LogsDirectory= splits at whitespace
+        raise fail("log_folder", values["log_folder"],
+                   "must have no spaces (systemd splits it there), e.g. \"/var/log/uanoa\"")
     user = values.get("service_user", "uanoa")
     if not user or not all(c.isalnum() or c in "_-" for c in user) or user[0].isdigit() or user == "root":
         raise fail("service_user", user, "must be a plain system user name other than root, e.g. \"uanoa\"")

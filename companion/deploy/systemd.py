@@ -89,6 +89,10 @@ HOOKED_OPTIONS = (
 )
 
 
+CACHE_DIRECTORY = "uanoa"
+"""Under /var/cache, made by systemd for the service user (CacheDirectory=): numba's cache goes there."""
+
+
 class UnsupportedOption(ValueError):
     """The config asks for something the installed companion has no option for."""
 
@@ -142,6 +146,8 @@ def render_unit(cfg: DeployConfig, exec_path: str, argv: list[str], options: set
                 "# SIGTERM: the companion releases the RC channels before it exits",
                 "KillSignal=SIGTERM", "TimeoutStopSec=5",
                 "Environment=PYTHONUNBUFFERED=1 OMP_NUM_THREADS=1",
+                "# numba's compiled kernels: the service user cannot write beside a root-owned install",
+                f"CacheDirectory={CACHE_DIRECTORY}", f"Environment=NUMBA_CACHE_DIR=/var/cache/{CACHE_DIRECTORY}/numba",
                 "NoNewPrivileges=yes", "ProtectSystem=full"]
     if cfg.log_folder:
         log_dir = Path(cfg.log_folder)
