@@ -125,6 +125,7 @@ def test_commands_modes_arming_and_prearm_failures(shared):
     assert recv(conn, "HEARTBEAT", 3, lambda m: m.custom_mode == 4 and m.system_status == 3) is not None
     conn.mav.set_mode_send(1, 1, 0)  # legacy SET_MODE → MANUAL, acked as command 11
     assert recv(conn, "COMMAND_ACK", 3, lambda m: m.command == 11).result == 0
+    assert command(conn, 178, 1, 2.0).result == mavlink.MAV_RESULT_FAILED  # DO_CHANGE_SPEED: MANUAL has no speed
     assert set_mode(conn, 11).result == 0  # RTL is not armable
     ack = arm(conn)
     assert ack.result == mavlink.MAV_RESULT_FAILED
@@ -174,6 +175,10 @@ def test_mission_download_upload_clear(shared):
     got = download()
     assert [(m.x, m.y) for m in got[1:]] == plan[1:]
     assert recv(conn, "MISSION_CURRENT", 3).total == 2
+    assert set_mode(conn, 10).result == 0
+    conn.mav.mission_clear_all_send(1, 1)
+    assert recv(conn, "MISSION_ACK", 3).type == mavlink.MAV_MISSION_ERROR  # as ArduPilot: AUTO runs the mission
+    assert set_mode(conn, 0).result == 0
     conn.mav.mission_clear_all_send(1, 1)
     assert recv(conn, "MISSION_ACK", 3).type == mavlink.MAV_MISSION_ACCEPTED
     assert len(download()) == 1  # home only

@@ -96,6 +96,10 @@ def test_leave_release_sysid_and_mode_rules(boat):
     assert servo1(conn) == 1500
     override(conn, 1900, 1500, sysid=200)  # not SYSID_MYGCS
     assert servo1(conn) == 1500
+    set_param(conn, "RC_OPTIONS", 2, 6)  # bit 1: ignore MAVLink overrides
+    override(conn, 1900, 1500)
+    assert servo1(conn) == 1500
+    set_param(conn, "RC_OPTIONS", 0, 6)
     assert set_mode(conn, 4).result == 0
     override(conn, 1900, 1500)  # HOLD ignores sticks
     assert servo1(conn) == 1500

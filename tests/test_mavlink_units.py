@@ -17,6 +17,7 @@ from sim.mavlink import mission as ms
 from sim.mavlink import streams as st
 from sim.mavlink import vehicle as vh
 from sim.mavlink.autopilot import RoverSitl, SitlConfig
+from sim.mavlink.commands import ACCEPTED, DENIED, FAILED, Command
 from sim.mavlink.episode import EpisodeRecorder
 from sim.mavlink.links import split_frames
 from sim.mavlink.params import INT8, INT16, REAL32, ParamDef, ParamStore, coerce, read_parm_file
@@ -427,3 +428,143 @@ def test_collision_ends_the_episode_and_leaves_the_hull_aground(tmp_path):
     _sail(sim, 5.0)
     np.testing.assert_array_equal(sim.plant.position_ne_m, where)
 
+
+
+# ---------------------------------------------------------------- ArduPilot rules: failsafe, speed, missions
+def _texts(sent: list) -> list[tuple[int, str]]:
+    return [(m.severity, m.text) for m in sent if m.get_type() == "STATUSTEXT"]
+
+
+def test_radio_failsafe_follows_rovers_failsafe_trigger():
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    sent = []
+    sim.broadcast = sent.append
+    _sail(sim, 1.5)
+    v, p = sim.vehicle, sim.params
+
+    def lose_radio(mode: int) -> None:  # SIM_RC_FAIL 1: no radio frames, so bad at once; FS_TIMEOUT 1.5 s
+        assert v.set_mode(mode)
+        p.set("SIM_RC_FAIL", 1)
+        sent.clear()
+        _sail(sim, 2.0)
+
+    def radio_back() -> None:
+        p.set("SIM_RC_FAIL", 0)
+        _sail(sim, 0.2)
+        assert not v.failsafe_radio and v.prearm_failure(gps_ok=True) is None
+
+    # no trigger in RTL or HOLD (the arming check still sees the bad radio); leaving them triggers it at once
+    for mode in (vh.RTL, vh.HOLD):
+        lose_radio(mode)
+        assert v.mode == mode and not v.failsafe_radio and _texts(sent) == []
+        assert v.prearm_failure(gps_ok=True) == "Radio failsafe on"
+        assert v.set_mode(vh.MANUAL)
+        _sail(sim, 0.1)
+        assert v.failsafe_radio and v.mode == vh.HOLD and (4, "Radio Failsafe") in _texts(sent)  # FS_ACTION 2
+        radio_back()
+        assert (6, "Radio Failsafe Cleared") in _texts(sent)
+    # FS_THR_ENABLE 2: AUTO carries on (overrides are cleared all the same); other modes take FS_ACTION
+    p.set("FS_THR_ENABLE", 2)
+    assert v.set_mode(vh.MANUAL)
+    sim.rc.apply_override([1800] + [65535] * 7 + [0] * 10, sim.t)
+    lose_radio(vh.AUTO)
+    _sail(sim, 0.5)  # the override was an RC frame: 0.5 s more
+    assert v.mode == vh.AUTO and v.failsafe_radio and sim.rc.value_us(1) == 1500
+    assert _texts(sent) == [(4, "Radio Failsafe"), (4, "Failsafe - Continuing Auto Mode")]
+    radio_back()
+    lose_radio(vh.MANUAL)
+    assert v.mode == vh.HOLD
+    radio_back()
+    p.set("FS_THR_ENABLE", 1)
+    # FS_ACTION: 0 nothing, 1 RTL, 3 and 4 SmartRTL, 6 Loiter; without a position each falls back to HOLD
+    with_position = ((0, vh.MANUAL), (1, vh.RTL), (3, vh.SMART_RTL), (4, vh.SMART_RTL), (6, vh.LOITER))
+    for gps_disable, cases in ((0, with_position), (1, ((1, vh.HOLD), (3, vh.HOLD), (4, vh.HOLD), (6, vh.HOLD)))):
+        for action, mode in cases:
+            p.set("FS_ACTION", action)
+            p.set("SIM_GPS_DISABLE", gps_disable)
+            lose_radio(vh.MANUAL)
+            assert v.failsafe_radio and v.mode == mode, (gps_disable, action)
+            p.set("SIM_GPS_DISABLE", 0)
+            radio_back()
+    # 5 (Terminate) disarms and leaves the mode alone
+    p.set("FS_ACTION", 5)
+    assert v.arm(force=False, gps_ok=sim.gps_ok)
+    lose_radio(vh.MANUAL)
+    assert v.failsafe_radio and not v.armed and v.mode == vh.MANUAL
+
+
+def test_do_change_speed_needs_a_speed_target_and_lasts_until_the_mode_changes():
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    _sail(sim, 1.5)
+    v, link = sim.vehicle, FakeLink()
+    default = sim.params["CRUISE_SPEED"]  # WP_SPEED 0
+
+    def change_speed(speed: float, speed_type: float = 1) -> int:
+        sim.commands.run(link, Command(178, (speed_type, speed, -1, 0, 0, 0, 0), 0, 255, 190))
+        return link.of("COMMAND_ACK")[-1].result
+
+    for mode in (vh.MANUAL, vh.HOLD, vh.LOITER, vh.GUIDED):  # GUIDED before its first target: no speed target
+        assert v.set_mode(mode) and change_speed(2.0) == FAILED, mode
+    assert v.set_guided_target((100.0, 50.0)) and change_speed(2.0) == ACCEPTED and v._target_speed() == 2.0
+    assert change_speed(2.0, speed_type=2) == DENIED  # a climb speed
+    assert change_speed(-2) == FAILED and change_speed(-1) == FAILED and change_speed(0.01) == FAILED
+    assert v._target_speed() == 2.0
+    for mode in (vh.RTL, vh.SMART_RTL, vh.AUTO):  # entering a mode resets the speed; each takes one
+        assert v.set_mode(mode) and v._target_speed() == default, mode
+        assert change_speed(3.0) == ACCEPTED and v._target_speed() == 3.0, mode
+    assert v.set_mode(vh.GUIDED) and v.set_guided_target((100.0, 50.0)) and v._target_speed() == default
+    # a mission DO_CHANGE_SPEED holds until the mission's RTL, which resets it as RTL mode does
+    lat, lon = sim.origin.to_latlon_e7(150.0, 120.0)
+    sim.missions.replace(0, [sim._home_item(), ms.MissionItem(1, 2, 178, param1=1, param2=1.5),
+                             ms.MissionItem(2, 3, 16, x=lat, y=lon), ms.MissionItem(3, 2, 178, param1=1, param2=2.5),
+                             ms.MissionItem(4, 2, 20)])
+    v.mission_changed()
+    assert v.set_mode(vh.AUTO)
+    _sail(sim, 0.2)
+    assert v.mission_seq == 2 and v._target_speed() == 1.5
+    assert v.set_mission_current(3)
+    _sail(sim, 0.2)
+    assert v.mission_seq == 4 and v._target_speed() == default
+
+
+def test_guided_goto_is_checked_and_clear_all_is_refused_while_the_mission_runs():
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    _sail(sim, 1.5)
+    v, link = sim.vehicle, FakeLink()
+    lat, lon = sim.origin.to_latlon_e7(100.0, 50.0)
+
+    def ack(msg) -> int:
+        sim._on_mission(link, _msg(msg))
+        return link.of("MISSION_ACK")[-1].type
+
+    def goto_int(x: int, y: int, frame: int = 3):
+        return mavlink.MAVLink_mission_item_int_message(1, 1, 0, frame, 16, 2, 1, 0, 0, 0, 0, x, y, 0, 0)
+
+    def goto_float(x: float, y: float):
+        return mavlink.MAVLink_mission_item_message(1, 1, 0, 3, 16, 2, 1, 0, 0, 0, 0, x, y, 0, 0)
+
+    assert ack(goto_int(lat, lon)) == mavlink.MAV_MISSION_ERROR  # not in GUIDED
+    assert v.set_mode(vh.GUIDED)
+    assert ack(goto_int(950_000_000, lon)) == mavlink.MAV_MISSION_INVALID_PARAM5_X  # 95°
+    assert ack(goto_int(lat, 1_850_000_000)) == mavlink.MAV_MISSION_INVALID_PARAM6_Y
+    assert ack(goto_float(float("nan"), 10.0)) == mavlink.MAV_MISSION_INVALID_PARAM5_X
+    assert ack(goto_float(63.4, 181.0)) == mavlink.MAV_MISSION_INVALID_PARAM6_Y
+    assert ack(goto_int(lat, lon, frame=1)) == mavlink.MAV_MISSION_UNSUPPORTED_FRAME  # LOCAL_NED
+    assert v.guided_target is None  # none of them moved the boat
+    assert ack(goto_int(lat, lon)) == mavlink.MAV_MISSION_ACCEPTED
+    assert v.guided_target == pytest.approx((100.0, 50.0), abs=0.02)
+    # MISSION_CLEAR_ALL: ERROR while AUTO runs the mission (and during an upload); the mission stays
+    goal = list(sim.missions.mission)
+    assert v.set_mode(vh.AUTO)
+    for mission_type in (0, 255):
+        assert ack(mavlink.MAVLink_mission_clear_all_message(1, 1, mission_type)) == mavlink.MAV_MISSION_ERROR
+    assert sim.missions.mission == goal and v.mode == vh.AUTO
+    v.mission_complete = True  # a completed mission can be cleared in AUTO
+    assert ack(mavlink.MAVLink_mission_clear_all_message(1, 1, 0)) == mavlink.MAV_MISSION_ACCEPTED
+    sim.missions.replace(0, goal)
+    assert v.set_mode(vh.HOLD)
+    sim._on_mission(link, _msg(mavlink.MAVLink_mission_count_message(1, 1, 3, 0)))
+    assert ack(mavlink.MAVLink_mission_clear_all_message(1, 1, 0)) == mavlink.MAV_MISSION_ERROR
+    sim.protocol.link_closed(link)
+    assert ack(mavlink.MAVLink_mission_clear_all_message(1, 1, 0)) == mavlink.MAV_MISSION_ACCEPTED
+    assert sim.missions.mission == []

@@ -48,6 +48,7 @@ from sim.scenario import load_scenario
 log = logging.getLogger("sim.mavlink")
 
 COMPID = 1  # MAV_COMP_ID_AUTOPILOT1
+RC_OPTIONS_IGNORE_OVERRIDES = 1 << 1  # RC_OPTIONS bit 1: "Ignore MAVLink Overrides"
 MAX_STEPS_PER_ITERATION = 5
 MAX_LAG_S = 0.5  # simulation seconds behind schedule before the scheduler stops catching up
 PARAMS_PER_ITERATION = 40
@@ -120,6 +121,7 @@ class RoverSitl:
         self._last_laser_s = -math.inf
         self._scan_unsent = False
         self._ignored_rc_from: set[int] = set()
+        self._rc_options_warned = False
         self._anchor(time.monotonic())
         self._initial_mission()
 
@@ -539,6 +541,11 @@ class RoverSitl:
                 log.warning("%s: RC_CHANNELS_OVERRIDE from sysid %d ignored: SYSID_MYGCS is %d", link, sysid,
                             int(self.params["SYSID_MYGCS"]))
             return
+        if int(self.params["RC_OPTIONS"]) & RC_OPTIONS_IGNORE_OVERRIDES:  # rc().ignore_overrides(), GCS_Common.cpp
+            if not self._rc_options_warned:
+                self._rc_options_warned = True
+                log.warning("%s: RC_CHANNELS_OVERRIDE ignored: RC_OPTIONS has bit 1 (ignore MAVLink overrides)", link)
+            return
         fields = [int(getattr(msg, f"chan{i}_raw", 0)) for i in range(1, 19)]
         self.rc.apply_override(fields, self.t)
 
@@ -565,10 +572,15 @@ class RoverSitl:
         kind = msg.get_type()
         if kind in ("MISSION_ITEM", "MISSION_ITEM_INT") and int(msg.current) == 2 and \
                 int(getattr(msg, "mission_type", 0)) == ms.MISSION and ms.MISSION not in self.protocol.uploads:
+            # GCS_MAVLINK::handle_mission_item (GCS_Common.cpp): a guided goto is decoded as a mission item
+            # (AP_Mission::mavlink_int_to_mission_cmd) and refused with its result, without moving; ERROR
+            # outside GUIDED
             item = ms.MissionItem.from_msg(msg)
-            ok = self.vehicle.set_guided_target(self.origin.from_latlon_e7(item.x, item.y))
-            link.send(mavlink.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(),
-                                                          mavlink.MAV_MISSION_ACCEPTED if ok else mavlink.MAV_MISSION_ERROR))
+            result = ms.validate_item(item, guided=True)
+            if result == mavlink.MAV_MISSION_ACCEPTED and \
+                    not self.vehicle.set_guided_target(self.origin.from_latlon_e7(item.x, item.y)):
+                result = mavlink.MAV_MISSION_ERROR
+            link.send(mavlink.MAVLink_mission_ack_message(msg.get_srcSystem(), msg.get_srcComponent(), result))
             return
         self.protocol.handle(link, msg, time.monotonic())
 

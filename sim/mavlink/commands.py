@@ -171,17 +171,14 @@ class CommandHandler:
         return self._mode(vh.AUTO, c)
 
     def change_speed(self, link, c: Command) -> int:
-        speed = c.p(2)
-        if not _finite(speed):
+        """As GCS_MAVLINK_Rover::handle_command_int_packet (Rover/GCS_MAVLink_Rover.cpp): speed types 2-4
+        (climb, descent) are DENIED; FAILED where the mode takes no speed or below 0.05 m/s, so −1 ("no
+        change") and −2 ("default") too: Rover has neither. The speed holds until the next mode change."""
+        speed_type, speed = c.p(1), c.p(2)
+        if not _finite(speed_type, speed) or speed > vh.MAX_SPEED_MPS or int(speed_type) in (2, 3, 4):
             return DENIED
-        if speed == -2:  # back to the default speed
-            self.core.vehicle.speed_override_mps = None
-            return ACCEPTED
-        if speed < 0:
-            return ACCEPTED  # -1: no change
-        if speed > 20.0:
-            return DENIED
-        self.core.vehicle.speed_override_mps = float(speed)
+        if not self.core.vehicle.set_desired_speed(speed):
+            return FAILED
         log.info("speed set to %.1f m/s by %d/%d", speed, c.sysid, c.compid)
         return ACCEPTED
 

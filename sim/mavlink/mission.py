@@ -7,6 +7,8 @@ Behaviour follows ArduPilot's GCS_MAVLink/MissionItemProtocol.cpp:
   without progress and the transfer is cancelled (OPERATION_CANCELLED) after 8 s; an item out of order is
   answered with INVALID_SEQUENCE and the expected one requested again; a second client's MISSION_COUNT
   during a transfer is DENIED;
+- MISSION_CLEAR_ALL is refused (MAV_MISSION_ERROR) during an upload and while the mission runs (AUTO
+  until the mission completes), as AP_Mission::clear() refuses;
 - the stored mission changes only when an upload completes, so an aborted upload (timeout, error,
   client gone) keeps the previous mission;
 - download: MISSION_REQUEST_LIST → MISSION_COUNT, then MISSION_REQUEST_INT / MISSION_REQUEST → item.
@@ -88,27 +90,31 @@ def _deg_to_e7(value: float) -> int:
     return int(round(max(min(value, 1.0e3), -1.0e3) * 1e7))
 
 
-def validate_item(item: MissionItem) -> int:
-    """MAV_MISSION_RESULT for one uploaded item (0 = accepted)."""
+def validate_item(item: MissionItem, guided: bool = False) -> int:
+    """MAV_MISSION_RESULT for one uploaded item, or for a ``guided`` goto (current = 2, any seq) whose x/y
+    is always the target (0 = accepted)."""
     values = (item.param1, item.param2, item.param3, item.param4, item.z)
     if any(not math.isfinite(v) for v in values):
         return mavlink.MAV_MISSION_INVALID
-    if item.mission_type == MISSION and item.seq > 0 and item.is_position:
-        if item.frame not in GLOBAL_FRAMES:
-            return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+    if guided or (item.mission_type == MISSION and item.seq > 0 and item.is_position):
+        # AP_Mission::mavlink_int_to_mission_cmd: latitude, longitude, then the frame
         if not -900_000_000 <= item.x <= 900_000_000:
             return mavlink.MAV_MISSION_INVALID_PARAM5_X
         if not -1_800_000_000 <= item.y <= 1_800_000_000:
             return mavlink.MAV_MISSION_INVALID_PARAM6_Y
+        if item.frame not in GLOBAL_FRAMES:
+            return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
     return mavlink.MAV_MISSION_ACCEPTED
 
 
 class MissionStore:
-    """The stored lists, one per mission type; ``version`` grows on every change of the mission."""
+    """The stored lists, one per mission type; ``version`` grows on every change of the mission;
+    ``running()`` is AP_Mission's MISSION_RUNNING (the vehicle installs it)."""
 
     def __init__(self) -> None:
         self.lists: dict[int, list[MissionItem]] = {t: [] for t in MISSION_TYPES}
         self.version = 0
+        self.running: Callable[[], bool] = lambda: False
 
     @property
     def mission(self) -> list[MissionItem]:
@@ -203,8 +209,14 @@ class MissionProtocol:
             self.send(link, out)
         elif kind == "MISSION_CLEAR_ALL":
             types = MISSION_TYPES if mission_type == 255 else (mission_type,)
-            if any(t in self.uploads for t in types):
-                self._ack(link, sysid, compid, mission_type, mavlink.MAV_MISSION_DENIED)
+            # MissionItemProtocol::handle_mission_clear_all: ERROR while receiving or when AP_Mission::clear()
+            # refuses, which it does while the mission runs
+            busy = "an upload" if any(t in self.uploads for t in types) else \
+                "the mission" if MISSION in types and self.store.running() else None
+            if busy is not None:
+                log.info("mission clear (type %s) from %d/%d refused: %s is running", mission_type, sysid, compid,
+                         busy)
+                self._ack(link, sysid, compid, mission_type, mavlink.MAV_MISSION_ERROR)
                 return True
             for t in types:
                 self.store.clear(t)

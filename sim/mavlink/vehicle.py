@@ -12,8 +12,11 @@ what a boat SITL needs:
   square to the leg (ArduPilot's "past the finish line"); at the end of GUIDED, RTL and LOITER legs the
   boat brakes (reverse thrust) and then idles until it has drifted REAPPROACH_M beyond the radius, then
   it motors back (the Viknes turns wide at low speed, so a short re-approach would only circle);
+- a DO_CHANGE_SPEED holds until the next mode change (every mode's entry resets the speed, as Rover's
+  wp_nav.init() does) or a mission RTL; only AUTO, RTL, SMART_RTL and GUIDED with a target take one;
 - radio failsafe: no RC frame for 0.5 s, or throttle PWM below FS_THR_VALUE, for FS_TIMEOUT s
-  → FS_ACTION (clears overrides; fires when disarmed too).
+  → FS_ACTION (clears overrides; fires when disarmed too), except in RTL and HOLD; with FS_THR_ENABLE 2
+  AUTO carries on with its mission.
 Side effects for the link layer (STATUSTEXT, MISSION_ITEM_REACHED, home changes) are queued in
 ``events`` as (kind, payload) and sent by the autopilot core.
 """
@@ -48,6 +51,13 @@ DECEL_MPS2 = 0.5
 ARRIVAL_MARGIN_M = 3.0  # a final target passed abeam closer than radius + this counts as reached
 REAPPROACH_M = 10.0  # a held final target is approached again beyond radius + this (the boat turns wide)
 NAV_COMMANDS_WITH_POSITION = {16, 17, 18, 19, 21, 31, 82}
+MAX_SPEED_MPS = 20.0  # the simulator's limit on a commanded speed
+WP_SPEED_MIN_MPS = 0.05  # AR_WPNav::set_speed_max refuses slower speeds (AR_WPNAV_SPEED_MIN)
+# Radio failsafe (Rover::failsafe_trigger, Rover/failsafe.cpp): FS_ACTION → the modes tried in turn; SMART_RTL
+# is RTL here and can be entered wherever RTL can. 0 does nothing, 5 (Terminate) disarms.
+FS_ACTION_MODES = {1: (RTL, HOLD), 2: (HOLD,), 3: (SMART_RTL, RTL, HOLD), 4: (SMART_RTL, HOLD), 6: (LOITER, HOLD)}
+FS_ACTION_TERMINATE = 5
+FS_THR_ENABLED_CONTINUE_MISSION = 2
 
 # MAV_STATE
 STANDBY, ACTIVE, CALIBRATING, CRITICAL = 3, 4, 2, 5
@@ -98,6 +108,7 @@ class Vehicle:
         self.nav_err_deg = 0.0
         self._arrived_at: tuple[float, float] | None = None
         self._k: Kinematics | None = None
+        missions.running = self.mission_running
 
     # ---------------------------------------------------------------------------------- helpers
     def notify(self, severity: int, text: str) -> None:
@@ -146,7 +157,9 @@ class Vehicle:
             return None
         if not gps_ok:
             return "GPS 1: Bad fix"
-        if self.failsafe_radio:
+        # AP_Arming::manual_transmitter_checks reads the flag Rover::radio_failsafe_check sets as soon as the
+        # radio is bad (Rover/radio.cpp), before FS_TIMEOUT and in RTL or HOLD too
+        if self._fs_bad_since is not None:
             return "Radio failsafe on"
         if self.home_ne is None:
             return "Need Position Estimate"
@@ -220,6 +233,7 @@ class Vehicle:
         old = self.mode
         self.mode = mode
         self._arrived_at = None
+        self.speed_override_mps = None  # ModeAuto/ModeGuided/ModeRTL::_enter: g2.wp_nav.init() → default speed
         self.events.append(("mode", (old, mode)))
         log.info("mode %s -> %s (%s)", self.mode_name(old), self.mode_name(mode), reason)
         return True
@@ -234,6 +248,19 @@ class Vehicle:
         self._arrived_at = None
         return True
 
+    def set_desired_speed(self, speed_mps: float) -> bool:
+        """DO_CHANGE_SPEED (command or mission item); False where Rover's Mode::set_desired_speed fails: a
+        mode without a speed target (GUIDED before its first target loiters) or below WP_SPEED_MIN_MPS."""
+        has_target = self.mode in (AUTO, RTL, SMART_RTL) or (self.mode == GUIDED and self.guided_target is not None)
+        if not has_target or not speed_mps >= WP_SPEED_MIN_MPS:
+            return False
+        self.speed_override_mps = float(min(speed_mps, MAX_SPEED_MPS))
+        return True
+
+    def mission_running(self) -> bool:
+        """AP_Mission's MISSION_RUNNING: from entering AUTO until the mission completes or AUTO is left."""
+        return self.mode == AUTO and not self.mission_complete
+
     def set_mission_current(self, seq: int) -> bool:
         if not 0 <= seq < len(self.missions.mission):
             return False
@@ -241,6 +268,8 @@ class Vehicle:
         self.mission_complete = False
         if self._k is not None:
             self.leg_origin = (self._k.north_m, self._k.east_m)
+        if self.mode == AUTO:
+            self._item_started()
         self.events.append(("mission_current", self.mission_seq))
         return True
 
@@ -281,10 +310,10 @@ class Vehicle:
         self.throttle_pct = throttle
 
     def _failsafe(self, now_s: float, radio_frames: bool) -> None:
+        """Rover::radio_failsafe_check and Rover::failsafe_trigger (Rover/radio.cpp, Rover/failsafe.cpp)."""
         if self.p["FS_THR_ENABLE"] == 0:
             self._fs_bad_since = None
-            if self.failsafe_radio:
-                self.failsafe_radio = False
+            self.failsafe_radio = False
             return
         last_frame = now_s if radio_frames else self.rc.last_override_s
         thr_ch = int(self.p["RCMAP_THROTTLE"])
@@ -294,23 +323,29 @@ class Vehicle:
             self._fs_bad_since = None
             if self.failsafe_radio:
                 self.failsafe_radio = False
-                self.notify(4, "Radio Failsafe Cleared")
+                self.notify(6, "Radio Failsafe Cleared")
                 log.info("radio failsafe cleared")
             return
         if self._fs_bad_since is None:
             self._fs_bad_since = now_s
-        if not self.failsafe_radio and now_s - self._fs_bad_since >= self.p["FS_TIMEOUT"]:
-            self.failsafe_radio = True
-            self.rc.clear_overrides()
-            self.notify(2, "Radio Failsafe")
-            log.warning("radio failsafe: no RC for %.1f s (FS_ACTION %d)", now_s - self._fs_bad_since,
-                        int(self.p["FS_ACTION"]))
-            action = int(self.p["FS_ACTION"])
-            if action in (1, 3):
-                if not self.set_mode(RTL, "radio failsafe"):
-                    self.set_mode(HOLD, "radio failsafe")
-            elif action != 0:
-                self.set_mode(HOLD, "radio failsafe")
+        # No trigger in RTL, nor in HOLD (FS_OPTIONS bit 0, "active in Hold", is not simulated); it triggers on
+        # leaving them if the radio is still bad. Like ArduPilot it ignores arming, so it fires disarmed too, as
+        # spec §7 says; the spec names neither this exemption nor FS_THR_ENABLE 2 and FS_ACTION other than 2.
+        if self.failsafe_radio or now_s - self._fs_bad_since < self.p["FS_TIMEOUT"] or self.mode in (RTL, HOLD):
+            return
+        self.failsafe_radio = True
+        self.rc.clear_overrides()
+        self.notify(4, "Radio Failsafe")
+        action = int(self.p["FS_ACTION"])
+        log.warning("radio failsafe: no RC for %.1f s (FS_ACTION %d)", now_s - self._fs_bad_since, action)
+        if self.mode == AUTO and int(self.p["FS_THR_ENABLE"]) == FS_THR_ENABLED_CONTINUE_MISSION:
+            self.notify(4, "Failsafe - Continuing Auto Mode")
+        elif action == FS_ACTION_TERMINATE:
+            self.disarm()
+        else:
+            for mode in FS_ACTION_MODES.get(action, ()):  # on to the next where entering fails (FALLTHROUGH)
+                if self.set_mode(mode, "radio failsafe"):
+                    break
 
     # ---------------------------------------------------------------------------------- control
     def _control(self, k: Kinematics) -> tuple[float, float]:
@@ -425,12 +460,17 @@ class Vehicle:
                     continue
                 return self._goto(target, k, final=last_nav, hold_radius=0.0)
             if item.command == ms.DO_CHANGE_SPEED:
-                if item.param2 > 0:
-                    self.speed_override_mps = float(min(item.param2, 20.0))
+                self.set_desired_speed(item.param2)  # ModeAuto::do_change_speed
             self._advance()
         return 0.0, 0.0
 
     def _advance(self) -> None:
         self.mission_seq += 1
         if self.mission_seq < len(self.missions.mission):
+            self._item_started()
             self.events.append(("mission_current", self.mission_seq))
+
+    def _item_started(self) -> None:
+        """A mission RTL runs RTL inside AUTO, whose entry resets the speed (ModeAuto::do_RTL → ModeRTL::_enter)."""
+        if self.missions.mission[self.mission_seq].command == ms.NAV_RETURN_TO_LAUNCH:
+            self.speed_override_mps = None
