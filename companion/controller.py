@@ -43,9 +43,11 @@ STREAM_NAMES = {P.MSG_GLOBAL_POSITION_INT: "GLOBAL_POSITION_INT", P.MSG_ATTITUDE
                 P.MSG_MISSION_CURRENT: "MISSION_CURRENT"}
 REQUIRED_STREAMS = (P.MSG_GLOBAL_POSITION_INT, P.MSG_ATTITUDE, P.MSG_HEARTBEAT)
 FAN_SOURCE_ANY_COMPONENT = ("OBSTACLE_DISTANCE",)
-"""Messages taken from any component of the vehicle's system, not only the autopilot: the fan's proximity
+"""Messages taken from a component of the vehicle's system other than the autopilot: the fan's proximity
 sensor is a component of its own (the simulator's is ``sim.mavlink.links.LIDAR_COMPID``)."""
-PARAMS = ("SYSID_MYGCS", "RC1_MIN", "RC1_TRIM", "RC1_MAX", "RC1_DZ", "RC1_REVERSED", "RC3_MIN", "RC3_TRIM",
+FAN_SOURCE_TIMEOUT_S = 2.0
+"""Silence (vehicle s) after which another component's fan is taken instead."""
+PARAMS = (*P.GCS_SYSID_PARAMS, "RC1_MIN", "RC1_TRIM", "RC1_MAX", "RC1_DZ", "RC1_REVERSED", "RC3_MIN", "RC3_TRIM",
           "RC3_MAX", "RC3_DZ", "RC3_REVERSED", "CRUISE_THROTTLE", "RC_OVERRIDE_TIME", "SIM_SPEEDUP")
 DEFAULT_CRUISE_THROTTLE_PCT = 50.0  # ArduPilot Rover's CRUISE_THROTTLE default
 VEHICLE_TIMEOUT_S = 3.0  # heartbeat silence after which the vehicle counts as gone (MAVSDK's figure)
@@ -136,7 +138,8 @@ class Companion:
         self.armed = False
         self.vehicle_hb_s = -np.inf
         self._catching_up = False  # True while recover_from_pause waits for fresh inputs
-        self.params: dict[str, float] = {}
+        self.params: dict[str, float] = {}  # by canonical name (protocol.canonical_param)
+        self._gcs_param = P.GCS_SYSID_PARAMS[0]  # the name this vehicle answered to, for messages
         self._param_tries: dict[str, int] = {}
         self._param_first_s: float | None = None
         self._param_sent_s = -np.inf
@@ -145,6 +148,7 @@ class Companion:
         self._link_generation = getattr(link, "generation", 0)
         self._setup_due = True
         self._stream_seen_s: dict[int, float] = {}
+        self.fan_source: tuple[int, int] | None = None  # (sysid, compid) the fan comes from
         self._stream_check_s = -np.inf
         self._home_request_s = -np.inf
         self._heartbeat_s = -np.inf
@@ -220,8 +224,10 @@ class Companion:
         if kind == "HEARTBEAT":
             self._on_heartbeat(msg, src, now)
             return
-        if src != self.vehicle and not (kind in FAN_SOURCE_ANY_COMPONENT and self.vehicle is not None
-                                        and src[0] == self.vehicle[0]):
+        if kind in FAN_SOURCE_ANY_COMPONENT and self.vehicle is not None and src[0] == self.vehicle[0]:
+            if not self._fan_source_ok(src, now):
+                return
+        elif src != self.vehicle:
             return  # only the autopilot locked onto at start (and its fan): not a second vehicle or a GCS
         self._stream_seen_s[msg.get_msgId()] = now
         handler = getattr(self, f"_on_{kind.lower()}", None)
@@ -233,6 +239,18 @@ class Companion:
                 if now - self._handler_error_logged_s > 10.0:
                     self._handler_error_logged_s = now
                     log.exception("error handling %s from the vehicle; message ignored", kind)
+
+    def _fan_source_ok(self, src: tuple[int, int], now: float) -> bool:
+        """Is ``src`` the fan's component? The first component of the vehicle's system to send the fan is
+        taken, and kept while it sends: a second source would interleave its scans with the first's. One
+        silent for ``FAN_SOURCE_TIMEOUT_S`` gives way to the next that sends."""
+        if src != self.fan_source and now - self._stream_seen_s.get(P.MSG_OBSTACLE_DISTANCE, -np.inf) \
+                <= FAN_SOURCE_TIMEOUT_S:
+            return False
+        if src != self.fan_source:
+            log.info("rangefinder fan (OBSTACLE_DISTANCE) from sysid %d compid %d", *src)
+            self.fan_source = src
+        return True
 
     def _on_heartbeat(self, msg, src: tuple[int, int], now: float) -> None:
         if msg.autopilot == P.MAV_AUTOPILOT_INVALID or msg.type in (P.MAV_TYPE_GCS, P.MAV_TYPE_ONBOARD_CONTROLLER):
@@ -279,9 +297,12 @@ class Companion:
         if name not in PARAMS:
             return
         value = float(msg.param_value)
-        if not param_plausible(name, value):
+        if not param_plausible(P.canonical_param(name), value):
             self._bad_input(f"parameter {name}", now, f"{value!r} is not a usable value")
             return
+        if name in P.GCS_SYSID_PARAMS:
+            self._gcs_param = name
+        name = P.canonical_param(name)
         self.params[name] = value
         if name == "SYSID_MYGCS":
             self._check_sysid(now)
@@ -292,11 +313,10 @@ class Companion:
             self._update_output_calibration()
 
     def _check_sysid(self, now: float) -> None:
-        gcs = int(self.params["SYSID_MYGCS"])
+        gcs, param = int(self.params["SYSID_MYGCS"]), self._gcs_param
         if self.cfg.sysid is None:
             if gcs != self.sysid:
-                log.info("sending as sysid %d, the vehicle's SYSID_MYGCS (RC overrides are accepted only from it)",
-                         gcs)
+                log.info("sending as sysid %d, the vehicle's %s (RC overrides are accepted only from it)", gcs, param)
                 self.sysid = gcs
                 self._set_source(gcs)
                 if self.download is not None:
@@ -304,10 +324,10 @@ class Companion:
                     self._mission_reread = True
         elif gcs != self.sysid and now - self._sysid_warned_s > 30.0:
             self._sysid_warned_s = now
-            self._status(P.SEV_WARNING, f"set SYSID_MYGCS={self.sysid} (is {gcs})")
-            log.warning("the vehicle obeys RC overrides only from sysid %d (SYSID_MYGCS) but this companion sends "
-                        "as %d: set the parameter SYSID_MYGCS=%d on the vehicle, or run with --sysid %d",
-                        gcs, self.sysid, self.sysid, gcs)
+            self._status(P.SEV_WARNING, f"set {param}={self.sysid} (is {gcs})")
+            log.warning("the vehicle obeys RC overrides only from sysid %d (%s) but this companion sends as %d: set "
+                        "the parameter %s=%d on the vehicle, or run with --sysid %d",
+                        gcs, param, self.sysid, param, self.sysid, gcs)
 
     def _update_output_calibration(self) -> None:
         cal3 = ChannelCal.from_params(self.params, 3)
@@ -609,7 +629,7 @@ class Companion:
 
     # ======================================================================================= tick
     def _params_ready(self, now: float) -> bool:
-        if all(p in self.params for p in PARAMS if p != "SIM_SPEEDUP"):
+        if all(P.canonical_param(p) in self.params for p in PARAMS if p != "SIM_SPEEDUP"):
             return True
         return self._param_first_s is not None and now - self._param_first_s >= self.cfg.param_timeout_s
 
@@ -711,13 +731,16 @@ class Companion:
             self._param_sent_s = now
             if self._param_first_s is None:
                 self._param_first_s = now
+            old_name_asked = self._param_tries.get(P.GCS_SYSID_PARAMS[0], 0) > 0
             for name in PARAMS:
-                if name not in self.params and self._param_tries.get(name, 0) < 3:
+                if name == P.GCS_SYSID_PARAMS[1] and not old_name_asked:
+                    continue  # the 4.7 name only once the old one has gone unanswered for a second
+                if P.canonical_param(name) not in self.params and self._param_tries.get(name, 0) < 3:
                     self._param_tries[name] = self._param_tries.get(name, 0) + 1
                     self._send(self.build.param_request_read(*self.vehicle, name))
             if self.cfg.sysid is not None and self.params.get("SYSID_MYGCS", self.sysid) != self.sysid \
                     and now - self._sysid_warned_s > 10.0:
-                self._send(self.build.param_request_read(*self.vehicle, "SYSID_MYGCS"))
+                self._send(self.build.param_request_read(*self.vehicle, self._gcs_param))
 
     def _mission_tick(self, now: float) -> None:
         if self._cli_goal is not None:

@@ -18,6 +18,7 @@ import re
 import time
 from typing import Any, Protocol
 
+from companion import serial_port
 from sim.mavlink.signing import Signing
 
 log = logging.getLogger(__name__)
@@ -62,6 +63,16 @@ def connection_problem(connection: str) -> str | None:
         return None
     return (f"no serial device {device!r}; expected one under /dev/ (e.g. /dev/ttyUSB0,921600), a COM port, "
             "or tcp:HOST:PORT, udpin:0.0.0.0:PORT, udpout:HOST:PORT")
+
+
+def serial_device(connection: str) -> str | None:
+    """The serial device a connection string names (``/dev/ttyUSB0`` from ``/dev/ttyUSB0,921600``, ``COM3``),
+    or None for a network, socket or WebSocket one (the forms of ``connection_problem``)."""
+    if connection.startswith(NETWORK_PREFIXES + OTHER_PREFIXES + tuple(MAVSDK_PREFIXES)):
+        return None
+    if not connection.startswith("/dev/") and ":" in connection and not re.match(r"\\\\\.\\", connection):
+        return None  # bare HOST:PORT is UDP to pymavlink
+    return connection.split(",", 1)[0]
 
 
 class Link(Protocol):
@@ -113,6 +124,13 @@ class MavlinkLink:
 
         mavutil.set_dialect("ardupilotmega")
         self._next_attempt = time.monotonic() + RECONNECT_BACKOFF_S
+        device = serial_device(self.connection)
+        others = serial_port.holders(device) if device else []
+        if others:  # opening would reset its speed under the other program and split the bytes with it
+            log.error("%s is open in process %s (a second companion, or uanoa-deploy preflight?): not opening it; "
+                      "retrying", device, ", ".join(map(str, others)))
+            self.conn = None
+            return
         try:
             conn = mavutil.mavlink_connection(self.connection, baud=self.baud, source_system=self.source_system,
                                               source_component=self.source_component, autoreconnect=False,
@@ -121,6 +139,7 @@ class MavlinkLink:
             log.warning("cannot open %s: %s (retrying)", self.connection, exc)
             self.conn = None
             return
+        serial_port.claim(conn)  # TIOCEXCL: a later open of the port by another program fails
         if hasattr(conn, "handle_eof"):  # TCP: make a closed peer visible instead of spinning
             conn.handle_eof = self._peer_closed
             conn.handle_disconnect = self._peer_closed

@@ -37,10 +37,21 @@ MSG_ATTITUDE, MSG_DISTANCE_SENSOR, MSG_HOME_POSITION, MSG_OBSTACLE_DISTANCE = 30
 # Severities (MAV_SEVERITY)
 SEV_CRITICAL, SEV_WARNING, SEV_NOTICE, SEV_INFO = 2, 4, 5, 6
 
+# Parameters
+GCS_SYSID_PARAMS = ("SYSID_MYGCS", "MAV_GCS_SYSID")
+"""The one sysid whose RC overrides ArduPilot obeys, by its name before 4.7 and since (ArduPilot's
+"Parameter Name Changes" page, 4.6 → 4.7: SYSID_MYGCS → MAV_GCS_SYSID). The companion and preflight ask
+for both and file the answer under the first."""
+
 UINT16_MAX = 65535
 RC_LEAVE = UINT16_MAX  # ch1-8: leave unchanged
 RC_RELEASE = 0  # ch1-8: hand back to the radio
 STATUSTEXT_MAX_CHARS = 50
+
+
+def canonical_param(name: str) -> str:
+    """A parameter's name as the companion files it: MAV_GCS_SYSID (ArduPilot ≥ 4.7) as SYSID_MYGCS."""
+    return GCS_SYSID_PARAMS[0] if name in GCS_SYSID_PARAMS else name
 
 
 def mode_name(custom_mode: int) -> str:

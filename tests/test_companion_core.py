@@ -422,24 +422,30 @@ def test_goal_from_the_command_line_overrides_the_mission():
 
 
 # ------------------------------------------------------------------------------------------- sysid
-def test_companion_sends_as_the_vehicles_sysid_mygcs():
+def _vehicle_with_gcs_sysid(name: str, value: float) -> FakeVehicle:
+    """A vehicle whose override sysid parameter has ``name``: SYSID_MYGCS, or MAV_GCS_SYSID from ArduPilot 4.7."""
     v = FakeVehicle()
-    v.params["SYSID_MYGCS"] = 42.0
+    del v.params["SYSID_MYGCS"]
+    v.params[name] = value
     v.mission, v.armed = [(200.0, 0.0)], True
-    h = Harness(CompanionConfig(), vehicle=v)
+    return v
+
+
+@pytest.mark.parametrize("name", ["SYSID_MYGCS", "MAV_GCS_SYSID"])
+def test_companion_sends_as_the_vehicles_sysid_mygcs(name):
+    h = Harness(CompanionConfig(), vehicle=_vehicle_with_gcs_sysid(name, 42.0))
     h.run(2.0)
     srcs = {src for src, m in h.link.sent if m.get_type() == "RC_CHANNELS_OVERRIDE"}
     assert srcs == {(42, 191)}
 
 
-def test_a_sysid_the_vehicle_ignores_is_reported_with_the_parameter_to_set(caplog):
-    v = FakeVehicle()
-    v.mission, v.armed = [(200.0, 0.0)], True
-    h = Harness(CompanionConfig(sysid=7), vehicle=v)
+@pytest.mark.parametrize("name", ["SYSID_MYGCS", "MAV_GCS_SYSID"])
+def test_a_sysid_the_vehicle_ignores_is_reported_with_the_parameter_to_set(caplog, name):
+    h = Harness(CompanionConfig(sysid=7), vehicle=_vehicle_with_gcs_sysid(name, 255.0))
     with caplog.at_level("WARNING"):
         h.run(2.0)
-    assert any(m.text == "UANOA: set SYSID_MYGCS=7 (is 255)" for m in h.link.of_type("STATUSTEXT"))
-    assert any("SYSID_MYGCS=7" in r.getMessage() and "--sysid 255" in r.getMessage() for r in caplog.records)
+    assert any(m.text == f"UANOA: set {name}=7 (is 255)" for m in h.link.of_type("STATUSTEXT"))
+    assert any(f"{name}=7" in r.getMessage() and "--sysid 255" in r.getMessage() for r in caplog.records)
 
 
 def test_heartbeat_identifies_an_onboard_controller():
@@ -556,6 +562,11 @@ def test_the_fan_is_taken_from_the_vehicles_sensor_component_and_not_from_anothe
     boat's and leaves it to the rangefinder failsafe."""
     h = _engaged_harness()
     assert h.vehicle.obstacle_distance(0.0).get_srcComponent() != h.companion.vehicle[1]
+    c, now = h.companion, h.clock.now()
+    assert c.fan_source == (1, 158)
+    assert not c._fan_source_ok((1, 197), now)  # a second source is not mixed in while the first sends
+    assert c._fan_source_ok((1, 197), now + 2.5) and c.fan_source == (1, 197)  # one silent for 2 s gives way
+    assert c._fan_source_ok((1, 158), now + 5.0)
     other = FakeVehicle(sysid=7)
     h.vehicle.send_ranges = False
     for k in range(10):

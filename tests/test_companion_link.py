@@ -99,3 +99,34 @@ def test_malformed_connection_strings_are_refused_at_start(capsys, tmp_path):
     with pytest.raises(SystemExit) as exit_:  # before any connection attempt: nothing retries for ever
         companion_main(["--connect", "tcp:localhost"])
     assert exit_.value.code == 2 and "--connect: expected tcp:HOST:PORT" in capsys.readouterr().err
+
+
+def test_a_serial_port_held_by_another_program_is_left_alone_and_a_claimed_one_is_exclusive():
+    """Two programs on one tty disturb each other (pymavlink resets the speed on open): the companion and
+    preflight do not open a device another process holds, and the companion's own port gets TIOCEXCL."""
+    import os
+    import subprocess
+
+    from companion import serial_port
+    from companion.deploy import preflight as pf
+
+    master, slave = os.openpty()
+    device = os.ttyname(slave)
+    holder = subprocess.Popen(["sleep", "30"], stdin=slave)
+    try:
+        assert serial_port.holders(device) == [holder.pid]
+        link = MavlinkLink(f"{device},57600", 255, 191)
+        assert link.conn is None  # not opened; it tries again later
+        probe = pf.probe_vehicle(pf.PreflightOptions(f"{device},57600", timeout_s=1.0))
+        assert probe.error and str(holder.pid) in probe.error and "systemctl stop" in probe.error
+    finally:
+        holder.kill()
+        holder.wait()
+    assert serial_port.holders(device) == []
+    link = MavlinkLink(f"{device},57600", 255, 191)
+    try:
+        assert link.conn is not None and serial_port.claim(link.conn)
+    finally:
+        link.close()
+        os.close(master)
+        os.close(slave)

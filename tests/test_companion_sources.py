@@ -4,7 +4,9 @@ A second vehicle (sysid 2), a stray ground station (255/190, the companion's own
 component of the vehicle's system (1/100) share the link and send everything that could move the
 companion: heartbeats in HOLD and disarmed, close obstacles, positions 100 m off, another heading,
 missions, home, parameters (SYSID_MYGCS, RC1_TRIM, SIM_SPEEDUP). Nothing changes: it keeps steering
-with the same override, its estimate, fan, goals, parameters and clock stay its vehicle's.
+with the same override, its estimate, fan, goals, parameters and clock stay its vehicle's. (The fan is
+taken from the first component of the vehicle's system that sends one, here the vehicle's sensor at
+1/158, and the other component's scans are not mixed in.)
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ from companion_fakes import HOLD, FakeVehicle, FixedPolicy, Harness
 def _stray(sysid: int, compid: int) -> FakeVehicle:
     v = FakeVehicle(sysid=sysid)
     v.tx.srcSystem, v.tx.srcComponent = sysid, compid
+    v.fan_tx.srcSystem, v.fan_tx.srcComponent = sysid, compid  # its fan too: not the one the companion took
     v.mode, v.armed = HOLD, False
     v.ne, v.heading, v.speed = np.array([100.0, 50.0]), np.pi / 2, 3.0
     v.ranges_m = np.full(13, 1.0)  # an obstacle a metre off every ray

@@ -397,7 +397,7 @@ def test_preflight_passes_on_the_simulator(sim, checkpoint, capsys):
                  "--timeout", "10"])
     out = capsys.readouterr().out
     for name in ("link/heartbeat", "GNSS fix", "rangefinder rate", "FRAME_CLASS", "SYSID_MYGCS", "RC_OVERRIDE_TIME",
-                 "RC1 (steering)", "RC3 (throttle)", "policy/checkpoint"):
+                 "RC_OPTIONS", "RC1 (steering)", "RC3 (throttle)", "policy/checkpoint"):
         assert f"PASS  {name}" in out, out
     assert "surface boat" in out and "13/13 rays" in out
     if _sim_has_mode_params():
@@ -410,13 +410,17 @@ def test_preflight_names_a_sysid_mismatch_and_a_corrupted_checkpoint(sim, tmp_pa
     gcs = sim.gcs()
     try:
         assert set_param(gcs, "SYSID_MYGCS", 42).param_value == 42
+        assert set_param(gcs, "RC_OPTIONS", 3, 6).param_value == 3
         bad = tmp_path / "bad.pt"
         bad.write_bytes(b"\x00garbage" * 16)
         results = _by_name(pf.run_preflight(pf.PreflightOptions(f"tcp:127.0.0.1:{sim.port}", checkpoint=str(bad),
                                                                 timeout_s=10)))
     finally:
         set_param(gcs, "SYSID_MYGCS", 255)
+        set_param(gcs, "RC_OPTIONS", 0, 6)
         gcs.close()
+    options = results["RC_OPTIONS"]
+    assert not options.ok and "bit 1" in options.detail and "RC_OPTIONS=1" in options.fix
     sysid = results["SYSID_MYGCS"]
     assert not sysid.ok and "42" in sysid.detail and "sends as sysid 255" in sysid.detail
     assert "SYSID_MYGCS=255" in sysid.fix and "sysid = 42" in sysid.fix

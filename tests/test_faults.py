@@ -302,7 +302,8 @@ class CorruptingVehicle(FakeVehicle):
         values = {f: getattr(msg, f) for f in msg.fieldnames}
         values.update(self.fields)
         self.corrupted += 1
-        return self.rx.decode(bytearray(type(msg)(**values).pack(self.tx)))
+        tx = self.fan_tx if msg.get_srcComponent() == self.fan_tx.srcComponent else self.tx  # from the same sender
+        return self.rx.decode(bytearray(type(msg)(**values).pack(tx)))
 
 
 CASES = [  # kind, bad fields, what the companion refuses, what it does when the field stays bad for 1.5 s

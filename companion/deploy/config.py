@@ -15,7 +15,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from companion.link import NETWORK_PREFIXES, connection_problem
+from companion.link import connection_problem, serial_device
 from policies.base import POLICY_NAMES
 
 LEARNED_POLICIES = ("uanoa", "dqn")
@@ -110,13 +110,6 @@ class DeployConfig:
     def serial_device(self) -> str | None:
         """The serial device path (``/dev/ttyUSB0``), or None for a network link."""
         return serial_device(self.connection)
-
-
-def serial_device(connection: str) -> str | None:
-    """``/dev/ttyUSB0`` from ``/dev/ttyUSB0`` or ``/dev/ttyUSB0,921600``; None for network strings."""
-    if connection.startswith(NETWORK_PREFIXES):
-        return None
-    return connection.split(",", 1)[0]
 
 
 def _where(path: str | Path, key: Key | None = None, section: str | None = None) -> str:

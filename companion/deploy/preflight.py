@@ -21,6 +21,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+from companion import serial_port
+from companion.link import serial_device
+from companion.protocol import GCS_SYSID_PARAMS
+
 MAV_TYPE_SURFACE_BOAT = 11
 MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_INVALID = 3, 8
 MAV_TYPE_ONBOARD_CONTROLLER = 18
@@ -35,9 +39,11 @@ MODE_MANUAL, MODE_HOLD = 0, 4
 ROVER_MODES = {0: "MANUAL", 1: "ACRO", 3: "STEERING", 4: "HOLD", 5: "LOITER", 6: "FOLLOW", 7: "SIMPLE",
                8: "DOCK", 9: "CIRCLE", 10: "AUTO", 11: "RTL", 12: "SMART_RTL", 15: "GUIDED", 16: "INITIALISING"}
 MODE_PARAMS = tuple(f"MODE{i}" for i in range(1, 7))
-PARAMS = ("FRAME_CLASS", "SYSID_MYGCS", "RC_OVERRIDE_TIME", "RC1_MIN", "RC1_TRIM", "RC1_MAX", "RC1_DZ",
-          "RC3_MIN", "RC3_TRIM", "RC3_MAX", "RC3_DZ", "RCMAP_ROLL", "RCMAP_THROTTLE", "MODE_CH", *MODE_PARAMS)
-OPTIONAL_PARAMS = ("RC1_DZ", "RC3_DZ", "RCMAP_ROLL", "RCMAP_THROTTLE")
+PARAMS = ("FRAME_CLASS", *GCS_SYSID_PARAMS, "RC_OVERRIDE_TIME", "RC_OPTIONS", "RC1_MIN", "RC1_TRIM", "RC1_MAX",
+          "RC1_DZ", "RC3_MIN", "RC3_TRIM", "RC3_MAX", "RC3_DZ", "RCMAP_ROLL", "RCMAP_THROTTLE", "MODE_CH", *MODE_PARAMS)
+OPTIONAL_PARAMS = ("RC1_DZ", "RC3_DZ", "RCMAP_ROLL", "RCMAP_THROTTLE", "RC_OPTIONS")
+RC_OPTIONS_IGNORE_OVERRIDES = 1 << 1
+"""RC_OPTIONS bit 1: "Ignore MAVLink Overrides" (ArduPilot's RC_OPTIONS parameter)."""
 """Read when the vehicle has them; their absence is no failure (their defaults are what the companion assumes)."""
 RC_OVERRIDE_TIME_RANGE_S = (0.5, 10.0)
 """Below 0.5 s a few lost frames on the telemetry link already drop the override (the companion sends at
@@ -120,6 +126,13 @@ def probe_vehicle(opts: PreflightOptions, clock: Callable[[], float] = time.mono
         except SigningKeyError as exc:
             probe.error = str(exc)
             return probe
+    device = serial_device(opts.connection)
+    others = serial_port.holders(device) if device else []
+    if others:
+        probe.error = (f"{device} is open in process {', '.join(map(str, others))} (the companion service?): two "
+                       "programs on one serial port disturb each other; stop it first (sudo systemctl stop "
+                       "uanoa-companion)")
+        return probe
     try:
         conn = mavutil.mavlink_connection(opts.connection, baud=opts.baud, source_system=opts.companion_sysid,
                                           source_component=opts.companion_compid, dialect="ardupilotmega",
@@ -127,6 +140,7 @@ def probe_vehicle(opts: PreflightOptions, clock: Callable[[], float] = time.mono
     except Exception as exc:  # serial.SerialException, OSError, ValueError from pymavlink's many transports
         probe.error = f"cannot open {opts.connection}: {exc}"
         return probe
+    serial_port.claim(conn)
     if signing is not None:  # a keyed autopilot ignores unsigned requests; accept whatever it sends
         signing.attach(conn.mav, 0, lambda mav, msg_id: True)
     try:
@@ -178,17 +192,22 @@ def _listen(conn, opts: PreflightOptions, probe: Probe, clock, deadline: float) 
     t_req = clock()
     sent: dict[str, tuple[int, float]] = {}  # name -> (tries, last sent)
 
+    def have(name: str) -> bool:  # either name of the override sysid will do
+        return name in probe.params or (name in GCS_SYSID_PARAMS and any(p in probe.params for p in GCS_SYSID_PARAMS))
+
     def ask_params(now: float) -> None:
         for name in PARAMS:
-            if name in probe.params:
+            if have(name):
                 continue
+            if name == GCS_SYSID_PARAMS[1] and now - sent.get(GCS_SYSID_PARAMS[0], (0, math.inf))[1] < PARAM_RETRY_S:
+                continue  # the 4.7 name only once the old one has gone unanswered
             tries, last = sent.get(name, (0, -math.inf))
             if tries < PARAM_TRIES and now - last >= PARAM_RETRY_S:
                 mav.param_request_read_send(target[0], target[1], name.encode(), -1)
                 sent[name] = (tries + 1, now)
 
     def params_done(now: float) -> bool:
-        return all(n in probe.params or (sent.get(n, (0, 0))[0] >= PARAM_TRIES and now - sent[n][1] >= PARAM_RETRY_S)
+        return all(have(n) or (sent.get(n, (0, 0))[0] >= PARAM_TRIES and now - sent[n][1] >= PARAM_RETRY_S)
                    for n in PARAMS)
 
     def obstacle_done(now: float) -> bool:
@@ -223,6 +242,8 @@ def _listen(conn, opts: PreflightOptions, probe: Probe, clock, deadline: float) 
         elif kind == "GPS_RAW_INT":
             probe.gps.append(msg)
         elif kind == "OBSTACLE_DISTANCE":
+            if probe.obstacle_last is not None and msg.get_srcComponent() != probe.obstacle_last.get_srcComponent():
+                continue  # the companion takes the first component's fan, not a mix of two sources
             probe.obstacle_last = msg
             if probe.window_start is None and t - t_req >= settle_s:
                 probe.window_start = t
@@ -319,7 +340,8 @@ def check_rangefinder(probe: Probe, opts: PreflightOptions) -> CheckResult:
                            fix)
     rate = measured_rate_hz(probe.obstacle_times, opts.rate_window_s)
     covered, layout = _fan_coverage(probe.obstacle_last)
-    detail = f"OBSTACLE_DISTANCE {rate:.1f} Hz over {opts.rate_window_s:g} s ({layout}; {covered}/13 rays covered)"
+    detail = (f"OBSTACLE_DISTANCE from compid {probe.obstacle_last.get_srcComponent()}: {rate:.1f} Hz over "
+              f"{opts.rate_window_s:g} s ({layout}; {covered}/13 rays covered)")
     if rate < opts.min_rate_hz:
         return CheckResult(name, False, detail + f", below {opts.min_rate_hz:g} Hz",
                            "the sensor sets its own rate: raise it in its driver, or use a faster link "
@@ -347,16 +369,29 @@ def check_frame_class(probe: Probe, opts: PreflightOptions) -> CheckResult:
 
 def check_sysid(probe: Probe, opts: PreflightOptions) -> CheckResult:
     name = "SYSID_MYGCS"
-    if "SYSID_MYGCS" not in probe.params:
-        return CheckResult(name, False, "parameter SYSID_MYGCS not reported",
-                           "use ArduPilot Rover firmware (it obeys RC overrides only from SYSID_MYGCS)")
-    v = int(probe.params["SYSID_MYGCS"])
+    param = next((p for p in GCS_SYSID_PARAMS if p in probe.params), None)
+    if param is None:
+        return CheckResult(name, False, f"neither {' nor '.join(GCS_SYSID_PARAMS)} reported",
+                           "use ArduPilot Rover firmware (it obeys RC overrides only from SYSID_MYGCS, called "
+                           "MAV_GCS_SYSID from 4.7 on)")
+    v = int(probe.params[param])
     if v == opts.companion_sysid:
-        return CheckResult(name, True, f"{v}, the companion's sysid: its RC overrides are obeyed")
-    return CheckResult(name, False, f"{v}, but the companion sends as sysid {opts.companion_sysid}: the autopilot "
-                       "would ignore its RC overrides",
-                       f"set SYSID_MYGCS={opts.companion_sysid} on the autopilot, or [companion] sysid = {v} in the "
+        return CheckResult(name, True, f"{param} {v}, the companion's sysid: its RC overrides are obeyed")
+    return CheckResult(name, False, f"{param} {v}, but the companion sends as sysid {opts.companion_sysid}: the "
+                       "autopilot would ignore its RC overrides",
+                       f"set {param}={opts.companion_sysid} on the autopilot, or [companion] sysid = {v} in the "
                        "config")
+
+
+def check_rc_options(probe: Probe, opts: PreflightOptions) -> CheckResult:
+    name = "RC_OPTIONS"
+    if name not in probe.params:
+        return CheckResult(name, True, "not reported: RC overrides are obeyed")
+    v = int(probe.params[name])
+    if v & RC_OPTIONS_IGNORE_OVERRIDES:
+        return CheckResult(name, False, f"{v}: bit 1 (ignore MAVLink overrides) is set, so the boat would never "
+                           "obey the companion", f"set RC_OPTIONS={v & ~RC_OPTIONS_IGNORE_OVERRIDES} (bit 1 cleared)")
+    return CheckResult(name, True, f"{v}: RC overrides are obeyed")
 
 
 def check_override_time(probe: Probe, opts: PreflightOptions) -> CheckResult:
@@ -485,12 +520,12 @@ def run_preflight(opts: PreflightOptions, clock: Callable[[], float] = time.mono
     vehicle_checks = [
         lambda: check_gnss(probe, opts), lambda: check_rangefinder(probe, opts),
         lambda: check_frame_class(probe, opts), lambda: check_sysid(probe, opts),
-        lambda: check_override_time(probe, opts),
+        lambda: check_override_time(probe, opts), lambda: check_rc_options(probe, opts),
         lambda: check_rc_channel(probe, opts, STEERING_CH, "steering", "RCMAP_ROLL"),
         lambda: check_rc_channel(probe, opts, THROTTLE_CH, "throttle", "RCMAP_THROTTLE"),
         lambda: check_mode_switch(probe, opts)]
-    names = ["GNSS fix", "rangefinder rate", "FRAME_CLASS", "SYSID_MYGCS", "RC_OVERRIDE_TIME", "RC1 (steering)",
-             "RC3 (throttle)", "mode switch"]
+    names = ["GNSS fix", "rangefinder rate", "FRAME_CLASS", "SYSID_MYGCS", "RC_OVERRIDE_TIME", "RC_OPTIONS",
+             "RC1 (steering)", "RC3 (throttle)", "mode switch"]
     results = [link]
     if probe.heartbeat is None:
         results += [CheckResult(n, False, "not checked: no link to the vehicle", "fix the link first")
