@@ -18,7 +18,7 @@ from companion.deploy.cli import main
 from companion.deploy.config import (POLICY_NAMES, SCHEMA, ConfigError, DeployConfig, load_config, parse_config,
                                      to_toml)
 from companion.deploy.export import TorchScriptPolicy, is_torchscript, load_any_policy, onnx_available
-from companion.deploy.install import InstallError, install
+from companion.deploy.install import InstallError, install, plan
 from companion.deploy.systemd import (CONFIG_PATH, SYSUSERS_PATH, UNIT_PATH, companion_argv, device_unit,
                                       escape_path, quote_arg)
 from policies.agents import NetConfig, QPolicy, build_net
@@ -210,6 +210,56 @@ def test_install_writes_unit_and_config_idempotently_and_refuses_to_overwrite(tm
     assert "RestartSec=3" in _unit_lines(unit)
     # the installed config reinstalls to the same files
     assert {p.status for p in install(config, root)} == {"unchanged"}
+
+
+def test_what_the_unit_names_must_be_reachable_by_the_service_user(tmp_path):
+    """systemd runs the companion as the service user: an executable it cannot run fails the unit for ever
+    (exit 203), an unreadable checkpoint or key makes it exit 2. Mode bits decide, for that user."""
+    import tempfile
+
+    from companion.deploy.install import unreachable
+
+    shared = Path(tempfile.mkdtemp(dir="/tmp"))  # under /tmp, outside pytest's root-only folder
+    try:
+        shared.chmod(0o755)
+        ckpt = shared / "policy.pt"
+        ckpt.write_bytes(b"x")
+        ckpt.chmod(0o644)
+        assert unreachable(str(ckpt), "nobody") is None
+        assert "cannot run" in unreachable(str(ckpt), "nobody", execute=True)
+        ckpt.chmod(0o600)
+        assert "cannot read" in unreachable(str(ckpt), "nobody")
+        ckpt.chmod(0o644)
+        shared.chmod(0o700)  # a home folder of 0700, as Raspberry Pi OS and Ubuntu make them
+        assert f"cannot enter {shared}" in unreachable(str(ckpt), "nobody")
+        assert unreachable(str(ckpt), "a-user-sysusers-has-not-made-yet") is not None
+        link = shared / "link.pt"
+        link.symlink_to(ckpt)
+        shared.chmod(0o755)
+        assert unreachable(str(link), "nobody") is None  # judged at the file the link resolves to
+    finally:
+        shutil.rmtree(shared)
+    # a real install (root /) refuses such a path before it writes anything; pytest's tmp_path is root's only
+    private = _write(tmp_path / "u.pt", "x")
+    cfg = parse_config({"link": {"connection": "/dev/ttyACM0"}, "policy": {"checkpoint": str(private)},
+                        "service": {"exec": "/bin/sh"}})  # an executable every user can run
+    with pytest.raises(InstallError, match=r"\[policy\] checkpoint: uanoa cannot enter"):
+        plan(cfg, Path("/"), check_policy=False)
+
+
+def test_install_into_a_root_folder_warns_about_paths_found_only_on_this_machine(tmp_path, checkpoint, caplog):
+    cfg_file = _write(tmp_path / "c.toml", f'[link]\nconnection = "/dev/ttyACM0"\n[policy]\ncheckpoint = "{checkpoint}"\n')
+    with caplog.at_level("WARNING", logger="companion.deploy.install"):
+        install(cfg_file, tmp_path / "image")
+    warned = " ".join(r.getMessage() for r in caplog.records)
+    assert f"{checkpoint} exists on this machine but not under" in warned
+    caplog.clear()
+    inside = tmp_path / "image2" / str(checkpoint).lstrip("/")
+    inside.parent.mkdir(parents=True)
+    shutil.copy(checkpoint, inside)
+    with caplog.at_level("WARNING", logger="companion.deploy.install"):
+        install(cfg_file, tmp_path / "image2")
+    assert str(checkpoint) not in " ".join(r.getMessage() for r in caplog.records)
 
 
 def test_install_for_a_network_link_and_its_refusals(tmp_path, checkpoint):

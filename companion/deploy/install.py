@@ -8,7 +8,11 @@ the same content is reported unchanged, so installing twice is harmless. Files a
 
 from __future__ import annotations
 
+import grp
+import logging
 import os
+import pwd
+import stat
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -22,8 +26,81 @@ CONFIG_HEADER = ("UANOA companion config, written by `uanoa-deploy install` (ref
                  "regenerate the service, then `sudo systemctl restart uanoa-companion`.")
 
 
+log = logging.getLogger(__name__)
+SERVICE_GROUPS = ("dialout",)
+"""Supplementary groups the unit gives the service user (systemd.render_unit, render_sysusers)."""
+
+
 class InstallError(RuntimeError):
     """Nothing was written; the message says why and what to do."""
+
+
+def _identity(user: str) -> tuple[int | None, set[int]]:
+    """The user's uid and groups; (None, the service groups) for a user that sysusers has not made yet."""
+    groups = set()
+    for name in SERVICE_GROUPS:
+        try:
+            groups.add(grp.getgrnam(name).gr_gid)
+        except KeyError:
+            pass
+    try:
+        entry = pwd.getpwnam(user)
+    except KeyError:
+        return None, groups
+    return entry.pw_uid, groups | set(os.getgrouplist(user, entry.pw_gid))
+
+
+def _allowed(st: os.stat_result, uid: int | None, groups: set[int], bit: int) -> bool:
+    """Whether the mode bits grant ``bit`` (4 read, 1 execute/search) to that user (root aside)."""
+    if uid is not None and st.st_uid == uid:
+        return bool(st.st_mode & (bit << 6))
+    if st.st_gid in groups:
+        return bool(st.st_mode & (bit << 3))
+    return bool(st.st_mode & bit)
+
+
+def unreachable(path: str, user: str, execute: bool = False) -> str | None:
+    """Why ``user`` could not read (or run) ``path``, or None: every folder on the way to the file it
+    resolves to must be searchable by the user, the file readable (and executable)."""
+    uid, groups = _identity(user)
+    real = Path(os.path.realpath(path))
+    for folder in reversed(real.parents):
+        if not _allowed(folder.stat(), uid, groups, 1):
+            return f"{user} cannot enter {folder} (mode {stat.S_IMODE(folder.stat().st_mode):o})"
+    st = real.stat()
+    for bit, what in ((4, "read"), *(((1, "run"),) if execute else ())):
+        if not _allowed(st, uid, groups, bit):
+            return f"{user} cannot {what} {real} (mode {stat.S_IMODE(st.st_mode):o})"
+    return None
+
+
+def _interpreter(script: str) -> str | None:
+    """The #! interpreter of a console script (the venv's python), or None."""
+    try:
+        with open(script, "rb") as f:
+            first = f.readline(4096)
+    except OSError:
+        return None
+    if not first.startswith(b"#!"):
+        return None
+    words = first[2:].decode(errors="replace").split()
+    return words[0] if words and words[0].startswith("/") else None
+
+
+def _check_service_user_reach(cfg: DeployConfig, exec_path: str) -> None:
+    """On a real install, the service user must reach what the unit names: else systemd fails it for ever
+    (exit 203 for the executable) or the companion exits 2 (checkpoint, key) and stays down."""
+    wanted = [(exec_path, True, "[service] exec")]
+    interpreter = _interpreter(exec_path)
+    if interpreter:
+        wanted.append((interpreter, True, "[service] exec's interpreter"))
+    wanted += [(p, False, key) for p, key in ((cfg.checkpoint, "[policy] checkpoint"),
+                                              (cfg.signing_key, "[link] signing_key")) if p]
+    for path, execute, key in wanted:
+        why = unreachable(path, cfg.service_user, execute)
+        if why:
+            raise InstallError(f"{key}: {why}, so the service would fail at start; put it where the user can "
+                               f"reach it (e.g. /opt/uanoa, /etc/uanoa), or chmod/chgrp it")
 
 
 @dataclass(frozen=True)
@@ -39,7 +116,16 @@ def _under(root: Path, absolute: str) -> Path:
 
 
 def _exists(root: Path, path: str) -> bool:
-    return Path(path).exists() or _under(root, path).exists()
+    """``path`` is on the boat: under ``root``, or (when it is not there) on this machine, with a warning
+    for a root other than / (an image built here names this machine's path)."""
+    if _under(root, path).exists():
+        return True
+    if Path(path).exists():
+        if root != Path("/"):
+            log.warning("%s exists on this machine but not under %s: the boat must have it at that path", path,
+                        root)
+        return True
+    return False
 
 
 def _check_policy_loads(cfg: DeployConfig, root: Path) -> None:
@@ -77,6 +163,8 @@ def plan(cfg: DeployConfig, root: Path, options: set[str] | None = None, check_p
             load_key(under if under.exists() else cfg.signing_key)
         except SigningKeyError as exc:
             raise InstallError(f"[link] signing_key: {exc}") from None
+    if root == Path("/"):
+        _check_service_user_reach(cfg, exec_path)
     if check_policy:
         _check_policy_loads(cfg, root)
     cfg = replace(cfg, exec_path=exec_path)
