@@ -450,6 +450,7 @@ def test_preflight_passes_on_the_simulator(sim, checkpoint, capsys):
                  "RC_OPTIONS", "RC1 (steering)", "RC3 (throttle)", "policy/checkpoint"):
         assert f"PASS  {name}" in out, out
     assert "surface boat" in out and "13/13 rays" in out
+    assert "FS_GCS_ENABLE 0" in out  # the simulator's default, shown beside the override timeout
     if _sim_has_mode_params():
         assert "PASS  mode switch" in out and code == 0, out
     else:  # the simulator lacks MODE1..MODE6: the check must say so, and preflight must fail

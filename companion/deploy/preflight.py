@@ -39,9 +39,10 @@ MODE_MANUAL, MODE_HOLD = 0, 4
 ROVER_MODES = {0: "MANUAL", 1: "ACRO", 3: "STEERING", 4: "HOLD", 5: "LOITER", 6: "FOLLOW", 7: "SIMPLE",
                8: "DOCK", 9: "CIRCLE", 10: "AUTO", 11: "RTL", 12: "SMART_RTL", 15: "GUIDED", 16: "INITIALISING"}
 MODE_PARAMS = tuple(f"MODE{i}" for i in range(1, 7))
-PARAMS = ("FRAME_CLASS", *GCS_SYSID_PARAMS, "RC_OVERRIDE_TIME", "RC_OPTIONS", "RC1_MIN", "RC1_TRIM", "RC1_MAX",
-          "RC1_DZ", "RC3_MIN", "RC3_TRIM", "RC3_MAX", "RC3_DZ", "RCMAP_ROLL", "RCMAP_THROTTLE", "MODE_CH", *MODE_PARAMS)
-OPTIONAL_PARAMS = ("RC1_DZ", "RC3_DZ", "RCMAP_ROLL", "RCMAP_THROTTLE", "RC_OPTIONS")
+PARAMS = ("FRAME_CLASS", *GCS_SYSID_PARAMS, "RC_OVERRIDE_TIME", "RC_OPTIONS", "FS_GCS_ENABLE", "RC1_MIN",
+          "RC1_TRIM", "RC1_MAX", "RC1_DZ", "RC3_MIN", "RC3_TRIM", "RC3_MAX", "RC3_DZ", "RCMAP_ROLL", "RCMAP_THROTTLE",
+          "MODE_CH", *MODE_PARAMS)
+OPTIONAL_PARAMS = ("RC1_DZ", "RC3_DZ", "RCMAP_ROLL", "RCMAP_THROTTLE", "RC_OPTIONS", "FS_GCS_ENABLE")
 RC_OPTIONS_IGNORE_OVERRIDES = 1 << 1
 """RC_OPTIONS bit 1: "Ignore MAVLink Overrides" (ArduPilot's RC_OPTIONS parameter)."""
 """Read when the vehicle has them; their absence is no failure (their defaults are what the companion assumes)."""
@@ -412,7 +413,11 @@ def check_override_time(probe: Probe, opts: PreflightOptions) -> CheckResult:
     if v > hi:
         return CheckResult(name, False, f"{_fmt(v)} s: the boat keeps the last rudder that long after the companion "
                            f"stops (above {hi:g} s)", fix)
-    return CheckResult(name, True, f"{_fmt(v)} s")
+    detail = f"{_fmt(v)} s"
+    if probe.params.get("FS_GCS_ENABLE") == 0:
+        detail += ("; FS_GCS_ENABLE 0: if the companion dies the boat is back on the radio's sticks after it, "
+                   "FS_GCS_ENABLE=1 would hold it instead")
+    return CheckResult(name, True, detail)
 
 
 def check_rc_channel(probe: Probe, opts: PreflightOptions, ch: int, role: str, rcmap: str) -> CheckResult:
