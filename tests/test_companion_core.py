@@ -3,6 +3,7 @@ sysid handling and release on every kind of exit."""
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 from pathlib import Path
@@ -522,6 +523,28 @@ def test_every_way_out_releases_the_channels(monkeypatch, exit_how, code):
     assert all(_is_release(m) for m in ov[last_steer + 1:])
     assert any("released" in m.text for m in link.of_type("STATUSTEXT"))
     assert link.closed
+
+
+def test_the_log_file_rolls_over_instead_of_filling_the_disk(monkeypatch, tmp_path):
+    monkeypatch.setattr(cli, "LOG_FILE_BYTES", 300)
+    monkeypatch.setattr(cli, "MavlinkLink", lambda *a, **k: LiveFakeLink("keyboard"))
+    old = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)}
+    root = logging.getLogger()
+    handlers, level = list(root.handlers), root.level
+    root.handlers[:] = []  # as in a fresh process, so that the companion's own handlers are installed
+    try:
+        assert cli.main(["--connect", "tcp:fake:1", "--policy", "random", "--log-dir", str(tmp_path),
+                         "--log-level", "DEBUG"]) == 0
+    finally:
+        for s, handler in old.items():
+            signal.signal(s, handler)
+        for h in root.handlers:
+            h.close()
+        root.handlers[:] = handlers
+        root.setLevel(level)
+    logs = sorted(p.name for p in tmp_path.glob("companion.log*"))
+    assert "companion.log" in logs and "companion.log.1" in logs and len(logs) <= 1 + cli.LOG_FILE_BACKUPS
+    assert all(p.stat().st_size <= 300 + 400 for p in tmp_path.glob("companion.log*"))  # plus at most a line
 
 
 # ----------------------------------------------------------------------------------- field options
