@@ -568,3 +568,36 @@ def test_guided_goto_is_checked_and_clear_all_is_refused_while_the_mission_runs(
     sim.protocol.link_closed(link)
     assert ack(mavlink.MAVLink_mission_clear_all_message(1, 1, 0)) == mavlink.MAV_MISSION_ACCEPTED
     assert sim.missions.mission == []
+
+
+def test_requests_answer_every_retry_with_the_message_and_home_comes_with_the_origin():
+    """A retried request (confirmation 1) most likely lost its answer: it gets the message again, not only
+    the ACK; GET_HOME_POSITION and a home change send GPS_GLOBAL_ORIGIN too (AP_AHRS::set_home)."""
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    link = FakeLink()
+
+    def command(cmd: int, confirmation: int, *params: float) -> int:
+        p = list(params) + [0.0] * (7 - len(params))
+        sim.commands.handle(link, _msg(mavlink.MAVLink_command_long_message(1, 1, cmd, confirmation, *p)))
+        sim._flush_deferred()
+        return link.of("COMMAND_ACK")[-1].result
+
+    assert command(512, 0, 148) == ACCEPTED and command(512, 1, 148) == ACCEPTED
+    assert len(link.of("AUTOPILOT_VERSION")) == 2
+    assert command(520, 0, 0) == FAILED  # capabilities only with param1 = 1
+    assert command(410, 0) == FAILED  # no home before the GPS fix
+    _sail(sim, 2.0, until=lambda: sim.vehicle.home_ne is not None)
+    sim.process_events()
+    assert command(410, 0) == ACCEPTED
+    assert len(link.of("HOME_POSITION")) == 1 and len(link.of("GPS_GLOBAL_ORIGIN")) == 1
+
+
+def test_mission_frames_as_ardupilot_takes_them():
+    """MAV_FRAME_MISSION (2) is a global frame for a position (AP_Mission::mavlink_int_to_mission_cmd); a
+    command without a position (NAV_DELAY) takes any frame; LOCAL_NED is no frame for a waypoint."""
+    waypoint = ms.MissionItem(seq=1, frame=2, command=16, x=634450000, y=103760000)
+    assert ms.validate_item(waypoint) == mavlink.MAV_MISSION_ACCEPTED
+    assert ms.validate_item(replace(waypoint, frame=1)) == mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+    delay = ms.MissionItem(seq=2, frame=2, command=93, param1=5.0)
+    assert ms.validate_item(delay) == mavlink.MAV_MISSION_ACCEPTED
+    assert ms.validate_item(replace(delay, frame=1)) == mavlink.MAV_MISSION_ACCEPTED

@@ -346,10 +346,11 @@ class RoverSitl:
                 self.statustext(*payload)
             elif kind == "item_reached":
                 self.broadcast(mavlink.MAVLink_mission_item_reached_message(int(payload)))
-            elif kind == "home":
+            elif kind == "home":  # HOME_POSITION and GPS_GLOBAL_ORIGIN, as AP_AHRS::set_home sends them
                 home = self.telemetry.home_position()
                 if home is not None:
                     self.broadcast(home)
+                    self.broadcast(self.telemetry.gps_global_origin())
             elif kind == "mission_current":
                 self.broadcast(self.telemetry.mission_current())
             elif kind in ("mode", "armed"):

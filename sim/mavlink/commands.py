@@ -2,7 +2,8 @@
 
 Every command gets one COMMAND_ACK addressed to its sender (target_system/component = the sender's
 ids). A retry (the same command and parameters from the same sender with confirmation > 0 within
-``DUPLICATE_WINDOW_S``) is answered with the first answer and not executed again; a repeat with
+``DUPLICATE_WINDOW_S``) is answered with the first answer and not executed again, except a request for a
+message (``REQUESTS``), which sends the message again; a repeat with
 confirmation 0 runs again, and as the commands are idempotent (arming an armed boat, entering the
 current mode) it gets the same answer, as in ArduPilot. Unknown commands are UNSUPPORTED; non-finite or absurd parameters
 are DENIED/FAILED; nothing here raises into the main loop.
@@ -40,6 +41,9 @@ CMD_SET_MESSAGE_INTERVAL = 511
 CMD_REQUEST_MESSAGE = 512
 CMD_REQUEST_AUTOPILOT_CAPABILITIES = 520
 CMD_DO_SEND_BANNER = 42428
+REQUESTS = frozenset({CMD_GET_HOME_POSITION, CMD_GET_MESSAGE_INTERVAL, CMD_REQUEST_MESSAGE,
+                      CMD_REQUEST_AUTOPILOT_CAPABILITIES})
+"""Commands that ask for a message: a retry runs again, since the retry most likely means the message was lost."""
 SET_MODE_MSG = 11
 
 
@@ -116,7 +120,7 @@ class CommandHandler:
         now = time.monotonic()
         self.recent = {k: v for k, v in self.recent.items() if now - v[0] < DUPLICATE_WINDOW_S}
         key = (link.id, cmd.sysid, cmd.compid, cmd.command, cmd.params)
-        if key in self.recent and cmd.confirmation > 0:
+        if key in self.recent and cmd.confirmation > 0 and cmd.command not in REQUESTS:
             result = self.recent[key][1]
             log.debug("%s: duplicate of command %d answered again with %d", link, cmd.command, result)
             self.ack(link, cmd, result)
@@ -183,8 +187,8 @@ class CommandHandler:
         return ACCEPTED
 
     def capabilities(self, link, c: Command) -> int:
-        if c.p(1) != 1.0:
-            return ACCEPTED
+        if c.p(1) != 1.0:  # GCS_MAVLINK::handle_command_request_autopilot_capabilities
+            return FAILED
         self.core.send_deferred(link, 148)
         return ACCEPTED
 
@@ -224,6 +228,7 @@ class CommandHandler:
         if self.core.vehicle.home_ne is None:
             return FAILED
         self.core.send_deferred(link, 242)
+        self.core.send_deferred(link, 49)  # GPS_GLOBAL_ORIGIN with it, as handle_command_get_home_position
         return ACCEPTED
 
     def set_home(self, link, c: Command) -> int:

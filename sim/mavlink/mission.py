@@ -34,7 +34,12 @@ MAX_ITEMS = 700  # ArduPilot SITL's storage holds about this many items
 
 # Navigation commands whose x/y are a position (MAV_CMD)
 NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED = 16, 17, 20, 178
-GLOBAL_FRAMES = (0, 3, 5, 6, 10, 11)  # GLOBAL, GLOBAL_RELATIVE_ALT, *_INT, TERRAIN_ALT(_INT)
+NAV_COMMANDS_WITH_POSITION = frozenset({16, 17, 18, 19, 21, 31, 82})
+"""NAV_WAYPOINT, LOITER_UNLIM/TURNS/TIME, LAND, LOITER_TO_ALT, SPLINE_WAYPOINT: the commands the simulator
+sails to whose x/y is a latitude/longitude (AP_Mission::stored_in_location)."""
+GLOBAL_FRAMES = (0, 2, 3, 5, 6, 10, 11)
+"""GLOBAL, MISSION (taken as GLOBAL, as AP_Mission::mavlink_int_to_mission_cmd does), GLOBAL_RELATIVE_ALT,
+the *_INT forms and TERRAIN_ALT(_INT)."""
 
 
 @dataclass(frozen=True)
@@ -68,8 +73,8 @@ class MissionItem:
 
     @property
     def is_position(self) -> bool:
-        """A navigation command (MAV_CMD < 100) that carries a latitude/longitude."""
-        return self.command < 100 and self.command != NAV_RETURN_TO_LAUNCH
+        """A navigation command that carries a latitude/longitude (others, NAV_DELAY say, take any frame)."""
+        return self.command in NAV_COMMANDS_WITH_POSITION
 
     def to_int_msg(self, target_system: int, target_component: int):
         return mavlink.MAVLink_mission_item_int_message(

@@ -50,7 +50,6 @@ NO_RC_FRAME_S = 0.5
 DECEL_MPS2 = 0.5
 ARRIVAL_MARGIN_M = 3.0  # a final target passed abeam closer than radius + this counts as reached
 REAPPROACH_M = 10.0  # a held final target is approached again beyond radius + this (the boat turns wide)
-NAV_COMMANDS_WITH_POSITION = {16, 17, 18, 19, 21, 31, 82}
 MAX_SPEED_MPS = 20.0  # the simulator's limit on a commanded speed
 WP_SPEED_MIN_MPS = 0.05  # AR_WPNav::set_speed_max refuses slower speeds (AR_WPNAV_SPEED_MIN)
 # Radio failsafe (Rover::failsafe_trigger, Rover/failsafe.cpp): FS_ACTION → the modes tried in turn; SMART_RTL
@@ -442,12 +441,12 @@ class Vehicle:
                     self.events.append(("mission_current", self.mission_seq))
                 return 0.0, 0.0
             item = items[self.mission_seq]
-            if item.command in NAV_COMMANDS_WITH_POSITION or item.command == ms.NAV_RETURN_TO_LAUNCH:
+            if item.command in ms.NAV_COMMANDS_WITH_POSITION or item.command == ms.NAV_RETURN_TO_LAUNCH:
                 if item.command == ms.NAV_RETURN_TO_LAUNCH:
                     target = self.home_ne or (k.north_m, k.east_m)
                 else:
                     target = self.ne_of(item) or (k.north_m, k.east_m)
-                last_nav = not any(it.command in NAV_COMMANDS_WITH_POSITION or it.command == ms.NAV_RETURN_TO_LAUNCH
+                last_nav = not any(it.command in ms.NAV_COMMANDS_WITH_POSITION or it.command == ms.NAV_RETURN_TO_LAUNCH
                                    for it in items[self.mission_seq + 1:])
                 if item.command == ms.NAV_LOITER_UNLIM:
                     return self._goto(target, k, final=True, hold_radius=self.p["LOIT_RADIUS"])
