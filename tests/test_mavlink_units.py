@@ -601,3 +601,30 @@ def test_mission_frames_as_ardupilot_takes_them():
     delay = ms.MissionItem(seq=2, frame=2, command=93, param1=5.0)
     assert ms.validate_item(delay) == mavlink.MAV_MISSION_ACCEPTED
     assert ms.validate_item(replace(delay, frame=1)) == mavlink.MAV_MISSION_ACCEPTED
+
+
+def test_a_partial_write_replaces_a_range_of_the_mission():
+    """MISSION_WRITE_PARTIAL_LIST (MAVProxy's ``wp move``, ``wp update FILE N``): the vehicle asks for items
+    start … end and puts them in place of those stored; a range outside the list is an ERROR."""
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    link = FakeLink()
+    home = sim.protocol.item(ms.MISSION, 0)
+    sim.missions.replace(ms.MISSION, [home, *(replace(home, command=16, x=home.x + k * 1000) for k in (1, 2, 3))])
+
+    def partial(start: int, end: int) -> None:
+        sim._on_mission(link, _msg(mavlink.MAVLink_mission_write_partial_list_message(1, 1, start, end, 0)))
+
+    partial(2, 4)  # item 2 replaced, item 4 appended
+    for seq in (2, 3, 4):
+        request = link.of("MISSION_REQUEST_INT")[-1]
+        assert request.seq == seq
+        sim._on_mission(link, _item(seq))
+    assert link.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_ACCEPTED
+    mission = sim.missions.mission
+    assert [it.x for it in mission[:2]] == [home.x, home.x + 1000]  # before the range: kept
+    assert [it.x for it in mission[2:]] == [634450000 + 2, 634450000 + 3, 634450000 + 4]
+    assert [it.seq for it in mission] == [0, 1, 2, 3, 4]
+    for start, end in ((3, 2), (0, 6), (-1, 1)):
+        partial(start, end)
+        assert link.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_ERROR
+    assert len(sim.missions.mission) == 5

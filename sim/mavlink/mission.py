@@ -143,6 +143,9 @@ class MissionStore:
 
 @dataclass
 class _Upload:
+    """A transfer into the vehicle: items ``start`` … ``count`` − 1 (a whole list has start 0; a partial
+    write, MISSION_WRITE_PARTIAL_LIST, replaces that range of the stored list)."""
+
     link: object
     sysid: int
     compid: int
@@ -152,6 +155,8 @@ class _Upload:
     next_seq: int
     last_progress_s: float
     last_request_s: float
+    start: int = 0
+    partial: bool = False
 
 
 class MissionProtocol:
@@ -189,13 +194,15 @@ class MissionProtocol:
         if kind == "MISSION_ACK":
             return True  # end of a download; nothing to do
         if kind not in ("MISSION_COUNT", "MISSION_ITEM", "MISSION_ITEM_INT", "MISSION_REQUEST_LIST",
-                        "MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_CLEAR_ALL"):
+                        "MISSION_REQUEST", "MISSION_REQUEST_INT", "MISSION_CLEAR_ALL", "MISSION_WRITE_PARTIAL_LIST"):
             return False
         if mission_type not in MISSION_TYPES and not (kind == "MISSION_CLEAR_ALL" and mission_type == 255):
             self._ack(link, sysid, compid, mission_type, mavlink.MAV_MISSION_UNSUPPORTED)
             return True
         if kind == "MISSION_COUNT":
             self._count(link, sysid, compid, mission_type, int(msg.count), now_s)
+        elif kind == "MISSION_WRITE_PARTIAL_LIST":
+            self._write_partial(link, sysid, compid, mission_type, int(msg.start_index), int(msg.end_index), now_s)
         elif kind in ("MISSION_ITEM", "MISSION_ITEM_INT"):
             self._item(link, msg, sysid, compid, mission_type, now_s)
         elif kind == "MISSION_REQUEST_LIST":
@@ -231,12 +238,45 @@ class MissionProtocol:
                 self.on_mission_changed()
         return True
 
-    def _count(self, link, sysid: int, compid: int, mission_type: int, count: int, now_s: float) -> None:
+    def _busy(self, link, sysid: int, compid: int, mission_type: int) -> bool:
+        """True (and DENIED sent) while another sender's upload of this type runs."""
         busy = self.uploads.get(mission_type)
         if busy is not None and (busy.link is not link or busy.sysid != sysid or busy.compid != compid):
             log.info("mission upload from %d/%d denied: an upload from %d/%d is in progress",
                      sysid, compid, busy.sysid, busy.compid)
             self._ack(link, sysid, compid, mission_type, mavlink.MAV_MISSION_DENIED)
+            return True
+        return False
+
+    def _stored(self, mission_type: int) -> list[MissionItem]:
+        """The list as a download gives it: the mission always starts with home."""
+        items = list(self.store.lists[mission_type])
+        if mission_type == MISSION:
+            items[:1] = [replace(self.home_item(), seq=0)]
+        return items
+
+    def _write_partial(self, link, sysid: int, compid: int, mission_type: int, start: int, end: int,
+                       now_s: float) -> None:
+        """MissionItemProtocol::handle_mission_write_partial_list: items start … end (inclusive) are sent
+        again and replace those stored (end may be the list's length: one item appended); ERROR for a
+        range outside the list."""
+        if self._busy(link, sysid, compid, mission_type):
+            return
+        count = len(self._stored(mission_type))
+        if not 0 <= start <= end <= count:
+            log.info("partial mission write %d..%d from %d/%d rejected: the list has %d items", start, end, sysid,
+                     compid, count)
+            self._ack(link, sysid, compid, mission_type, mavlink.MAV_MISSION_ERROR)
+            return
+        up = _Upload(link, sysid, compid, mission_type, end + 1, [None] * (end + 1 - start), start, now_s, now_s,
+                     start=start, partial=True)
+        self.uploads[mission_type] = up
+        log.info("partial mission write (type %d) of items %d..%d from %d/%d started", mission_type, start, end,
+                 sysid, compid)
+        self._request(up, now_s)
+
+    def _count(self, link, sysid: int, compid: int, mission_type: int, count: int, now_s: float) -> None:
+        if self._busy(link, sysid, compid, mission_type):
             return
         if count > MAX_ITEMS:
             self.uploads.pop(mission_type, None)
@@ -275,14 +315,18 @@ class MissionProtocol:
                      "mission kept", sysid, compid, item.seq, result)
             self._ack(link, sysid, compid, mission_type, result)
             return
-        up.items[item.seq] = item
+        up.items[item.seq - up.start] = item
         up.next_seq += 1
         up.last_progress_s = now_s
         if up.next_seq < up.count:
             self._request(up, now_s)
             return
         del self.uploads[mission_type]
-        self.store.replace(mission_type, up.items)
+        if up.partial:
+            stored = self._stored(mission_type)
+            self.store.replace(mission_type, stored[:up.start] + up.items + stored[up.count:])
+        else:
+            self.store.replace(mission_type, up.items)
         log.info("mission upload (type %d) of %d items from %d/%d accepted", mission_type, up.count, sysid, compid)
         self._ack(link, sysid, compid, mission_type, mavlink.MAV_MISSION_ACCEPTED)
         if mission_type == MISSION:
