@@ -628,3 +628,37 @@ def test_a_partial_write_replaces_a_range_of_the_mission():
         partial(start, end)
         assert link.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_ERROR
     assert len(sim.missions.mission) == 5
+
+
+def test_setup_signing_keys_every_link_and_the_zero_key_turns_it_off():
+    """MAVProxy's ``signing setup`` sends SETUP_SIGNING: from then on the simulator signs what it sends and
+    refuses unsigned commands, as ArduPilot does; only a frame signed with that key can change it again."""
+    from sim.mavlink.links import Link
+    from sim.mavlink.signing import is_signed, key_from_passphrase
+
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    link = Link("test", 1, 1)
+    sim.links.links.append(link)
+    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+
+    def receive(msg) -> None:
+        link.rxbuf += msg.pack(gcs)
+        for m in link.rx.parse_buffer(bytes(link.rxbuf)) or []:
+            sim.handle(link, m)
+        link.rxbuf.clear()
+
+    key = key_from_passphrase("harbour")
+    receive(mavlink.MAVLink_setup_signing_message(1, 1, list(key), 0))
+    link.outbuf.clear()
+    sim.broadcast(sim.telemetry.heartbeat())
+    assert sim.signing is not None and is_signed(link.outbuf)
+    receive(mavlink.MAVLink_command_long_message(1, 1, 176, 0, 1, 4, 0, 0, 0, 0, 0))  # unsigned: refused
+    assert sim._refused["COMMAND_LONG"][0] == 1
+    receive(mavlink.MAVLink_setup_signing_message(1, 1, [0] * 32, 0))  # unsigned: refused too
+    assert sim.signing is not None and sim._refused["SETUP_SIGNING"][0] == 1
+    gcs.signing.secret_key, gcs.signing.sign_outgoing, gcs.signing.link_id = key, True, 0
+    gcs.signing.timestamp = sim.signing.timestamp + 1
+    receive(mavlink.MAVLink_setup_signing_message(1, 1, [0] * 32, 0))  # signed with the key: signing off
+    link.outbuf.clear()
+    sim.broadcast(sim.telemetry.heartbeat())
+    assert sim.signing is None and link.outbuf and not is_signed(link.outbuf)

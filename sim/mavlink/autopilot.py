@@ -608,6 +608,19 @@ class RoverSitl:
             return
         self.vehicle.set_guided_target(target)
 
+    def _on_setup_signing(self, link: Link, msg) -> None:
+        """SETUP_SIGNING (MAVProxy's ``signing setup``), as GCS_MAVLINK::handle_setup_signing: from now on the
+        key signs and checks every link; the all-zero key turns signing off. Once keyed, only a frame signed
+        with the key in force gets here (unsigned ones are refused first). It lasts until the simulator stops;
+        ``--signing-key FILE`` starts it keyed."""
+        key = bytes(msg.secret_key)
+        self.signing = Signing(key) if any(key) else None
+        if self.signing is not None:
+            self.signing.timestamp = max(self.signing.timestamp, int(msg.initial_timestamp))
+        self.links.set_signing(self.signing)
+        log.warning("%s: signing %s by SETUP_SIGNING from %d/%d", link, "on" if self.signing else "off",
+                    msg.get_srcSystem(), msg.get_srcComponent())
+
     _handlers = {
         "PARAM_REQUEST_LIST": _on_param_request_list,
         "PARAM_REQUEST_READ": _on_param_request_read,
@@ -622,6 +635,7 @@ class RoverSitl:
         "MISSION_SET_CURRENT": _on_mission_set_current,
         "SET_POSITION_TARGET_GLOBAL_INT": _on_position_target_global,
         "SET_POSITION_TARGET_LOCAL_NED": _on_position_target_local,
+        "SETUP_SIGNING": _on_setup_signing,
     }
 
 

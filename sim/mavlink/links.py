@@ -97,13 +97,9 @@ class Link:
         self.tx = mavlink.MAVLink(_Sink(self), srcSystem=sysid, srcComponent=compid)
         self.lidar_tx = mavlink.MAVLink(_Sink(self), srcSystem=sysid, srcComponent=LIDAR_COMPID)
         self.rx = mavlink.MAVLink(None)
-        self.signing = signing
+        self.signing: Signing | None = None
         if signing is not None:
-            # sign everything sent; take every frame in and let the autopilot decide on unsigned ones
-            # (it looks at msg.get_signed() and the message kind)
-            signing.attach(self.tx, self.id, None)
-            signing.attach(self.lidar_tx, self.id, None)
-            signing.attach(self.rx, self.id, lambda mav, msg_id: True)
+            self.set_signing(signing)
         self.rxbuf = bytearray()
         self.outbuf = bytearray()
         self.streams = StreamSchedule()
@@ -119,6 +115,18 @@ class Link:
 
     def __repr__(self) -> str:
         return f"link{self.id}({self.name})"
+
+    def set_signing(self, signing: Signing | None) -> None:
+        """Sign everything sent with ``signing`` from now on and check what comes in, taking every frame and
+        letting the autopilot decide on unsigned ones (it looks at msg.get_signed() and the message kind);
+        None: plain MAVLink 2 again."""
+        self.signing = signing
+        for mav, accept in ((self.tx, None), (self.lidar_tx, None), (self.rx, lambda mav, msg_id: True)):
+            if signing is None:
+                mav.signing = mavlink.MAVLinkSigning()
+                mav.__dict__.pop("check_signature", None)  # back to pymavlink's own method
+            else:
+                signing.attach(mav, self.id, accept)
 
     # ------------------------------------------------------------------------------------ output
     def send(self, msg) -> None:
@@ -399,6 +407,12 @@ class LinkManager:
         self.servers: list[TcpServer] = []
         self.links: list[Link] = []
         self.closed_links: list[Link] = []
+
+    def set_signing(self, signing: Signing | None) -> None:
+        """Every link, and every link opened from now on, signs with ``signing`` (None: none)."""
+        self.signing = signing
+        for link in self.links:
+            link.set_signing(signing)
 
     def open(self, endpoint: Endpoint) -> str:
         """Open a server or UDP link; returns a description with the real port."""
