@@ -231,7 +231,7 @@ class MavlinkLink:
             return
         try:
             if self.signing is not None:
-                Signing.keep_up(self.conn.mav)
+                self.signing.keep_up(self.conn.mav)
             self.conn.mav.send(msg)
         except (LinkBroken, OSError) as exc:
             self._drop(str(exc))

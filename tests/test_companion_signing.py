@@ -99,6 +99,26 @@ def test_signature_check_refuses_unsigned_wrong_key_replay_and_old_recordings_an
     assert msg.get_signed()
 
 
+def test_a_sender_whose_clock_is_behind_takes_up_the_time_it_hears():
+    """A companion computer without a real-time clock can boot minutes behind the autopilot, which refuses a
+    new stream more than a minute older than its own time: once it has heard the vehicle's signed frames,
+    its own timestamps start from theirs."""
+    companion = Signing(KEY)
+    vehicle = _sender(KEY)
+    vehicle.signing.timestamp = now_timestamp() + 10 * NEW_STREAM_WINDOW  # the vehicle's time, 10 minutes on
+    receiver = Link("companion", 255, 191, companion)
+    (msg,) = receiver.feed(_override_frame(vehicle))
+    assert msg.get_signed()
+    out = mavlink2.MAVLink(None, srcSystem=255, srcComponent=191)
+    companion.attach(out, 0, None)
+    companion.keep_up(out)
+    assert out.signing.timestamp >= vehicle.signing.timestamp - 1  # the timestamp of the frame it heard
+    checker = Signing(KEY)
+    checker.timestamp = vehicle.signing.timestamp  # the autopilot's own idea of the time
+    (msg,) = Link("vehicle", 1, 1, checker).feed(_override_frame(out))
+    assert msg.get_signed()  # accepted: without keep_up it would be 10 minutes old
+
+
 def _server() -> tuple[socket.socket, int]:
     srv = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
     srv.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)

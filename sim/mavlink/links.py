@@ -140,7 +140,7 @@ class Link:
     def _send_with(self, encoder, msg) -> None:
         if not self.closed:
             if self.signing is not None:
-                Signing.keep_up(encoder)
+                self.signing.keep_up(encoder)
             encoder.send(msg)
 
     def queue(self, data: bytes) -> None:

@@ -136,12 +136,14 @@ class Signing:
         mav.signing.stream_timestamps = self.streams
         mav.check_signature = self.check_signature  # instance attribute: decode() calls this one
 
-    @staticmethod
-    def keep_up(mav) -> None:
-        """Before sending: our timestamp never lags the wall clock (pymavlink adds only 1 per frame)."""
-        now = now_timestamp()
-        if mav.signing.timestamp < now:
-            mav.signing.timestamp = now
+    def keep_up(self, mav) -> None:
+        """Before sending: our timestamp never lags the wall clock (pymavlink adds only 1 per frame) nor the
+        newest timestamp heard from the other side. A companion computer without a real-time clock (a
+        Raspberry Pi) may boot with its clock behind the autopilot's, which refuses a new stream more than a
+        minute older than its own time; the autopilot's own frames tell us its time."""
+        floor = max(now_timestamp(), self.timestamp)
+        if mav.signing.timestamp < floor:
+            mav.signing.timestamp = floor
 
 
 def is_signed(msgbuf: bytes | bytearray) -> bool:
