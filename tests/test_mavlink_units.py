@@ -615,6 +615,8 @@ def test_a_partial_write_replaces_a_range_of_the_mission():
         sim._on_mission(link, _msg(mavlink.MAVLink_mission_write_partial_list_message(1, 1, start, end, 0)))
 
     partial(2, 4)  # item 2 replaced, item 4 appended
+    partial(1, 1)  # not while that write runs
+    assert link.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_DENIED
     for seq in (2, 3, 4):
         request = link.of("MISSION_REQUEST_INT")[-1]
         assert request.seq == seq

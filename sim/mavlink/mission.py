@@ -259,8 +259,9 @@ class MissionProtocol:
                        now_s: float) -> None:
         """MissionItemProtocol::handle_mission_write_partial_list: items start … end (inclusive) are sent
         again and replace those stored (end may be the list's length: one item appended); ERROR for a
-        range outside the list."""
-        if self._busy(link, sysid, compid, mission_type):
+        range outside the list, DENIED during any upload of that type."""
+        if mission_type in self.uploads:
+            self._ack(link, sysid, compid, mission_type, mavlink.MAV_MISSION_DENIED)
             return
         count = len(self._stored(mission_type))
         if not 0 <= start <= end <= count:
