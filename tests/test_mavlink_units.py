@@ -568,3 +568,99 @@ def test_guided_goto_is_checked_and_clear_all_is_refused_while_the_mission_runs(
     sim.protocol.link_closed(link)
     assert ack(mavlink.MAVLink_mission_clear_all_message(1, 1, 0)) == mavlink.MAV_MISSION_ACCEPTED
     assert sim.missions.mission == []
+
+
+def test_requests_answer_every_retry_with_the_message_and_home_comes_with_the_origin():
+    """A retried request (confirmation 1) most likely lost its answer: it gets the message again, not only
+    the ACK; GET_HOME_POSITION and a home change send GPS_GLOBAL_ORIGIN too (AP_AHRS::set_home)."""
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    link = FakeLink()
+
+    def command(cmd: int, confirmation: int, *params: float) -> int:
+        p = list(params) + [0.0] * (7 - len(params))
+        sim.commands.handle(link, _msg(mavlink.MAVLink_command_long_message(1, 1, cmd, confirmation, *p)))
+        sim._flush_deferred()
+        return link.of("COMMAND_ACK")[-1].result
+
+    assert command(512, 0, 148) == ACCEPTED and command(512, 1, 148) == ACCEPTED
+    assert len(link.of("AUTOPILOT_VERSION")) == 2
+    assert command(520, 0, 0) == FAILED  # capabilities only with param1 = 1
+    assert command(410, 0) == FAILED  # no home before the GPS fix
+    _sail(sim, 2.0, until=lambda: sim.vehicle.home_ne is not None)
+    sim.process_events()
+    assert command(410, 0) == ACCEPTED
+    assert len(link.of("HOME_POSITION")) == 1 and len(link.of("GPS_GLOBAL_ORIGIN")) == 1
+
+
+def test_mission_frames_as_ardupilot_takes_them():
+    """MAV_FRAME_MISSION (2) is a global frame for a position (AP_Mission::mavlink_int_to_mission_cmd); a
+    command without a position (NAV_DELAY) takes any frame; LOCAL_NED is no frame for a waypoint."""
+    waypoint = ms.MissionItem(seq=1, frame=2, command=16, x=634450000, y=103760000)
+    assert ms.validate_item(waypoint) == mavlink.MAV_MISSION_ACCEPTED
+    assert ms.validate_item(replace(waypoint, frame=1)) == mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+    delay = ms.MissionItem(seq=2, frame=2, command=93, param1=5.0)
+    assert ms.validate_item(delay) == mavlink.MAV_MISSION_ACCEPTED
+    assert ms.validate_item(replace(delay, frame=1)) == mavlink.MAV_MISSION_ACCEPTED
+
+
+def test_a_partial_write_replaces_a_range_of_the_mission():
+    """MISSION_WRITE_PARTIAL_LIST (MAVProxy's ``wp move``, ``wp update FILE N``): the vehicle asks for items
+    start … end and puts them in place of those stored; a range outside the list is an ERROR."""
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    link = FakeLink()
+    home = sim.protocol.item(ms.MISSION, 0)
+    sim.missions.replace(ms.MISSION, [home, *(replace(home, command=16, x=home.x + k * 1000) for k in (1, 2, 3))])
+
+    def partial(start: int, end: int) -> None:
+        sim._on_mission(link, _msg(mavlink.MAVLink_mission_write_partial_list_message(1, 1, start, end, 0)))
+
+    partial(2, 4)  # item 2 replaced, item 4 appended
+    partial(1, 1)  # not while that write runs
+    assert link.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_DENIED
+    for seq in (2, 3, 4):
+        request = link.of("MISSION_REQUEST_INT")[-1]
+        assert request.seq == seq
+        sim._on_mission(link, _item(seq))
+    assert link.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_ACCEPTED
+    mission = sim.missions.mission
+    assert [it.x for it in mission[:2]] == [home.x, home.x + 1000]  # before the range: kept
+    assert [it.x for it in mission[2:]] == [634450000 + 2, 634450000 + 3, 634450000 + 4]
+    assert [it.seq for it in mission] == [0, 1, 2, 3, 4]
+    for start, end in ((3, 2), (0, 6), (-1, 1)):
+        partial(start, end)
+        assert link.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_ERROR
+    assert len(sim.missions.mission) == 5
+
+
+def test_setup_signing_keys_every_link_and_the_zero_key_turns_it_off():
+    """MAVProxy's ``signing setup`` sends SETUP_SIGNING: from then on the simulator signs what it sends and
+    refuses unsigned commands, as ArduPilot does; only a frame signed with that key can change it again."""
+    from sim.mavlink.links import Link
+    from sim.mavlink.signing import is_signed, key_from_passphrase
+
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    link = Link("test", 1, 1)
+    sim.links.links.append(link)
+    gcs = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
+
+    def receive(msg) -> None:
+        link.rxbuf += msg.pack(gcs)
+        for m in link.rx.parse_buffer(bytes(link.rxbuf)) or []:
+            sim.handle(link, m)
+        link.rxbuf.clear()
+
+    key = key_from_passphrase("harbour")
+    receive(mavlink.MAVLink_setup_signing_message(1, 1, list(key), 0))
+    link.outbuf.clear()
+    sim.broadcast(sim.telemetry.heartbeat())
+    assert sim.signing is not None and is_signed(link.outbuf)
+    receive(mavlink.MAVLink_command_long_message(1, 1, 176, 0, 1, 4, 0, 0, 0, 0, 0))  # unsigned: refused
+    assert sim._refused["COMMAND_LONG"][0] == 1
+    receive(mavlink.MAVLink_setup_signing_message(1, 1, [0] * 32, 0))  # unsigned: refused too
+    assert sim.signing is not None and sim._refused["SETUP_SIGNING"][0] == 1
+    gcs.signing.secret_key, gcs.signing.sign_outgoing, gcs.signing.link_id = key, True, 0
+    gcs.signing.timestamp = sim.signing.timestamp + 1
+    receive(mavlink.MAVLink_setup_signing_message(1, 1, [0] * 32, 0))  # signed with the key: signing off
+    link.outbuf.clear()
+    sim.broadcast(sim.telemetry.heartbeat())
+    assert sim.signing is None and link.outbuf and not is_signed(link.outbuf)
