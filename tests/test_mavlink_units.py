@@ -200,10 +200,14 @@ def _protocol():
 def test_mission_upload_download_and_errors():
     store, proto, changed = _protocol()
     a, b = FakeLink("a"), FakeLink("b")
+    proto.handle(a, _item(0), 0.0)  # no transfer runs: GCS_MAVLINK::handle_mission_item answers ERROR
+    assert a.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_ERROR and store.mission == []
     proto.handle(a, _msg(mavlink.MAVLink_mission_count_message(1, 1, 3, 0)), 0.0)
     assert a.of("MISSION_REQUEST_INT")[-1].seq == 0
     proto.handle(b, _msg(mavlink.MAVLink_mission_count_message(1, 1, 2, 0), sysid=200), 0.1)
     assert b.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_DENIED  # another client is uploading
+    proto.handle(b, _msg(_item(0), sysid=200), 0.15)  # nor may it send the uploader's items
+    assert len(b.of("MISSION_ACK")) == 2 and b.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_DENIED
     proto.handle(a, _item(0), 0.2)
     proto.handle(a, _item(2), 0.3)  # out of order
     assert a.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_INVALID_SEQUENCE
@@ -553,6 +557,14 @@ def test_guided_goto_is_checked_and_clear_all_is_refused_while_the_mission_runs(
     assert v.guided_target is None  # none of them moved the boat
     assert ack(goto_int(lat, lon)) == mavlink.MAV_MISSION_ACCEPTED
     assert v.guided_target == pytest.approx((100.0, 50.0), abs=0.02)
+    # a goto during an upload is still a goto (GCS_MAVLINK::handle_mission_item looks at current = 2
+    # first), and the upload goes on
+    sim._on_mission(link, _msg(mavlink.MAVLink_mission_count_message(1, 1, 2, 0)))
+    lat2, lon2 = sim.origin.to_latlon_e7(60.0, -20.0)
+    assert ack(goto_int(lat2, lon2)) == mavlink.MAV_MISSION_ACCEPTED
+    assert v.guided_target == pytest.approx((60.0, -20.0), abs=0.02)
+    assert 0 in sim.protocol.uploads and sim.protocol.uploads[0].next_seq == 0
+    sim.protocol.link_closed(link)
     # MISSION_CLEAR_ALL: ERROR while AUTO runs the mission (and during an upload); the mission stays
     goal = list(sim.missions.mission)
     assert v.set_mode(vh.AUTO)

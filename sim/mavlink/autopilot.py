@@ -572,10 +572,10 @@ class RoverSitl:
     def _on_mission(self, link: Link, msg) -> None:
         kind = msg.get_type()
         if kind in ("MISSION_ITEM", "MISSION_ITEM_INT") and int(msg.current) == 2 and \
-                int(getattr(msg, "mission_type", 0)) == ms.MISSION and ms.MISSION not in self.protocol.uploads:
+                int(getattr(msg, "mission_type", 0)) == ms.MISSION:
             # GCS_MAVLINK::handle_mission_item (GCS_Common.cpp): a guided goto is decoded as a mission item
             # (AP_Mission::mavlink_int_to_mission_cmd) and refused with its result, without moving; ERROR
-            # outside GUIDED
+            # outside GUIDED. It is a goto whether or not an upload runs, and leaves the upload alone.
             item = ms.MissionItem.from_msg(msg)
             result = ms.validate_item(item, guided=True)
             if result == mavlink.MAV_MISSION_ACCEPTED and \

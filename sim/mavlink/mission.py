@@ -6,7 +6,7 @@ Behaviour follows ArduPilot's GCS_MAVLink/MissionItemProtocol.cpp:
   MISSION_ITEM_INT are both accepted) → MISSION_ACK ACCEPTED; an item is re-requested after 1 s
   without progress and the transfer is cancelled (OPERATION_CANCELLED) after 8 s; an item out of order is
   answered with INVALID_SEQUENCE and the expected one requested again; a second client's MISSION_COUNT
-  during a transfer is DENIED;
+  or item during a transfer is DENIED, and an item while no transfer runs is an ERROR;
 - MISSION_CLEAR_ALL is refused (MAV_MISSION_ERROR) during an upload and while the mission runs (AUTO
   until the mission completes), as AP_Mission::clear() refuses;
 - the stored mission changes only when an upload completes, so an aborted upload (timeout, error,
@@ -298,8 +298,12 @@ class MissionProtocol:
 
     def _item(self, link, msg, sysid: int, compid: int, mission_type: int, now_s: float) -> None:
         up = self.uploads.get(mission_type)
-        if up is None or up.link is not link or up.sysid != sysid or up.compid != compid:
-            # ArduPilot: an item outside a transfer (e.g. a guided "goto" with current=2) is not ours here
+        if up is None:
+            # GCS_MAVLINK::handle_mission_item: an item while no transfer of its type runs is an ERROR
+            self._ack(link, sysid, compid, mission_type, mavlink.MAV_MISSION_ERROR)
+            return
+        if up.link is not link or up.sysid != sysid or up.compid != compid:
+            # MissionItemProtocol::handle_mission_item: an item from anyone but the uploader is DENIED
             self._ack(link, sysid, compid, mission_type, mavlink.MAV_MISSION_DENIED)
             return
         item = MissionItem.from_msg(msg)
