@@ -229,6 +229,26 @@ def test_mission_upload_download_and_errors():
     assert b.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_INVALID_SEQUENCE
 
 
+def test_a_gcs_using_the_float_messages_is_warned_once_per_mission_type_as_ardupilot_does():
+    warnings, home = [], ms.MissionItem(0, 0, 16, x=1, y=2)
+    proto = ms.MissionProtocol(ms.MissionStore(), lambda link, msg: link.send(msg), lambda: home, lambda: None,
+                               warnings.append)
+    a = FakeLink()
+    for mission_type in (0, 0, 1):
+        proto.handle(a, _msg(mavlink.MAVLink_mission_request_message(1, 1, 0, mission_type)), 0.0)
+    proto.handle(a, _msg(mavlink.MAVLink_mission_request_int_message(1, 1, 0, 0)), 0.0)
+    # once for the mission; the fence list is empty, so its request is an error and not served
+    assert a.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_INVALID_SEQUENCE
+    assert warnings == [ms.LEGACY_WARNINGS["MISSION_REQUEST"]] and len(a.of("MISSION_ITEM")) == 2
+    warnings.clear()
+    proto.handle(a, _msg(mavlink.MAVLink_mission_count_message(1, 1, 2, 0)), 0.0)
+    for seq in (0, 1):
+        proto.handle(a, _msg(mavlink.MAVLink_mission_item_message(1, 1, seq, 3, 16, 0, 1, 0, 0, 0, 0, 63.4, 10.3, 0,
+                                                                  0)), 0.1)
+    assert a.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_ACCEPTED
+    assert warnings == [ms.LEGACY_WARNINGS["MISSION_ITEM"]]
+
+
 def test_mission_upload_timeout_disconnect_and_bad_item_keep_the_old_mission():
     store, proto, _ = _protocol()
     a = FakeLink()

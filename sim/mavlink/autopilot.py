@@ -99,7 +99,7 @@ class RoverSitl:
         self.telemetry = Telemetry(self)
         self.commands = CommandHandler(self)
         self.protocol = ms.MissionProtocol(self.missions, lambda link, msg: link.send(msg), self._home_item,
-                                           self._mission_changed)
+                                           self._mission_changed, lambda text: self.statustext(4, text))
         self.sysid = int(self.params["SYSID_THISMAV"])
         self.compid = COMPID
         self.signing = Signing(load_key(cfg.signing_key)) if cfg.signing_key else None

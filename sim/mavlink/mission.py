@@ -31,6 +31,9 @@ MISSION_TYPES = (MISSION, FENCE, RALLY)
 RETRY_S = 1.0
 TIMEOUT_S = 8.0
 MAX_ITEMS = 700  # ArduPilot SITL's storage holds about this many items
+LEGACY_WARNINGS = {"MISSION_ITEM": "got MISSION_ITEM; GCS should send MISSION_ITEM_INT",
+                   "MISSION_REQUEST": "got MISSION_REQUEST; use MISSION_REQUEST_INT!"}
+"""STATUSTEXT (severity WARNING) of ArduPilot's MissionItemProtocol for a GCS using the float messages."""
 
 # Navigation commands whose x/y are a position (MAV_CMD)
 NAV_WAYPOINT, NAV_LOITER_UNLIM, NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED = 16, 17, 20, 178
@@ -161,15 +164,18 @@ class _Upload:
 
 class MissionProtocol:
     """Runs the transfers. ``send(link, msg)`` transmits; ``home_item()`` gives the current home item;
-    ``on_mission_changed()`` is called after the mission (type 0) was replaced or cleared."""
+    ``on_mission_changed()`` is called after the mission (type 0) was replaced or cleared; ``warn(text)``
+    sends a STATUSTEXT warning (the first legacy MISSION_ITEM or MISSION_REQUEST of each mission type)."""
 
     def __init__(self, store: MissionStore, send: Callable, home_item: Callable[[], MissionItem],
-                 on_mission_changed: Callable[[], None]) -> None:
+                 on_mission_changed: Callable[[], None], warn: Callable[[str], None] = lambda text: None) -> None:
         self.store = store
         self.send = send
         self.home_item = home_item
         self.on_mission_changed = on_mission_changed
+        self.warn = warn
         self.uploads: dict[int, _Upload] = {}  # by mission type
+        self._legacy_warned: set[tuple[str, int]] = set()  # (message, mission type) already warned about
 
     # ------------------------------------------------------------------------------------- helpers
     def _ack(self, link, sysid: int, compid: int, mission_type: int, result: int) -> None:
@@ -179,6 +185,13 @@ class MissionProtocol:
         self.send(up.link, mavlink.MAVLink_mission_request_int_message(up.sysid, up.compid, up.next_seq,
                                                                          up.mission_type))
         up.last_request_s = now_s
+
+    def _warn_legacy(self, kind: str, mission_type: int) -> None:
+        """MissionItemProtocol: one warning per mission type for each float-coordinate message a GCS uses."""
+        if (kind, mission_type) in self._legacy_warned:
+            return
+        self._legacy_warned.add((kind, mission_type))
+        self.warn(LEGACY_WARNINGS[kind])
 
     def item(self, mission_type: int, seq: int) -> MissionItem:
         if mission_type == MISSION and seq == 0:
@@ -217,6 +230,8 @@ class MissionProtocol:
                 self._ack(link, sysid, compid, mission_type, mavlink.MAV_MISSION_INVALID_SEQUENCE)
                 return True
             item = self.item(mission_type, seq)
+            if kind == "MISSION_REQUEST":
+                self._warn_legacy(kind, mission_type)
             out = item.to_int_msg(sysid, compid) if kind == "MISSION_REQUEST_INT" else item.to_float_msg(sysid, compid)
             self.send(link, out)
         elif kind == "MISSION_CLEAR_ALL":
@@ -297,6 +312,8 @@ class MissionProtocol:
         self._request(up, now_s)
 
     def _item(self, link, msg, sysid: int, compid: int, mission_type: int, now_s: float) -> None:
+        if msg.get_type() == "MISSION_ITEM":
+            self._warn_legacy("MISSION_ITEM", mission_type)
         up = self.uploads.get(mission_type)
         if up is None:
             # GCS_MAVLINK::handle_mission_item: an item while no transfer of its type runs is an ERROR
