@@ -200,10 +200,14 @@ def _protocol():
 def test_mission_upload_download_and_errors():
     store, proto, changed = _protocol()
     a, b = FakeLink("a"), FakeLink("b")
+    proto.handle(a, _item(0), 0.0)  # no transfer runs: GCS_MAVLINK::handle_mission_item answers ERROR
+    assert a.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_ERROR and store.mission == []
     proto.handle(a, _msg(mavlink.MAVLink_mission_count_message(1, 1, 3, 0)), 0.0)
     assert a.of("MISSION_REQUEST_INT")[-1].seq == 0
     proto.handle(b, _msg(mavlink.MAVLink_mission_count_message(1, 1, 2, 0), sysid=200), 0.1)
     assert b.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_DENIED  # another client is uploading
+    proto.handle(b, _msg(_item(0), sysid=200), 0.15)  # nor may it send the uploader's items
+    assert len(b.of("MISSION_ACK")) == 2 and b.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_DENIED
     proto.handle(a, _item(0), 0.2)
     proto.handle(a, _item(2), 0.3)  # out of order
     assert a.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_INVALID_SEQUENCE
@@ -223,6 +227,26 @@ def test_mission_upload_download_and_errors():
     assert b.of("MISSION_ITEM")[-1].x == pytest.approx(63.4450002)
     proto.handle(b, _msg(mavlink.MAVLink_mission_request_int_message(1, 1, 7, 0)), 2.0)
     assert b.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_INVALID_SEQUENCE
+
+
+def test_a_gcs_using_the_float_messages_is_warned_once_per_mission_type_as_ardupilot_does():
+    warnings, home = [], ms.MissionItem(0, 0, 16, x=1, y=2)
+    proto = ms.MissionProtocol(ms.MissionStore(), lambda link, msg: link.send(msg), lambda: home, lambda: None,
+                               warnings.append)
+    a = FakeLink()
+    for mission_type in (0, 0, 1):
+        proto.handle(a, _msg(mavlink.MAVLink_mission_request_message(1, 1, 0, mission_type)), 0.0)
+    proto.handle(a, _msg(mavlink.MAVLink_mission_request_int_message(1, 1, 0, 0)), 0.0)
+    # once for the mission; the fence list is empty, so its request is an error and not served
+    assert a.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_INVALID_SEQUENCE
+    assert warnings == [ms.LEGACY_WARNINGS["MISSION_REQUEST"]] and len(a.of("MISSION_ITEM")) == 2
+    warnings.clear()
+    proto.handle(a, _msg(mavlink.MAVLink_mission_count_message(1, 1, 2, 0)), 0.0)
+    for seq in (0, 1):
+        proto.handle(a, _msg(mavlink.MAVLink_mission_item_message(1, 1, seq, 3, 16, 0, 1, 0, 0, 0, 0, 63.4, 10.3, 0,
+                                                                  0)), 0.1)
+    assert a.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_ACCEPTED
+    assert warnings == [ms.LEGACY_WARNINGS["MISSION_ITEM"]]
 
 
 def test_mission_upload_timeout_disconnect_and_bad_item_keep_the_old_mission():
@@ -553,6 +577,14 @@ def test_guided_goto_is_checked_and_clear_all_is_refused_while_the_mission_runs(
     assert v.guided_target is None  # none of them moved the boat
     assert ack(goto_int(lat, lon)) == mavlink.MAV_MISSION_ACCEPTED
     assert v.guided_target == pytest.approx((100.0, 50.0), abs=0.02)
+    # a goto during an upload is still a goto (GCS_MAVLINK::handle_mission_item looks at current = 2
+    # first), and the upload goes on
+    sim._on_mission(link, _msg(mavlink.MAVLink_mission_count_message(1, 1, 2, 0)))
+    lat2, lon2 = sim.origin.to_latlon_e7(60.0, -20.0)
+    assert ack(goto_int(lat2, lon2)) == mavlink.MAV_MISSION_ACCEPTED
+    assert v.guided_target == pytest.approx((60.0, -20.0), abs=0.02)
+    assert 0 in sim.protocol.uploads and sim.protocol.uploads[0].next_seq == 0
+    sim.protocol.link_closed(link)
     # MISSION_CLEAR_ALL: ERROR while AUTO runs the mission (and during an upload); the mission stays
     goal = list(sim.missions.mission)
     assert v.set_mode(vh.AUTO)

@@ -99,7 +99,7 @@ class RoverSitl:
         self.telemetry = Telemetry(self)
         self.commands = CommandHandler(self)
         self.protocol = ms.MissionProtocol(self.missions, lambda link, msg: link.send(msg), self._home_item,
-                                           self._mission_changed)
+                                           self._mission_changed, lambda text: self.statustext(4, text))
         self.sysid = int(self.params["SYSID_THISMAV"])
         self.compid = COMPID
         self.signing = Signing(load_key(cfg.signing_key)) if cfg.signing_key else None
@@ -572,10 +572,10 @@ class RoverSitl:
     def _on_mission(self, link: Link, msg) -> None:
         kind = msg.get_type()
         if kind in ("MISSION_ITEM", "MISSION_ITEM_INT") and int(msg.current) == 2 and \
-                int(getattr(msg, "mission_type", 0)) == ms.MISSION and ms.MISSION not in self.protocol.uploads:
+                int(getattr(msg, "mission_type", 0)) == ms.MISSION:
             # GCS_MAVLINK::handle_mission_item (GCS_Common.cpp): a guided goto is decoded as a mission item
             # (AP_Mission::mavlink_int_to_mission_cmd) and refused with its result, without moving; ERROR
-            # outside GUIDED
+            # outside GUIDED. It is a goto whether or not an upload runs, and leaves the upload alone.
             item = ms.MissionItem.from_msg(msg)
             result = ms.validate_item(item, guided=True)
             if result == mavlink.MAV_MISSION_ACCEPTED and \
