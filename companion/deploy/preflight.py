@@ -24,6 +24,7 @@ from typing import Callable
 from companion import serial_port
 from companion.link import serial_device
 from companion.protocol import GCS_SYSID_PARAMS
+from sim.mavlink.rc import RC_OPTIONS_IGNORE_OVERRIDES
 
 MAV_TYPE_SURFACE_BOAT = 11
 MAV_AUTOPILOT_ARDUPILOTMEGA, MAV_AUTOPILOT_INVALID = 3, 8
@@ -43,8 +44,6 @@ PARAMS = ("FRAME_CLASS", *GCS_SYSID_PARAMS, "RC_OVERRIDE_TIME", "RC_OPTIONS", "F
           "RC1_TRIM", "RC1_MAX", "RC1_DZ", "RC3_MIN", "RC3_TRIM", "RC3_MAX", "RC3_DZ", "RCMAP_ROLL", "RCMAP_THROTTLE",
           "MODE_CH", *MODE_PARAMS)
 OPTIONAL_PARAMS = ("RC1_DZ", "RC3_DZ", "RCMAP_ROLL", "RCMAP_THROTTLE", "RC_OPTIONS", "FS_GCS_ENABLE")
-RC_OPTIONS_IGNORE_OVERRIDES = 1 << 1
-"""RC_OPTIONS bit 1: "Ignore MAVLink Overrides" (ArduPilot's RC_OPTIONS parameter)."""
 """Read when the vehicle has them; their absence is no failure (their defaults are what the companion assumes)."""
 RC_OVERRIDE_TIME_RANGE_S = (0.5, 10.0)
 """Below 0.5 s a few lost frames on the telemetry link already drop the override (the companion sends at

@@ -40,7 +40,7 @@ from sim.mavlink.episode import EpisodeRecorder, write_json
 from sim.mavlink.links import LIDAR_COMPID, Link, LinkManager, parse_endpoint
 from sim.mavlink.params import ParamStore
 from sim.mavlink.plant import DECISION_STEPS, Plant
-from sim.mavlink.rc import RcInput
+from sim.mavlink.rc import RC_OPTIONS_IGNORE_OVERRIDES, RcInput
 from sim.mavlink.signing import UNSIGNED_OK, Signing, load_key
 from sim.mavlink.telemetry import Telemetry
 from sim.scenario import load_scenario
@@ -48,7 +48,6 @@ from sim.scenario import load_scenario
 log = logging.getLogger("sim.mavlink")
 
 COMPID = 1  # MAV_COMP_ID_AUTOPILOT1
-RC_OPTIONS_IGNORE_OVERRIDES = 1 << 1  # RC_OPTIONS bit 1: "Ignore MAVLink Overrides"
 MAX_STEPS_PER_ITERATION = 5
 MAX_LAG_S = 0.5  # simulation seconds behind schedule before the scheduler stops catching up
 PARAMS_PER_ITERATION = 40

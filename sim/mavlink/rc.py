@@ -20,6 +20,8 @@ from dataclasses import dataclass
 NUM_CHANNELS = 16
 UINT16_MAX = 65535
 RUDDER_MAX_DEG = 30.0
+RC_OPTIONS_IGNORE_OVERRIDES = 1 << 1
+"""RC_OPTIONS bit 1, "Ignore MAVLink Overrides" (ArduPilot's RC_OPTIONS; rc().ignore_overrides())."""
 
 
 @dataclass(frozen=True)
