@@ -88,6 +88,8 @@ class PolicyRuntime:
         if self.encoder.remembers:  # compile (or load) the memory's encoder now, not in the first decision,
             self.observe(np.full(fan.n_rays, np.inf), np.zeros(2), 0.0, np.zeros(2))  # which has 0.5 s
             self.reset()
+        if hasattr(policy, "warm_up"):  # likewise a learned ensemble's one-boat vote (policies.stacked)
+            policy.warm_up()
         self.decisions = 0
         # A policy trained to hold each command k periods (uanoa-train --decision-periods) decides every k.
         self.decision_period_s = DECISION_PERIOD_S * decision_periods(policy)

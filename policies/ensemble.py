@@ -25,7 +25,7 @@ import torch
 from policies.agents import ENSEMBLE_KEY, QPolicy
 from policies.base import zero_rows
 from policies.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-from policies.stacked import StackedQNets, stackable
+from policies.stacked import StackedQNets, stackable, traced_vote
 
 
 class QEnsemble:
@@ -52,6 +52,8 @@ class QEnsemble:
         self.state_sizes = [m.initial_state(1).shape[1] for m in members]
         nets = [m.net for m in members]
         self.stacked = StackedQNets(nets).eval() if stackable(nets) else None  # one batched call for all members
+        self.trace_one_boat = True  # run one boat's vote traced (policies.stacked.traced_vote); False: eager
+        self._one_boat_vote: torch.jit.ScriptModule | None = None  # traced on first use (warm_up)
 
     @classmethod
     def load(cls, paths: list[str | Path]) -> "QEnsemble":
@@ -76,11 +78,20 @@ class QEnsemble:
         qs, states = zip(*(m.q_values(observation, s) for m, s in zip(self.members, parts)))
         return np.mean(qs, axis=0), list(states)
 
+    def warm_up(self) -> None:
+        """Trace the one-boat vote now (under a second), so that it does not delay a first decision."""
+        if self.stacked is not None and self._one_boat_vote is None:
+            self._one_boat_vote = traced_vote(self.stacked)
+
     def act(self, observation: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         if self.stacked is not None:
             obs = torch.as_tensor(np.atleast_2d(observation), dtype=torch.float32)
+            one_boat = obs.shape[0] == 1 and self.trace_one_boat  # the companion's case, where eager
+            if one_boat:                                             # PyTorch's per-operation cost dominates
+                self.warm_up()
+            vote = self._one_boat_vote if one_boat else self.stacked.vote
             with torch.no_grad():
-                q, next_state = self.stacked.vote(obs, torch.as_tensor(state, dtype=torch.float32))
+                q, next_state = vote(obs, torch.as_tensor(state, dtype=torch.float32))
             return q.argmax(dim=1).numpy(), next_state.numpy()
         q, states = self.q_values(observation, state)
         actions = q.argmax(axis=1)

@@ -6,16 +6,34 @@ copies M ``RecurrentQNet`` members into tensors (M, in, out) and runs each layer
 with a batched matrix product (``torch.baddbmm``), and the GRU step with PyTorch's gate equations
 (r, z, n; ``torch.nn.GRU``'s documentation). It runs one decision step; training never uses it. The
 members must share the architecture (``architecture``); ``stackable`` says whether they do.
+
+At one boat, eager PyTorch's cost per operation is a large part of a decision, so ``traced_vote``
+records the vote once with TorchScript's tracer and freezes it: the same values, about a quarter
+sooner (``scripts/bench_policy.py`` times both in one run), for a trace of a few hundredths of a
+second when the companion starts (``QEnsemble.warm_up``).
 """
 
 from __future__ import annotations
 
-from typing import List, Tuple
+import warnings
+from contextlib import contextmanager
+from typing import Iterator, List, Tuple
 
 import torch
 from torch import nn
 
 from policies.networks import DuelingOutput, QuantileOutput, RecurrentQNet, split_inputs
+from sim.observation import observation_size
+
+
+@contextmanager
+def quiet_jit() -> Iterator[None]:
+    """torch 2.13 marks torch.jit as deprecated (in favour of torch.export); it works, and libtorch and
+    small boards still run TorchScript, so its warnings are kept out of the companion's log."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=DeprecationWarning, message=r".*torch\.jit.*")
+        warnings.filterwarnings("ignore", category=torch.jit.TracerWarning)  # the input-size check, fixed per net
+        yield
 
 
 class StackedLinear(nn.Module):
@@ -147,3 +165,23 @@ class StackedQNets(nn.Module):
             onehot = nn.functional.one_hot(actions.long(), self.n_actions).to(gru_state.dtype)
             parts.append(onehot.expand(self.members, -1, -1))
         return torch.cat(parts, dim=-1).transpose(0, 1).reshape(gru_state.shape[1], -1)
+
+
+class _Vote(nn.Module):
+    """``StackedQNets.vote`` as a module's forward, for the tracer."""
+
+    def __init__(self, stacked: StackedQNets) -> None:
+        super().__init__()
+        self.stacked = stacked
+
+    def forward(self, obs: torch.Tensor, state: torch.Tensor) -> Tuple[torch.Tensor, torch.Tensor]:
+        return self.stacked.vote(obs, state)
+
+
+def traced_vote(stacked: StackedQNets) -> torch.jit.ScriptModule:
+    """``stacked.vote`` traced at one boat and frozen: ``(obs (B, D), state (B, M·S)) -> (mean q (B, A),
+    state (B, M·S))`` with the eager values (test), for any B. Later changes to ``stacked`` do not reach it."""
+    obs = torch.zeros(1, observation_size(stacked.n_rays, stacked.memory_sectors, stacked.route))
+    state = torch.zeros(1, stacked.members * stacked.state_size)
+    with quiet_jit(), torch.no_grad():
+        return torch.jit.freeze(torch.jit.trace(_Vote(stacked).eval(), (obs, state), check_trace=False).eval())

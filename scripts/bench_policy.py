@@ -3,7 +3,8 @@
 A decision is the encoding of the observation (with the memory of returns, ``sim.memory``, and the
 route hint, ``sim.route``, for a policy trained with them) and the net's forward pass, both as the
 companion's ``PolicyRuntime`` runs them. The boat wanders near the origin among random returns with
-its goal 170 m away, so the route hint searches a cluttered grid.
+its goal 170 m away, so the route hint searches a cluttered grid. An ensemble is timed twice in the same run: with its one-boat
+vote traced (``policies.stacked.traced_vote``, what the companion runs) and eager.
 
 Usage: .venv/bin/python scripts/bench_policy.py [--checkpoint PATH] [--calls N]
 """
@@ -33,6 +34,7 @@ def main() -> None:
     heading_rad = rng.uniform(-np.pi, np.pi, args.calls)
     goal_ne_m = np.array([120.0, 120.0])
     rows = []
+    runs = []
     for algo in ("uanoa", "dqn"):
         path = args.checkpoint or pretrained_path(algo)
         try:
@@ -41,7 +43,15 @@ def main() -> None:
             policy = QPolicy(algo, build_net(algo, NetConfig()), NetConfig())
         if args.checkpoint and policy.algo != algo:
             continue
-        runtime = PolicyRuntime(policy)
+        runs.append((policy.algo, policy))
+        if getattr(policy, "stacked", None) is not None:
+            eager = load_q_policy(path)
+            eager.trace_one_boat = False
+            runs.append((f"{policy.algo} eager", eager))
+    for label, policy in runs:
+        t_start = time.perf_counter()
+        runtime = PolicyRuntime(policy)  # traces an ensemble's one-boat vote, compiles the memory's encoder
+        start_s = time.perf_counter() - t_start
         for i in range(200):  # warm-up (and the memory's compiled encoder)
             runtime.decide(runtime.observe(ranges_m[i], position_ne_m[i], heading_rad[i], goal_ne_m))
         runtime.reset()
@@ -53,14 +63,14 @@ def main() -> None:
             runtime.decide(obs)
             encode[i], act[i] = t1 - t0, time.perf_counter() - t1
         total = encode + act
-        rows.append((policy.algo, policy.memory.sectors, "yes" if policy.memory.route else "no",
+        rows.append((label, policy.memory.sectors, "yes" if policy.memory.route else "no",
                      np.median(encode) * 1e3, np.median(act) * 1e3, np.median(total) * 1e3,
-                     np.percentile(total, 99) * 1e3))
-    print(f"{'policy':8s} {'memory':>6s} {'route':>5s} {'encode ms':>10s} {'net ms':>8s} {'median ms':>10s} "
-          f"{'p99 ms':>8s}   (batch 1, 1 torch thread, {args.calls} calls, CPU capability "
+                     np.percentile(total, 99) * 1e3, start_s))
+    print(f"{'policy':12s} {'memory':>6s} {'route':>5s} {'encode ms':>10s} {'net ms':>8s} {'median ms':>10s} "
+          f"{'p99 ms':>8s} {'start s':>8s}   (batch 1, 1 torch thread, {args.calls} calls, CPU capability "
           f"{torch.backends.cpu.get_cpu_capability()})")
-    for name, sectors, route, enc, net, med, p99 in rows:
-        print(f"{name:8s} {sectors:6d} {route:>5s} {enc:10.3f} {net:8.3f} {med:10.3f} {p99:8.3f}")
+    for name, sectors, route, enc, net, med, p99, start_s in rows:
+        print(f"{name:12s} {sectors:6d} {route:>5s} {enc:10.3f} {net:8.3f} {med:10.3f} {p99:8.3f} {start_s:8.2f}")
 
 
 if __name__ == "__main__":

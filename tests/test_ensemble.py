@@ -12,7 +12,7 @@ from policies.agents import NetConfig, QPolicy, build_net
 from policies.checkpoint import CheckpointError
 from policies.ensemble import QEnsemble, load_q_policy
 from policies.evaluate import run_episodes
-from policies.stacked import StackedQNets, stackable
+from policies.stacked import StackedQNets, stackable, traced_vote
 
 torch.set_num_threads(1)
 
@@ -70,6 +70,33 @@ def test_stacked_nets_give_each_members_own_q_values_and_state(cfg):
         torch.testing.assert_close(q[i], q_i[:, 0], atol=1e-5, rtol=1e-5)
         torch.testing.assert_close(joined[:, i * net.state_size:(i + 1) * net.state_size],
                                    net.with_action(h_i, taken)[0], atol=1e-5, rtol=1e-5)
+
+
+@pytest.mark.parametrize("cfg", [NetConfig(prev_action=True, quantiles=8), NetConfig(prev_action=False)])
+def test_the_traced_vote_gives_the_eager_votes_values_at_one_boat_and_at_many(cfg):
+    stacked = StackedQNets([_member(seed, cfg).net for seed in (3, 4, 5)])
+    traced = traced_vote(stacked)
+    rng = np.random.default_rng(2)
+    for boats in (1, 7):  # traced at one boat; the batch size stays free
+        obs = torch.as_tensor(rng.random((boats, cfg.obs_size), dtype=np.float32))
+        state = torch.as_tensor(rng.normal(size=(boats, 3 * stacked.state_size)).astype(np.float32))
+        with torch.no_grad():
+            for eager, fast in zip(stacked.vote(obs, state), traced(obs, state)):
+                torch.testing.assert_close(fast, eager, atol=1e-6, rtol=1e-6)
+
+
+def test_one_boat_sails_the_traced_vote_as_the_batch_sails_the_eager_one():
+    ensemble = QEnsemble([_member(seed, NetConfig(prev_action=True, quantiles=8)) for seed in (1, 2)])
+    rng = np.random.default_rng(3)
+    obs = rng.random((6, 4, 16), dtype=np.float32)  # 6 decisions of 4 boats
+    batch, alone = ensemble.initial_state(4), [ensemble.initial_state(1) for _ in range(4)]
+    for step in obs:
+        actions, batch = ensemble.act(step, batch)
+        for boat in range(4):
+            action, alone[boat] = ensemble.act(step[boat:boat + 1], alone[boat])
+            assert action[0] == actions[boat]
+            np.testing.assert_allclose(alone[boat][0], batch[boat], atol=1e-6)
+    assert ensemble._one_boat_vote is not None  # the one-boat calls ran the traced vote
 
 
 def test_only_recurrent_nets_of_one_architecture_stack():

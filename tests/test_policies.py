@@ -17,6 +17,7 @@ from policies.learner import burn_in_without_graph, munchausen_targets, online_q
 from policies.networks import FeedForwardQNet, RecurrentQNet
 from policies.replay import SequenceBatch, SequenceReplay
 from policies.train import TrainConfig, Trainer, training_rollout
+from policies.stacked import quiet_jit
 
 torch.set_num_threads(1)
 
@@ -984,7 +985,8 @@ def test_a_net_with_the_bf16_embedding_set_still_scripts_and_scripted_runs_float
     torch.manual_seed(0)
     net = RecurrentQNet(prev_action=True)
     net.bf16_embedding = True
-    scripted = torch.jit.script(net)
+    with quiet_jit():  # torch 2.13 warns that torch.jit is deprecated
+        scripted = torch.jit.script(net)
     obs, h0 = torch.rand(2, 1, 16), net.initial_hidden(2)
     net.bf16_embedding = False
     q32, _ = net(obs, h0)

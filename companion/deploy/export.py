@@ -15,9 +15,7 @@ from __future__ import annotations
 import hashlib
 import importlib.util
 import json
-import warnings
 import zipfile
-from contextlib import contextmanager
 from pathlib import Path
 from typing import List, Tuple
 
@@ -28,21 +26,13 @@ from torch import nn
 from policies.agents import net_config_from
 from policies.base import zero_rows
 from policies.checkpoint import CheckpointError
+from policies.stacked import quiet_jit
 from sim.observation import OBS_ENCODING_VERSION, READABLE_OBS_ENCODING_VERSIONS
 
 META_NAME = "uanoa_meta.json"
 META_FORMAT = "uanoa-torchscript"
 META_VERSION = 1
 FORMATS = ("torchscript", "onnx")
-
-
-@contextmanager
-def _quiet_jit():
-    """torch 2.13 marks torch.jit as deprecated (in favour of torch.export); it works, and libtorch and
-    small boards still run TorchScript, so the warning is kept out of the companion's log."""
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", category=DeprecationWarning, message=r".*torch\.jit.*")
-        yield
 
 
 class ExportError(RuntimeError):
@@ -155,7 +145,7 @@ def export_torchscript(checkpoint: str | Path, out: str | Path | None = None) ->
     meta = _meta(policy, checkpoint)
     eager = decision_net(policy).eval()
     try:
-        with _quiet_jit():
+        with quiet_jit():
             scripted = torch.jit.script(eager)
     except Exception as exc:  # TorchScript's frontend raises many types
         raise ExportError(f"TorchScript cannot compile the {policy.algo} network: {exc}") from exc
@@ -170,7 +160,7 @@ def export_torchscript(checkpoint: str | Path, out: str | Path | None = None) ->
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(out.name + ".tmp")
     try:
-        with _quiet_jit():
+        with quiet_jit():
             torch.jit.save(scripted, str(tmp), _extra_files={META_NAME: json.dumps(meta, indent=1)})
         tmp.replace(out)
     finally:
@@ -259,7 +249,7 @@ class TorchScriptPolicy:
                                   "`uanoa-deploy export --checkpoint CKPT --format torchscript`")
         extra = {META_NAME: ""}
         try:
-            with _quiet_jit():
+            with quiet_jit():
                 module = torch.jit.load(str(path), map_location="cpu", _extra_files=extra)
         except Exception as exc:  # torch.jit.load raises RuntimeError and others on damaged files
             raise CheckpointError(f"{path} is not a loadable TorchScript file ({type(exc).__name__}: {exc}); "
