@@ -130,12 +130,14 @@ def test_commands_modes_arming_and_prearm_failures(shared):
     ack = arm(conn)
     assert ack.result == mavlink.MAV_RESULT_FAILED
     set_param(conn, "SIM_GPS_DISABLE", 1, mavlink.MAV_PARAM_TYPE_INT8)
-    assert set_mode(conn, 0).result == 0
-    assert recv(conn, "SYS_STATUS", 4, lambda m: not m.onboard_control_sensors_health & 0x20) is not None
+    assert set_mode(conn, 15).result == 0  # disarmed, GUIDED is entered without a position (Mode::enter)
+    assert recv(conn, "SYS_STATUS", 4, lambda m: not m.onboard_control_sensors_health & 0x10000020) is not None
     conn.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)
     msgs = drain(conn, 1.5, ["COMMAND_ACK", "STATUSTEXT"])
     assert any(m.get_type() == "COMMAND_ACK" and m.result == mavlink.MAV_RESULT_FAILED for m in msgs)
     assert any(m.get_type() == "STATUSTEXT" and m.text == "PreArm: GPS 1: Bad fix" for m in msgs)
+    assert set_mode(conn, 0).result == 0  # MANUAL arms without a fix: its pre-arm checks pass
+    assert recv(conn, "SYS_STATUS", 4, lambda m: m.onboard_control_sensors_health & 0x10000020 == 0x10000000)
     set_param(conn, "SIM_GPS_DISABLE", 0, mavlink.MAV_PARAM_TYPE_INT8)
     assert recv(conn, "SYS_STATUS", 4, lambda m: m.onboard_control_sensors_health & 0x10000020 == 0x10000020)
     # a retry of the same command (confirmation 1) gets the same answer

@@ -346,9 +346,28 @@ def test_modes_flags_and_arming_rules(core):
     assert ("statustext", (4, "No Mission. Can't set AUTO.")) in v.events
     core.missions.replace(0, saved)
     assert v.set_mode(vh.AUTO) and v.set_mode(vh.MANUAL)
+    assert v.prearm_failure(gps_ok=False) is None  # MANUAL and HOLD arm without a GPS fix, as Rover's do
     assert v.arm(force=False, gps_ok=True) and v.base_mode == 1 | 64 | 128
     assert v.disarm()
     v.events.clear()
+
+
+def test_without_a_position_only_an_armed_boat_is_kept_out_of_the_modes_that_need_one():
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    for _ in range(15):
+        sim.physics_step()
+    v = sim.vehicle
+    sim.params.set("SIM_GPS_DISABLE", 1)
+    sim.physics_step()
+    assert not sim.gps_ok
+    assert v.set_mode(vh.GUIDED) and v.set_mode(vh.AUTO) and v.set_mode(vh.ACRO)  # disarmed: Mode::enter skips it
+    assert not v.set_mode(vh.LOITER)  # its own _enter needs a stopping point
+    assert not v.arm(force=False, gps_ok=sim.gps_ok)  # ACRO needs a velocity estimate
+    assert ("statustext", (3, "PreArm: GPS 1: Bad fix")) in v.events
+    assert v.set_mode(vh.MANUAL) and v.arm(force=False, gps_ok=sim.gps_ok)
+    for mode in (vh.GUIDED, vh.AUTO, vh.ACRO, vh.STEERING, vh.LOITER):
+        assert not v.set_mode(mode), vh.MODE_NAMES[mode]
+    assert v.set_mode(vh.HOLD) and v.mode == vh.HOLD
 
 
 def test_goal_mission_and_obstacle_distance_encoding(core):
@@ -500,14 +519,41 @@ def test_radio_failsafe_follows_rovers_failsafe_trigger():
     assert v.mode == vh.HOLD
     radio_back()
     p.set("FS_THR_ENABLE", 1)
-    # FS_ACTION: 0 nothing, 1 RTL, 3 and 4 SmartRTL, 6 Loiter; without a position each falls back to HOLD
+    # without the radio, frames that only leave (65535) or release (0) every channel are no RC input
+    for leave_or_release in (65535, 0):
+        assert v.set_mode(vh.MANUAL)
+        p.set("SIM_RC_FAIL", 1)
+        sent.clear()
+        for _ in range(20):
+            sim.rc.apply_override([leave_or_release] * 8 + [0] * 10, sim.t)
+            _sail(sim, 0.1)
+        assert v.failsafe_radio and v.mode == vh.HOLD, leave_or_release
+        radio_back()
+    # a held override is RC input (ch3 at trim stays above FS_THR_VALUE); with RC_OVERRIDE_TIME 0 it is not
+    for override_time_s, fails in ((3.0, False), (0.0, True)):
+        p.set("RC_OVERRIDE_TIME", override_time_s)
+        assert v.set_mode(vh.MANUAL)
+        p.set("SIM_RC_FAIL", 1)
+        for _ in range(20):
+            sim.rc.apply_override([1600, 65535, 1500] + [65535] * 5 + [0] * 10, sim.t)
+            _sail(sim, 0.1)
+        assert v.failsafe_radio == fails, override_time_s
+        sim.rc.apply_override([0] * 8 + [0] * 10, sim.t)
+        radio_back()
+    p.set("RC_OVERRIDE_TIME", 3.0)
+    # FS_ACTION: 0 nothing, 1 RTL, 3 and 4 SmartRTL, 6 Loiter; an armed boat without a position falls back
+    # to HOLD each time (a disarmed one enters any of them but Loiter: Mode::enter checks only when armed)
     with_position = ((0, vh.MANUAL), (1, vh.RTL), (3, vh.SMART_RTL), (4, vh.SMART_RTL), (6, vh.LOITER))
-    for gps_disable, cases in ((0, with_position), (1, ((1, vh.HOLD), (3, vh.HOLD), (4, vh.HOLD), (6, vh.HOLD)))):
+    without = ((1, vh.HOLD), (3, vh.HOLD), (4, vh.HOLD), (6, vh.HOLD))
+    for gps_disable, cases in ((0, with_position), (1, without)):
         for action, mode in cases:
             p.set("FS_ACTION", action)
             p.set("SIM_GPS_DISABLE", gps_disable)
+            _sail(sim, 0.1)
+            assert v.set_mode(vh.MANUAL) and v.arm(force=False, gps_ok=sim.gps_ok)  # MANUAL arms without a fix
             lose_radio(vh.MANUAL)
             assert v.failsafe_radio and v.mode == mode, (gps_disable, action)
+            assert v.disarm()
             p.set("SIM_GPS_DISABLE", 0)
             radio_back()
     # 5 (Terminate) disarms and leaves the mode alone

@@ -98,7 +98,12 @@ class RcInput:
         self.overrides_received = 0
 
     def apply_override(self, fields: list[int], now_s: float) -> None:
-        """Apply the 18 ``chanN_raw`` fields of one RC_CHANNELS_OVERRIDE (missing ones = leave)."""
+        """Apply the 18 ``chanN_raw`` fields of one RC_CHANNELS_OVERRIDE (missing ones = leave).
+
+        ``last_override_s`` moves only when the frame set a channel and some override is then held: what
+        Rover counts as fresh RC input (RC_Channels::read_input needs a new override and a channel that
+        reads one), so frames that only leave or release every channel do not keep a radio failsafe away."""
+        changed = False
         for i, value in enumerate(fields[:NUM_CHANNELS]):
             value = int(value)
             if i < 8:
@@ -109,7 +114,9 @@ class RcInput:
                 if value in (0, UINT16_MAX):
                     continue
                 self._set(i, 0 if value == UINT16_MAX - 1 else value, now_s)
-        self.last_override_s = now_s
+            changed = True
+        if changed and any(self.override_us):
+            self.last_override_s = now_s
         self.overrides_received += 1
 
     def _set(self, i: int, value: int, now_s: float) -> None:

@@ -45,6 +45,9 @@ MANUAL_INPUT_FLAG_MODES = {MANUAL, ACRO, STEERING, INITIALISING}
 GUIDED_FLAG_MODES = {AUTO, GUIDED, RTL, SMART_RTL, LOITER, FOLLOW}
 NOT_ARMABLE = {RTL, SMART_RTL, INITIALISING}
 NEEDS_POSITION = {AUTO, GUIDED, RTL, SMART_RTL, LOITER}
+# Modes that need neither a position nor a velocity estimate (Rover's Mode::requires_position and
+# requires_velocity, both false only in ModeManual and ModeHold; ACRO and STEERING need a velocity on a boat)
+GPS_FREE_MODES = {MANUAL, HOLD}
 INITIALISING_S = 0.5
 NO_RC_FRAME_S = 0.5
 DECEL_MPS2 = 0.5
@@ -154,13 +157,15 @@ class Vehicle:
         """Text of the first failing pre-arm check, None when all pass (ARMING_CHECK 0: none run)."""
         if self.p["ARMING_CHECK"] == 0:
             return None
-        if not gps_ok:
+        # AP_Arming_Rover::gps_checks: a mode that needs no position or velocity skips the GPS and position checks
+        needs_gps = self.mode not in GPS_FREE_MODES
+        if needs_gps and not gps_ok:
             return "GPS 1: Bad fix"
         # AP_Arming::manual_transmitter_checks reads the flag Rover::radio_failsafe_check sets as soon as the
         # radio is bad (Rover/radio.cpp), before FS_TIMEOUT and in RTL or HOLD too
         if self._fs_bad_since is not None:
             return "Radio failsafe on"
-        if self.home_ne is None:
+        if needs_gps and self.home_ne is None:
             return "Need Position Estimate"
         return None
 
@@ -206,7 +211,10 @@ class Vehicle:
             self.notify(4, "Flight mode change failed")
             log.info("mode change to %s refused: not supported", self.mode_name(mode))
             return False
-        if mode in NEEDS_POSITION and (k is None or not k.gps_ok):
+        # Mode::enter checks the estimate only while armed ("we rely on the arming check"); disarmed, only
+        # LOITER's own _enter needs a position (its stopping point)
+        no_position = k is None or not k.gps_ok
+        if no_position and mode not in GPS_FREE_MODES and (k is None or self.armed or mode == LOITER):
             self.notify(4, "Flight mode change failed")
             log.info("mode change to %s refused: no position estimate", self.mode_name(mode))
             return False
@@ -314,7 +322,8 @@ class Vehicle:
             self._fs_bad_since = None
             self.failsafe_radio = False
             return
-        last_frame = now_s if radio_frames else self.rc.last_override_s
+        # without the radio only a held override is RC input; RC_OVERRIDE_TIME 0 disables overrides
+        last_frame = now_s if radio_frames else self.rc.last_override_s if self.p["RC_OVERRIDE_TIME"] != 0 else -1e9
         thr_ch = int(self.p["RCMAP_THROTTLE"])
         bad = (now_s - last_frame > NO_RC_FRAME_S) or self.rc.value_us(thr_ch, self.p["RC_OVERRIDE_TIME"] != 0) < \
             self.p["FS_THR_VALUE"]
