@@ -120,7 +120,7 @@ def test_params_list_read_and_set_rules(shared):
 def test_commands_modes_arming_and_prearm_failures(shared):
     _, conn = shared
     assert set_mode(conn, 99).result == mavlink.MAV_RESULT_FAILED
-    assert command(conn, 176, 0, 4).result == mavlink.MAV_RESULT_FAILED  # custom-mode flag missing
+    assert command(conn, 176, 0, 4).result == mavlink.MAV_RESULT_DENIED  # custom-mode flag missing
     assert set_mode(conn, 4).result == 0
     assert recv(conn, "HEARTBEAT", 3, lambda m: m.custom_mode == 4 and m.system_status == 3) is not None
     conn.mav.set_mode_send(1, 1, 0)  # legacy SET_MODE → MANUAL, acked as command 11
@@ -216,6 +216,12 @@ def test_stream_rates_in_simulation_time(shared):
     assert "VFR_HUD" not in by
     assert command(conn, 510, 30).result == 0
     assert recv(conn, "MESSAGE_INTERVAL", 3, lambda m: m.message_id == 30).interval_us == 200_000
+    assert command(conn, 510, 242).result == 0  # HOME_POSITION: sent on request only, so disabled (−1)
+    assert recv(conn, "MESSAGE_INTERVAL", 3, lambda m: m.message_id == 242).interval_us == -1
+    assert command(conn, 510, 9999).result == mavlink.MAV_RESULT_FAILED  # not a message it can send: 0
+    assert recv(conn, "MESSAGE_INTERVAL", 3, lambda m: m.message_id == 9999).interval_us == 0
+    assert command(conn, 511, 30, -5).result == mavlink.MAV_RESULT_DENIED  # reserved: only −1 stops
+    assert command(conn, 512, 9999).result == mavlink.MAV_RESULT_FAILED  # REQUEST_MESSAGE: no such message
     command(conn, 511, 74, 0)  # back to default
     command(conn, 511, 30, 0)
 

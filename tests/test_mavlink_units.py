@@ -563,6 +563,44 @@ def test_radio_failsafe_follows_rovers_failsafe_trigger():
     assert v.failsafe_radio and not v.armed and v.mode == vh.MANUAL
 
 
+def test_mission_start_enters_auto_and_refuses_first_and_last_items():
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    _sail(sim, 1.5)
+    link = FakeLink()
+
+    def mission_start(first: float, last: float) -> int:
+        sim.commands.run(link, Command(300, (first, last, 0, 0, 0, 0, 0), 0, 255, 190))
+        return link.of("COMMAND_ACK")[-1].result
+
+    for first, last in ((1, 0), (0, 1), (float("nan"), 0)):
+        assert mission_start(first, last) == DENIED and sim.vehicle.mode == vh.MANUAL
+    assert mission_start(0, 0) == ACCEPTED and sim.vehicle.mode == vh.AUTO
+
+
+def test_do_reposition_follows_rovers_handler():
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    _sail(sim, 1.5)
+    v, link = sim.vehicle, FakeLink()
+    lat_e7, lon_e7 = sim.origin.to_latlon_e7(100.0, 50.0)
+
+    def reposition(lat_deg: float, lon_deg: float, speed_mps: float = -1, flags: float = 1) -> int:
+        sim.commands.run(link, Command(192, (speed_mps, flags, 0, 0, lat_deg, lon_deg, 0), 0, 255, 190))
+        return link.of("COMMAND_ACK")[-1].result
+
+    assert v.mode == vh.MANUAL and reposition(lat_e7 / 1e7, lon_e7 / 1e7, flags=0) == DENIED  # no change-mode flag
+    assert v.mode == vh.MANUAL and reposition(0.0, 0.0) == DENIED  # 0, 0 is no position
+    assert reposition(lat_e7 / 1e7, lon_e7 / 1e7) == ACCEPTED and v.mode == vh.GUIDED
+    assert v.guided_target == pytest.approx((100.0, 50.0), abs=0.05)
+    assert reposition(lat_e7 / 1e7, lon_e7 / 1e7, speed_mps=2.5, flags=0) == ACCEPTED  # in GUIDED: no flag needed
+    assert v._target_speed() == 2.5
+    _sail(sim, 0.2)  # NAV_CONTROLLER_OUTPUT as Rover's: roll 0, desired heading and bearing to the target
+    north, east = sim.plant.position_ne_m
+    nav = sim.telemetry.nav_controller_output()
+    expected = math.degrees(math.atan2(50.0 - east, 100.0 - north)) % 360
+    assert nav.nav_roll == 0 and nav.nav_bearing == nav.target_bearing == pytest.approx(expected, abs=1)
+    assert nav.wp_dist == pytest.approx(math.hypot(100.0 - north, 50.0 - east), abs=1)
+
+
 def test_do_change_speed_needs_a_speed_target_and_lasts_until_the_mode_changes():
     sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
     _sail(sim, 1.5)

@@ -160,7 +160,7 @@ class CommandHandler:
         if not _finite(c.p(1), c.p(2)) or abs(c.p(1)) > 255 or abs(c.p(2)) > 1e6:
             return FAILED
         if not int(c.p(1)) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            return FAILED
+            return DENIED  # GCS_MAVLINK::_set_mode_common: only custom modes are accepted
         return self._mode(int(c.p(2)), c)
 
     def _mode(self, mode: int, c: Command) -> int:
@@ -169,9 +169,10 @@ class CommandHandler:
         return ACCEPTED if ok else FAILED
 
     def mission_start(self, link, c: Command) -> int:
-        first = c.p(1)
-        if _finite(first) and 1 <= first < len(self.core.missions.mission):
-            self.core.vehicle.set_mission_current(int(first))
+        """AUTO. First and last items (param1, param2) are not supported: DENIED unless both are 0 (NaN too),
+        as Rover's handle_command_int_packet."""
+        if c.p(1) != 0 or c.p(2) != 0:
+            return DENIED
         return self._mode(vh.AUTO, c)
 
     def change_speed(self, link, c: Command) -> int:
@@ -197,7 +198,7 @@ class CommandHandler:
             return DENIED
         msgid = int(c.p(1))
         if msgid not in self.core.telemetry.builders:
-            return UNSUPPORTED
+            return FAILED  # GCS_MAVLINK::handle_command_request_message: no ap_message for the id
         if msgid == 242 and self.core.vehicle.home_ne is None:
             return FAILED
         self.core.send_deferred(link, msgid)
@@ -207,6 +208,8 @@ class CommandHandler:
         if not _finite(c.p(1), c.p(2)) or not 0 <= c.p(1) < 2 ** 24:
             return DENIED
         msgid, interval = int(c.p(1)), c.p(2)
+        if interval < 0 and interval != -1:  # negative intervals but −1 ("stop") are reserved
+            return DENIED
         if not link.streams.set_interval(msgid, interval, self.core.clock_s):
             if msgid not in self.core.telemetry.builders:  # as GCS_MAVLINK::set_mavlink_message_id_interval
                 self.core.statustext(6, f"No ap_message for mavlink id ({msgid})")
@@ -219,10 +222,18 @@ class CommandHandler:
     def get_message_interval(self, link, c: Command) -> int:
         if not _finite(c.p(1)) or not 0 <= c.p(1) < 2 ** 24:
             return DENIED
+        """As GCS_MAVLINK::handle_command_get_message_interval: a message this vehicle cannot send is
+        answered with interval 0 and FAILED, one it sends but does not stream with −1 (disabled)."""
         msgid = int(c.p(1))
-        us = 1_000_000 if msgid == 0 else link.streams.interval_us(msgid)
+        streamed_us = link.streams.interval_us(msgid)  # 0: not one of the streams
+        if msgid == 0:
+            us = 1_000_000  # HEARTBEAT
+        elif streamed_us != 0:
+            us = streamed_us
+        else:
+            us = -1 if msgid in self.core.telemetry.builders else 0
         self.core.send_deferred(link, mavlink.MAVLink_message_interval_message(msgid, us))
-        return ACCEPTED
+        return FAILED if us == 0 else ACCEPTED
 
     def get_home(self, link, c: Command) -> int:
         if self.core.vehicle.home_ne is None:
@@ -246,13 +257,19 @@ class CommandHandler:
         return ACCEPTED
 
     def reposition(self, link, c: Command) -> int:
+        """As GCS_MAVLINK_Rover::handle_command_int_do_reposition: DENIED outside GUIDED without the
+        change-mode flag (param2 bit 0) and for a bad or 0, 0 position; param1 > 0 sets the speed (m/s)."""
         lat, lon = c.p(5), c.p(6)
-        if not _finite(lat, lon) or not (-90 <= lat <= 90 and -180 <= lon <= 180):
-            return DENIED
         v = self.core.vehicle
-        if v.mode != vh.GUIDED and _finite(c.p(2)) and int(c.p(2)) & 1:  # MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
-            if not v.set_mode(vh.GUIDED, f"reposition from {c.sysid}/{c.compid}"):
-                return FAILED
+        change_mode = _finite(c.p(2)) and int(c.p(2)) & 1  # MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+        if v.mode != vh.GUIDED and not change_mode:
+            return DENIED
+        if not _finite(lat, lon) or not (-90 <= lat <= 90 and -180 <= lon <= 180) or (lat == 0 and lon == 0):
+            return DENIED
+        if v.mode != vh.GUIDED and not v.set_mode(vh.GUIDED, f"reposition from {c.sysid}/{c.compid}"):
+            return FAILED
+        if _finite(c.p(1)) and c.p(1) > 0 and not v.set_desired_speed(c.p(1)):
+            return FAILED
         if not v.set_guided_target(self.core.origin.to_ne(lat, lon)):
             return FAILED
         self.core.process_events()

@@ -211,13 +211,13 @@ class Telemetry:
         return mavlink.MAVLink_mission_current_message(v.mission_seq, max(items - 1, 0), state, 1 if v.mode == 10 else 0)
 
     def nav_controller_output(self):
+        """As GCS_MAVLINK_Rover::send_nav_controller_output: roll 0, and since this autopilot steers
+        straight for its target, the desired heading (nav_bearing) is the target's bearing (deg)."""
         v = self.core.vehicle
         if v.nav_target is None:
             return None
-        heading = math.degrees(self.core.plant.heading_rad) % 360.0
-        nav_roll = float(v.rudder_cmd_deg)
-        return mavlink.MAVLink_nav_controller_output_message(nav_roll, 0.0, int(round(heading)) % 360,
-                                                             int(round(v.nav_bearing_deg)) % 360,
+        bearing = int(round(v.nav_bearing_deg)) % 360
+        return mavlink.MAVLink_nav_controller_output_message(0.0, 0.0, bearing, bearing,
                                                              int(min(round(v.nav_dist_m), 65535)), 0.0, 0.0, 0.0)
 
     # ----------------------------------------------------------------------------------- outputs
