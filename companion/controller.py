@@ -34,13 +34,13 @@ from sim.mavlink.rc import ChannelCal, rudder_deg_to_pwm, throttle_pct_to_pwm
 log = logging.getLogger(__name__)
 
 STREAMS_HZ = {P.MSG_GLOBAL_POSITION_INT: 10.0, P.MSG_ATTITUDE: 10.0, P.MSG_HEARTBEAT: 1.0, P.MSG_VFR_HUD: 5.0,
-              P.MSG_DISTANCE_SENSOR: 10.0, P.MSG_MISSION_CURRENT: 1.0}
+              P.MSG_DISTANCE_SENSOR: 10.0, P.MSG_MISSION_CURRENT: 1.0, P.MSG_GPS_RAW_INT: 2.0}
 """Message rates the companion asks the autopilot for with MAV_CMD_SET_MESSAGE_INTERVAL (Hz, vehicle time).
 OBSTACLE_DISTANCE is not among them: ArduPilot does not send it (it refuses the request), the proximity
 sensor does at its own rate, and its frames, routed on by the autopilot, carry the sensor's component id."""
 STREAM_NAMES = {P.MSG_GLOBAL_POSITION_INT: "GLOBAL_POSITION_INT", P.MSG_ATTITUDE: "ATTITUDE",
                 P.MSG_HEARTBEAT: "HEARTBEAT", P.MSG_VFR_HUD: "VFR_HUD", P.MSG_DISTANCE_SENSOR: "DISTANCE_SENSOR",
-                P.MSG_MISSION_CURRENT: "MISSION_CURRENT"}
+                P.MSG_MISSION_CURRENT: "MISSION_CURRENT", P.MSG_GPS_RAW_INT: "GPS_RAW_INT"}
 REQUIRED_STREAMS = (P.MSG_GLOBAL_POSITION_INT, P.MSG_ATTITUDE, P.MSG_HEARTBEAT)
 FAN_SOURCE_ANY_COMPONENT = ("OBSTACLE_DISTANCE",)
 """Messages taken from a component of the vehicle's system other than the autopilot: the fan's proximity
@@ -55,6 +55,10 @@ HEADING_KNOWN_VAR = 0.1  # rad², heading variance below which the estimate may 
 PREFIX = "UANOA: "
 PWM_LIMITS_US = (1000, 2000)
 """Every steering and throttle value the companion sends lies here (also the preflight's RC limits)."""
+GPS_FIX_MAX_AGE_S = 3.0
+"""Once GPS_RAW_INT has been heard, GLOBAL_POSITION_INT counts as a fix only while a GPS_RAW_INT this
+recent reports a 3D fix: without one ArduPilot keeps sending GLOBAL_POSITION_INT with its last location
+("we send stale data", GCS_Common.cpp), so the message's age alone would not reveal the loss."""
 MAX_SPEED_MPS = 50.0  # speeds over ground beyond this are corrupt input, not a boat
 MAX_YAW_RATE_RADPS = 10.0
 
@@ -157,6 +161,7 @@ class Companion:
         self._first_fix_s: float | None = None
         self.position_s = -np.inf
         self._compass: tuple[float, float] | None = None  # (yaw rad, time)
+        self._gps_fix: tuple[int, float] | None = None  # (GPS_RAW_INT fix_type, time); None: none heard yet
         self._velocity_s = -np.inf
         # goals
         self._cli_goal = cfg.goal_latlon
@@ -348,9 +353,25 @@ class Companion:
         log.info("local frame origin (%s): %.7f, %.7f", why, origin.lat_deg, origin.lon_deg)
         self._build_goals()
 
+    def _on_gps_raw_int(self, msg, now: float) -> None:
+        fix_type = int(msg.fix_type)
+        if self._gnss_fix_ok(now) and fix_type < P.GPS_FIX_TYPE_3D:
+            log.warning("GPS fix lost (GPS_RAW_INT fix_type %d): the autopilot's position is not used until it is back",
+                        fix_type)
+        self._gps_fix = (fix_type, now)
+
+    def _gnss_fix_ok(self, now: float) -> bool:
+        """Does the receiver have a fix (``GPS_FIX_MAX_AGE_S``)? True until GPS_RAW_INT is first heard."""
+        if self._gps_fix is None:
+            return True
+        fix_type, heard_s = self._gps_fix
+        return fix_type >= P.GPS_FIX_TYPE_3D and now - heard_s <= GPS_FIX_MAX_AGE_S
+
     def _on_global_position_int(self, msg, now: float) -> None:
         if msg.lat == 0 and msg.lon == 0:
             return  # no fix
+        if not self._gnss_fix_ok(now):
+            return  # the autopilot's last location, sent on without a fix: not a position
         if not latlon_e7_valid(msg.lat, msg.lon):
             self._bad_input("GLOBAL_POSITION_INT position", now, f"lat/lon {msg.lat}, {msg.lon}")
             return
@@ -507,7 +528,7 @@ class Companion:
         if self.perception.ranges(now) is None:
             return False, "no fresh rangefinder"
         if not self.ekf.initialised or now - self.position_s > self.cfg.position_stale_s:
-            return False, "no fresh position"
+            return False, "no fresh position" + ("" if self._gnss_fix_ok(now) else " (no GPS fix)")
         if self.ekf.P[PSI, PSI] >= HEADING_KNOWN_VAR:
             return False, "no heading"
         if not self._params_ready(now):
@@ -580,7 +601,7 @@ class Companion:
         if self.perception.ranges(now) is None:
             why = f"rangefinder {self.perception.age_s(now):.1f}s old"
         elif now - self.position_s > self.cfg.position_stale_s:
-            why = f"position {now - self.position_s:.1f}s old"
+            why = f"position {now - self.position_s:.1f}s old" + ("" if self._gnss_fix_ok(now) else " (no GPS fix)")
         if why is not None:
             self.failsafes += 1
             self._failsafe_like_stop(f"failsafe: {why}, HOLD")

@@ -115,6 +115,8 @@ class FakeVehicle:
         self.send_heartbeat = True
         self.send_position = True
         self.gnss_offset = np.zeros(2)
+        self.gps_fix_type: int | None = None  # GPS_RAW_INT's fix_type; None: GPS_RAW_INT not sent
+        self.frozen_ne: np.ndarray | None = None  # GLOBAL_POSITION_INT's position, when held (ArduPilot without a fix)
         self.ignore_mode_commands = False
         self.yaw_rate = 0.0
 
@@ -136,7 +138,8 @@ class FakeVehicle:
         return self.make("obstacle_distance", int(t_s * 1e6), 0, d, 15, 20, 3000, 15.0, -90.0, 12, tx=self.fan_tx)
 
     def global_position_int(self, t_s: float):
-        lat, lon = self.origin.to_latlon_e7(*(self.ne + self.gnss_offset))
+        ne = self.frozen_ne if self.frozen_ne is not None else self.ne + self.gnss_offset
+        lat, lon = self.origin.to_latlon_e7(*ne)
         v = self.speed * np.array([np.cos(self.heading), np.sin(self.heading)]) * 100
         hdg = int(round(np.rad2deg(self.heading) % 360 * 100)) % 36000
         return self.make("global_position_int", int(t_s * 1000), lat, lon, 0, 0, int(v[0]), int(v[1]), 0, hdg)
@@ -149,6 +152,8 @@ class FakeVehicle:
         out = [self.attitude(t_s)]
         if self.send_position:
             out.append(self.global_position_int(t_s))
+        if self.gps_fix_type is not None:
+            out.append(self.make("gps_raw_int", int(t_s * 1e6), self.gps_fix_type, 0, 0, 0, 65535, 65535, 0, 65535, 12))
         if self.send_ranges:
             out.append(self.obstacle_distance(t_s))
         return out

@@ -599,6 +599,24 @@ def test_the_fan_is_taken_from_the_vehicles_sensor_component_and_not_from_anothe
     assert any("rangefinder" in t for _, t in h.companion.events)
 
 
+def test_a_lost_gps_fix_is_a_position_failsafe_though_the_autopilot_sends_its_last_location_on():
+    """ArduPilot keeps sending GLOBAL_POSITION_INT without a fix (its last location); GPS_RAW_INT says so."""
+    h = _engaged_harness()
+    h.vehicle.gps_fix_type = 3
+    h.run(1.0)
+    assert h.companion.engaged
+    h.vehicle.frozen_ne = h.vehicle.ne.copy()
+    h.vehicle.gps_fix_type = 1  # NO_FIX
+    t_lost = h.clock.now()
+    h.run(1.0)
+    assert not h.companion.engaged and h.companion.failsafes == 1
+    fs_time, text = next((t, text) for t, text in h.companion.events if "failsafe" in text)
+    assert "no GPS fix" in text and 0.5 <= fs_time - t_lost <= 0.7
+    h.vehicle.gps_fix_type, h.vehicle.frozen_ne = 3, None
+    h.run(1.0)
+    assert h.companion._ready(h.clock.now()) == (True, "")  # fix back: ready once the pilot selects MANUAL again
+
+
 def test_position_staleness_has_its_own_limit():
     h = _engaged_harness(CompanionConfig(position_stale_s=1.5))
     h.vehicle.send_position = False

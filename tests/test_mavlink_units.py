@@ -354,12 +354,19 @@ def test_modes_flags_and_arming_rules(core):
 
 def test_without_a_position_only_an_armed_boat_is_kept_out_of_the_modes_that_need_one():
     sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    assert sim.telemetry.global_position_int().lat == 0  # before the first fix: 0, 0, as ArduPilot
     for _ in range(15):
         sim.physics_step()
     v = sim.vehicle
+    with_fix = sim.telemetry.global_position_int()
+    assert with_fix.lat != 0 and sim.telemetry.gps_raw_int().fix_type == 3
     sim.params.set("SIM_GPS_DISABLE", 1)
     sim.physics_step()
     assert not sim.gps_ok
+    # ArduPilot sends its last location on without a fix ("we send stale data"); GPS_RAW_INT tells the loss
+    lost = sim.telemetry.global_position_int()
+    assert (lost.lat, lost.lon, lost.vx, lost.vy) == (with_fix.lat, with_fix.lon, 0, 0)
+    assert sim.telemetry.gps_raw_int().fix_type < 3
     assert v.set_mode(vh.GUIDED) and v.set_mode(vh.AUTO) and v.set_mode(vh.ACRO)  # disarmed: Mode::enter skips it
     assert not v.set_mode(vh.LOITER)  # its own _enter needs a stopping point
     assert not v.arm(force=False, gps_ok=sim.gps_ok)  # ACRO needs a velocity estimate

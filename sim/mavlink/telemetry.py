@@ -59,6 +59,7 @@ class Telemetry:
 
     def __init__(self, core) -> None:
         self.core = core
+        self._last_fix_latlon_e7 = (0, 0)  # the last position sent with a fix (degE7), for when it is lost
         self.builders = {
             st.SYS_STATUS: self.sys_status, st.SYSTEM_TIME: self.system_time, st.GPS_RAW_INT: self.gps_raw_int,
             st.ATTITUDE: self.attitude, st.LOCAL_POSITION_NED: self.local_position_ned,
@@ -138,7 +139,7 @@ class Telemetry:
         origin_alt_mm = int(round(c.origin.alt_m * 1000))
         if not c.gps_ok:
             return mavlink.MAVLink_gps_raw_int_message(self.usec, 1, 0, 0, 0, 65535, 65535, 0, 65535, 0)
-        lat, lon = self._gnss_latlon_e7()
+        lat, lon = self._last_fix_latlon_e7 = self._gnss_latlon_e7()
         vn, ve = c.plant.velocity_ne_mps
         speed = math.hypot(vn, ve)
         cog = _cdeg(math.atan2(ve, vn)) if speed > 0.2 else 0
@@ -148,10 +149,13 @@ class Telemetry:
                                                    2 * h_acc, 100, 0, 0)
 
     def global_position_int(self):
+        """Also without a fix, as ArduPilot: its last location (0, 0 before the first fix) and no velocity."""
         c = self.core
         if not c.gps_ok:
-            return None
-        lat, lon = self._gnss_latlon_e7()
+            lat, lon = self._last_fix_latlon_e7
+            return mavlink.MAVLink_global_position_int_message(self.boot_ms, lat, lon, int(round(c.origin.alt_m * 1000)),
+                                                               0, 0, 0, 0, _cdeg(c.plant.compass_rad))
+        lat, lon = self._last_fix_latlon_e7 = self._gnss_latlon_e7()
         vn, ve = c.plant.velocity_ne_mps
         return mavlink.MAVLink_global_position_int_message(self.boot_ms, lat, lon, int(round(c.origin.alt_m * 1000)),
                                                            0, int(round(vn * 100)), int(round(ve * 100)), 0,
