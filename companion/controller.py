@@ -49,6 +49,11 @@ FAN_SOURCE_TIMEOUT_S = 2.0
 """Silence (vehicle s) after which another component's fan is taken instead."""
 PARAMS = (*P.GCS_SYSID_PARAMS, "RC1_MIN", "RC1_TRIM", "RC1_MAX", "RC1_DZ", "RC1_REVERSED", "RC3_MIN", "RC3_TRIM",
           "RC3_MAX", "RC3_DZ", "RC3_REVERSED", "CRUISE_THROTTLE", "RC_OVERRIDE_TIME", "SIM_SPEEDUP")
+CALIBRATION_PARAMS = ("RC1_MIN", "RC1_TRIM", "RC1_MAX", "RC1_REVERSED", "RC3_MIN", "RC3_TRIM", "RC3_MAX",
+                      "RC3_REVERSED")
+"""Asked until they come: the companion does not steer without them (a reversed ch1 taken as normal
+would mirror every rudder command). The rest of PARAMS fall back to ArduPilot's defaults after
+``param_timeout_s``."""
 DEFAULT_CRUISE_THROTTLE_PCT = 50.0  # ArduPilot Rover's CRUISE_THROTTLE default
 VEHICLE_TIMEOUT_S = 3.0  # heartbeat silence after which the vehicle counts as gone (MAVSDK's figure)
 HEADING_KNOWN_VAR = 0.1  # rad², heading variance below which the estimate may steer
@@ -148,6 +153,8 @@ class Companion:
         self._param_first_s: float | None = None
         self._param_sent_s = -np.inf
         self._sysid_warned_s = -np.inf
+        self._param_defaults_logged = False
+        self._not_ready_reason, self._not_ready_noted_s = "", -np.inf
         # link setup
         self._link_generation = getattr(link, "generation", 0)
         self._setup_due = True
@@ -528,11 +535,12 @@ class Companion:
         if self.perception.ranges(now) is None:
             return False, "no fresh rangefinder"
         if not self.ekf.initialised or now - self.position_s > self.cfg.position_stale_s:
-            return False, "no fresh position" + ("" if self._gnss_fix_ok(now) else " (no GPS fix)")
+            return False, "no fresh position" if self._gnss_fix_ok(now) else "no GPS fix"
         if self.ekf.P[PSI, PSI] >= HEADING_KNOWN_VAR:
             return False, "no heading"
         if not self._params_ready(now):
-            return False, "waiting for parameters"
+            return False, "waiting for " + ", ".join(self._missing_params(CALIBRATION_PARAMS) or
+                                                     self._missing_params(PARAMS))
         return True, ""
 
     def _update_engagement(self, now: float) -> None:
@@ -549,9 +557,12 @@ class Companion:
             log.info("standing by after '%s': the pilot re-engages by leaving MANUAL and selecting it again",
                      self._latch_reason)
         if in_manual and self.armed and not self.latched and now - self.vehicle_hb_s <= VEHICLE_TIMEOUT_S:
-            ok, _ = self._ready(now)
+            ok, reason = self._ready(now)
             if ok:
                 self._engage(now)
+            elif reason != self._not_ready_reason or now - self._not_ready_noted_s > 30.0:
+                self._not_ready_reason, self._not_ready_noted_s = reason, now  # the pilot armed: say why not
+                self._status(P.SEV_NOTICE, f"not steering: {reason}")  # a pilot armed in MANUAL
 
     def _engage(self, now: float) -> None:
         self.engaged = True
@@ -601,7 +612,7 @@ class Companion:
         if self.perception.ranges(now) is None:
             why = f"rangefinder {self.perception.age_s(now):.1f}s old"
         elif now - self.position_s > self.cfg.position_stale_s:
-            why = f"position {now - self.position_s:.1f}s old" + ("" if self._gnss_fix_ok(now) else " (no GPS fix)")
+            why = f"position {now - self.position_s:.1f}s old" if self._gnss_fix_ok(now) else "no GPS fix"
         if why is not None:
             self.failsafes += 1
             self._failsafe_like_stop(f"failsafe: {why}, HOLD")
@@ -649,10 +660,25 @@ class Companion:
         self._overriding = True
 
     # ======================================================================================= tick
+    def _missing_params(self, names: tuple[str, ...]) -> list[str]:
+        """Which of ``names`` the vehicle has not answered (the two names of the GCS sysid count as one)."""
+        missing = {P.canonical_param(n) for n in names if n != "SIM_SPEEDUP"} - set(self.params)
+        return sorted(missing)
+
     def _params_ready(self, now: float) -> bool:
-        if all(P.canonical_param(p) in self.params for p in PARAMS if p != "SIM_SPEEDUP"):
+        """The calibration has come, and the rest too or ``param_timeout_s`` has passed (defaults, logged)."""
+        if self._missing_params(CALIBRATION_PARAMS):
+            return False
+        missing = self._missing_params(PARAMS)
+        if not missing:
             return True
-        return self._param_first_s is not None and now - self._param_first_s >= self.cfg.param_timeout_s
+        if self._param_first_s is None or now - self._param_first_s < self.cfg.param_timeout_s:
+            return False
+        if not self._param_defaults_logged:
+            self._param_defaults_logged = True
+            log.warning("no answer for %s after %.0f s: using ArduPilot's defaults for them", ", ".join(missing),
+                        self.cfg.param_timeout_s)
+        return True
 
     def recover_from_pause(self, pause_s: float, since_s: float, max_messages: int) -> None:
         """The process stood still for ``pause_s`` (vehicle s) from ``since_s`` on, perhaps with the vehicle
@@ -756,7 +782,8 @@ class Companion:
             for name in PARAMS:
                 if name == P.GCS_SYSID_PARAMS[1] and not old_name_asked:
                     continue  # the 4.7 name only once the old one has gone unanswered for a second
-                if P.canonical_param(name) not in self.params and self._param_tries.get(name, 0) < 3:
+                tries_left = name in CALIBRATION_PARAMS or self._param_tries.get(name, 0) < 3
+                if P.canonical_param(name) not in self.params and tries_left:
                     self._param_tries[name] = self._param_tries.get(name, 0) + 1
                     self._send(self.build.param_request_read(*self.vehicle, name))
             if self.cfg.sysid is not None and self.params.get("SYSID_MYGCS", self.sysid) != self.sysid \

@@ -617,6 +617,24 @@ def test_a_lost_gps_fix_is_a_position_failsafe_though_the_autopilot_sends_its_la
     assert h.companion._ready(h.clock.now()) == (True, "")  # fix back: ready once the pilot selects MANUAL again
 
 
+def test_it_does_not_steer_without_the_rc_calibration_but_takes_defaults_for_the_rest():
+    vehicle = FakeVehicle()
+    vehicle.mission, vehicle.armed = [(200.0, 0.0)], True
+    reversed_ch1 = vehicle.params.pop("RC1_REVERSED")  # its answers lost (a busy link, a router that drops them)
+    cruise = vehicle.params.pop("CRUISE_THROTTLE")
+    h = Harness(CompanionConfig(), vehicle=vehicle)
+    h.run(8.0)  # well past param_timeout_s
+    assert not h.companion.engaged
+    assert h.companion._ready(h.clock.now()) == (False, "waiting for RC1_REVERSED")
+    asked = [m for m in h.link.of_type("PARAM_REQUEST_READ") if m.param_id == "RC1_REVERSED"]
+    assert len(asked) >= 6  # asked again each second, not given up after three tries
+    assert any(m.text == "UANOA: not steering: waiting for RC1_REVERSED" for m in h.link.of_type("STATUSTEXT"))
+    vehicle.params["RC1_REVERSED"] = reversed_ch1
+    h.run(1.5)
+    assert h.companion.engaged  # CRUISE_THROTTLE never came: ArduPilot's default stands in
+    assert "CRUISE_THROTTLE" not in h.companion.params and cruise > 0
+
+
 def test_position_staleness_has_its_own_limit():
     h = _engaged_harness(CompanionConfig(position_stale_s=1.5))
     h.vehicle.send_position = False

@@ -165,6 +165,7 @@ class FuzzRig:
         self.vehicle.mission = [(400.0, 0.0), (400.0, 400.0)]
         self.vehicle.armed = True
         self.vehicle.moving = True
+        self.vehicle.gps_fix_type = 3  # GPS_RAW_INT with a 3D fix, as a Rover streams it
         self.policy = RecordingRandomPolicy(seed)
         self.companion = Companion(CompanionConfig(), self.link, self.clock, PolicyRuntime(self.policy))
         self.vehicle.armed = False  # heard first disarmed: a companion started on an armed boat waits for the pilot
