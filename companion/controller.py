@@ -159,6 +159,7 @@ class Companion:
         self._link_generation = getattr(link, "generation", 0)
         self._setup_due = True
         self._stream_seen_s: dict[int, float] = {}
+        self._stream_counts: dict[int, int] = {}  # messages of each id since the last stream check
         self.fan_source: tuple[int, int] | None = None  # (sysid, compid) the fan comes from
         self._stream_check_s = -np.inf
         self._home_request_s = -np.inf
@@ -235,13 +236,15 @@ class Companion:
         src = (msg.get_srcSystem(), msg.get_srcComponent())
         if kind == "HEARTBEAT":
             self._on_heartbeat(msg, src, now)
+            if src == self.vehicle:
+                self._count_stream(msg.get_msgId(), now)
             return
         if kind in FAN_SOURCE_ANY_COMPONENT and self.vehicle is not None and src[0] == self.vehicle[0]:
             if not self._fan_source_ok(src, now):
                 return
         elif src != self.vehicle:
             return  # only the autopilot locked onto at start (and its fan): not a second vehicle or a GCS
-        self._stream_seen_s[msg.get_msgId()] = now
+        self._count_stream(msg.get_msgId(), now)
         handler = getattr(self, f"_on_{kind.lower()}", None)
         if handler is not None:
             try:
@@ -251,6 +254,10 @@ class Companion:
                 if now - self._handler_error_logged_s > 10.0:
                     self._handler_error_logged_s = now
                     log.exception("error handling %s from the vehicle; message ignored", kind)
+
+    def _count_stream(self, msg_id: int, now: float) -> None:
+        self._stream_seen_s[msg_id] = now
+        self._stream_counts[msg_id] = self._stream_counts.get(msg_id, 0) + 1
 
     def _fan_source_ok(self, src: tuple[int, int], now: float) -> bool:
         """Is ``src`` the fan's component? The first component of the vehicle's system to send the fan is
@@ -749,7 +756,7 @@ class Companion:
         self._setup_due = False
         for msg_id, hz in STREAMS_HZ.items():
             self._send(self.build.set_message_interval(*self.vehicle, msg_id, 1.0 / hz))
-        self._stream_check_s = now
+        self._stream_check_s, self._stream_counts = now, {}
         self._send(self.build.request_message(*self.vehicle, P.MSG_HOME_POSITION))
         self._home_request_s = now
         self._param_tries.clear()
@@ -759,11 +766,16 @@ class Companion:
 
     def _request_missing(self, now: float) -> None:
         if now - self._stream_check_s >= 5.0:
-            self._stream_check_s = now
+            window_s, self._stream_check_s = now - self._stream_check_s, now
+            counts, self._stream_counts = self._stream_counts, {}
             for msg_id, hz in STREAMS_HZ.items():
-                if now - self._stream_seen_s.get(msg_id, -np.inf) > 2.0:
+                # a ground station's REQUEST_DATA_STREAM on the same port sets the rate of a whole stream
+                # group in ArduPilot, over the interval asked here: ask again when it came at under half
+                slow = counts.get(msg_id, 0) < 0.5 * hz * window_s
+                if now - self._stream_seen_s.get(msg_id, -np.inf) > 2.0 or slow:
                     if msg_id in REQUIRED_STREAMS:
-                        log.info("no %s for 2 s: requesting it again", STREAM_NAMES[msg_id])
+                        log.info("%s %s: requesting %g Hz again", STREAM_NAMES[msg_id],
+                                 f"at {counts.get(msg_id, 0) / window_s:.1f} Hz" if slow else "absent for 2 s", hz)
                     self._send(self.build.set_message_interval(*self.vehicle, msg_id, 1.0 / hz))
             if now - self._stream_seen_s.get(P.MSG_OBSTACLE_DISTANCE, -np.inf) > 2.0:
                 fallback = now - self.perception.bank.newest_s() <= self.perception.max_age_s

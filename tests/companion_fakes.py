@@ -114,6 +114,8 @@ class FakeVehicle:
         self.send_ranges = True
         self.send_heartbeat = True
         self.send_position = True
+        self.position_every = 1  # GLOBAL_POSITION_INT with every n-th sensor frame (10 Hz / n)
+        self._sensor_frames = 0
         self.gnss_offset = np.zeros(2)
         self.gps_fix_type: int | None = None  # GPS_RAW_INT's fix_type; None: GPS_RAW_INT not sent
         self.frozen_ne: np.ndarray | None = None  # GLOBAL_POSITION_INT's position, when held (ArduPilot without a fix)
@@ -150,7 +152,8 @@ class FakeVehicle:
 
     def sensors(self, t_s: float) -> list:
         out = [self.attitude(t_s)]
-        if self.send_position:
+        self._sensor_frames += 1
+        if self.send_position and self._sensor_frames % self.position_every == 0:
             out.append(self.global_position_int(t_s))
         if self.gps_fix_type is not None:
             out.append(self.make("gps_raw_int", int(t_s * 1e6), self.gps_fix_type, 0, 0, 0, 65535, 65535, 0, 65535, 12))

@@ -635,6 +635,21 @@ def test_it_does_not_steer_without_the_rc_calibration_but_takes_defaults_for_the
     assert "CRUISE_THROTTLE" not in h.companion.params and cruise > 0
 
 
+def test_a_stream_slowed_by_a_ground_stations_request_is_asked_for_again():
+    """A GCS's REQUEST_DATA_STREAM sets a whole stream group's rate in ArduPilot, over the companion's."""
+    h = _engaged_harness()
+    h.vehicle.position_every = 5  # GLOBAL_POSITION_INT at 2 Hz instead of the 10 asked
+    start = len(h.link.sent)
+    h.run(10.5)  # two stream checks, 5 s apart
+    asked = [m for m in h.link.of_type("COMMAND_LONG", start) if m.command == 511 and m.param1 == 33]
+    assert asked and asked[0].param2 == pytest.approx(100_000)  # µs: 10 Hz again
+    h.vehicle.position_every = 1
+    h.run(5.0)
+    start = len(h.link.sent)
+    h.run(5.0)
+    assert not [m for m in h.link.of_type("COMMAND_LONG", start) if m.command == 511 and m.param1 == 33]
+
+
 def test_position_staleness_has_its_own_limit():
     h = _engaged_harness(CompanionConfig(position_stale_s=1.5))
     h.vehicle.send_position = False
