@@ -475,11 +475,12 @@ class Companion:
     _on_mission_item = _on_mission_item_int
 
     def _on_mission_current(self, msg, now: float) -> None:
-        total = getattr(msg, "total", 0)
-        if self._cli_goal is None and total and self._mission_total is not None and total != self._mission_total:
+        # ArduPilot's item count leaves home out, so a cleared mission reads 0 (a firmware without the
+        # field sends 0 throughout, which never changes)
+        total = int(getattr(msg, "total", 0))
+        if self._cli_goal is None and self._mission_total is not None and total != self._mission_total:
             self._mission_reread = True
-        if total:
-            self._mission_total = total
+        self._mission_total = total
 
     def _on_mission_ack(self, msg, now: float) -> None:
         # An upload by a ground station ends with the vehicle's ACCEPTED ack to it.
@@ -515,8 +516,16 @@ class Companion:
     def _build_goals(self) -> None:
         if self.origin is None or self._waypoints is None:
             return
-        self.goals = GoalSequence(self._waypoints, self.origin.to_ne)
-        self.runtime.reset()
+        previous, self.goals = self.goals, GoalSequence(self._waypoints, self.origin.to_ne)
+        if previous is not None:
+            self.goals.resume_after(previous)  # an edited mission does not send the boat back to WP 1
+            if self.goals.index:
+                log.info("mission edited: %d waypoint(s) already reached, sailing to WP %s", self.goals.index,
+                         self.goals.current.seq if self.goals.current else "-")
+        same_goal = previous is not None and previous.current is not None and self.goals.current is not None \
+            and np.allclose(previous.current_ne(), self.goals.current_ne(), atol=0.01)
+        if not same_goal:
+            self.runtime.reset()  # a new goal starts a new episode for the policy's memory
         if self.engaged and self.goals.finished:
             self._disengage("mission has no waypoints", release=True)
 

@@ -146,3 +146,13 @@ class GoalSequence:
 
     def same_as(self, waypoints: list[Waypoint]) -> bool:
         return waypoints == self.waypoints
+
+    def resume_after(self, previous: "GoalSequence") -> None:
+        """Carry ``previous``'s progress into this edited mission: the waypoints it had reached are skipped
+        while this one starts with them in the same order (by position, 1e-7° apart at most)."""
+        done = 0
+        for old, new in zip(previous.waypoints[:previous.index], self.waypoints):
+            if abs(old.lat_deg - new.lat_deg) > 1e-7 or abs(old.lon_deg - new.lon_deg) > 1e-7:
+                break
+            done += 1
+        self.index = done

@@ -409,6 +409,29 @@ def test_a_new_mission_is_read_and_restarts_the_goals():
     assert len(h.companion.goals) == 2 and h.companion.engaged
 
 
+def test_an_edited_mission_keeps_the_waypoints_already_reached_and_a_cleared_one_is_noticed_at_once():
+    h = Harness(CompanionConfig(arm=True), SeekGoalPolicy())
+    h.vehicle.mission = [(40.0, 0.0), (40.0, 40.0)]
+    h.vehicle.moving = True
+    h.deliver(h.vehicle.make("mission_current", 1, 2, 0, 0))
+    for _ in range(60):
+        h.run(0.5, dt_s=0.02)
+        if h.companion.goals is not None and h.companion.goals.index:
+            break
+    assert h.companion.goals.index == 1 and h.companion.engaged  # WP 1 reached, sailing to WP 2
+    decisions = h.companion.runtime.decisions
+    h.vehicle.mission = [(40.0, 0.0), (40.0, 40.0), (0.0, 40.0)]  # a GCS appends a waypoint
+    h.deliver(h.vehicle.make("mission_current", 2, 3, 0, 0))
+    h.run(1.0, dt_s=0.02)
+    assert len(h.companion.goals) == 3 and h.companion.goals.index == 1  # still to WP 2, not back to WP 1
+    assert h.companion.runtime.decisions > decisions and h.companion.engaged
+    h.vehicle.mission = []  # cleared: ArduPilot's MISSION_CURRENT counts 0 items (home left out)
+    h.deliver(h.vehicle.make("mission_current", 0, 0, 1, 0))
+    h.run(1.0, dt_s=0.02)
+    assert not h.companion.engaged
+    assert any("mission has no waypoints" in t for _, t in h.companion.events)
+
+
 def test_goal_from_the_command_line_overrides_the_mission():
     from sim.geodesy import DEFAULT_ORIGIN
 

@@ -216,3 +216,20 @@ def test_waypoint_equality_detects_mission_changes():
     a = [Waypoint(1, 63.0, 10.0, 5.0)]
     assert GoalSequence(a, DEFAULT_ORIGIN.to_ne).same_as([Waypoint(1, 63.0, 10.0, 5.0)])
     assert not GoalSequence(a, DEFAULT_ORIGIN.to_ne).same_as([Waypoint(1, 63.0, 10.1, 5.0)])
+
+
+def test_an_edited_mission_resumes_after_the_waypoints_it_starts_with_that_were_reached():
+    from companion.goals import GoalSequence, Waypoint
+
+    def seq(*points):
+        return GoalSequence([Waypoint(i + 1, lat, lon, 10.0) for i, (lat, lon) in enumerate(points)],
+                            lambda lat, lon: (lat * 1e5, lon * 1e5))
+
+    old = seq((1.0, 1.0), (2.0, 2.0), (3.0, 3.0))
+    old.advance(), old.advance()  # two reached
+    appended, moved_first, shorter = seq((1.0, 1.0), (2.0, 2.0), (3.0, 3.0), (4.0, 4.0)), \
+        seq((1.5, 1.0), (2.0, 2.0), (3.0, 3.0)), seq((1.0, 1.0))
+    for new, index in ((appended, 2), (moved_first, 0), (shorter, 1)):
+        new.resume_after(old)
+        assert new.index == index
+    assert shorter.finished  # its only waypoint was reached already
