@@ -20,7 +20,7 @@ import sys
 
 from companion.clock import Clock
 from companion.controller import Companion, CompanionConfig
-from companion.help_format import DefaultsHelpFormatter, mavlink_id, percent, positive_float
+from companion.help_format import DefaultsHelpFormatter, baud_rate, mavlink_id, percent, positive_float
 from companion.link import MavlinkLink, connection_problem
 from companion.perception import FanConfig
 from companion.policy_runtime import POLICY_NAMES, PolicyLoadError, PolicyRuntime, load_policy, policy_fan
@@ -68,7 +68,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--sysid", type=mavlink_id, default=None,
                    help="sysid to send as (default: the vehicle's SYSID_MYGCS, the only sysid whose RC "
                         "overrides it obeys)")
-    p.add_argument("--baud", type=int, default=921600, help="serial baud rate when not given in --connect")
+    p.add_argument("--baud", type=baud_rate, default=921600, help="serial baud rate when not given in --connect")
     p.add_argument("--wp-radius", type=positive_float, default=10.0, help="waypoint acceptance radius (m) when the "
                                                                 "mission item gives none")
     p.add_argument("--time-scale", type=positive_float, default=None,

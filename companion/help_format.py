@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 
 
 class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -18,10 +19,10 @@ class DefaultsHelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
 
 
 def positive_float(text: str) -> float:
-    """argparse type: a number above 0."""
+    """argparse type: a finite number above 0 (not nan, not inf)."""
     value = float(text)
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"must be above 0, got {text}")
+    if not (value > 0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(f"must be a finite number above 0, got {text}")
     return value
 
 
@@ -42,3 +43,18 @@ def percent(text: str) -> float:
     if not 0.0 <= value <= 100.0:
         raise argparse.ArgumentTypeError(f"a percentage lies from 0 to 100, got {text}")
     return value
+
+
+def baud_rate(text: str) -> int:
+    """argparse type: a serial rate the autopilot offers (``companion.link.STANDARD_BAUDS``)."""
+    from companion.link import baud_problem
+
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a baud rate such as 921600, got {text!r}") from None
+    problem = baud_problem(value)
+    if problem:
+        raise argparse.ArgumentTypeError(problem)
+    return value
+

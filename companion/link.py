@@ -35,6 +35,28 @@ MAVSDK_PREFIXES = {"serial://": "/dev/ttyUSB0,921600", "udpin://": "udpin:0.0.0.
                    "udpout://": "udpout:HOST:14540", "tcpout://": "tcp:HOST:5760", "tcpin://": "tcpin:0.0.0.0:5760",
                    "udp://": "udpin:0.0.0.0:14540", "tcp://": "tcp:HOST:5760"}
 """MAVSDK connection URLs, which users bring from MAVSDK examples, and the pymavlink string for each."""
+STANDARD_BAUDS = (9600, 19200, 38400, 57600, 111100, 115200, 230400, 256000, 460800, 500000, 921600, 1500000,
+                  2000000)
+"""Rates ArduPilot's SERIALn_BAUD offers (its values 9, 19, 38, 57, 111, 115, 230, 256, 460, 500, 921, 1500, 2000)."""
+
+
+def baud_problem(baud: int) -> str | None:
+    """What is wrong with a serial baud rate, or None for one of ``STANDARD_BAUDS``."""
+    if baud in STANDARD_BAUDS:
+        return None
+    shorthand = {int(str(b)[:-3]) if b != 111100 else 111: b for b in STANDARD_BAUDS}
+    hint = f"; {baud} is ArduPilot's SERIALn_BAUD shorthand for {shorthand[baud]}" if baud in shorthand else ""
+    return f"{baud} is not a rate the autopilot offers ({', '.join(map(str, STANDARD_BAUDS))}){hint}"
+
+
+def _baud_suffix_problem(connection: str) -> str | None:
+    """What is wrong with the baud rate after a serial device's comma (``/dev/ttyUSB0,921600``), if any."""
+    device, comma, baud = connection.partition(",")
+    if not comma:
+        return None
+    if not baud.isdigit():
+        return f"the part after ',' must be the baud rate, e.g. {device},921600"
+    return baud_problem(int(baud))
 
 
 def connection_problem(connection: str) -> str | None:
@@ -49,7 +71,7 @@ def connection_problem(connection: str) -> str | None:
     if connection.startswith(OTHER_PREFIXES):
         return None
     if connection.startswith("/dev/"):
-        return None
+        return _baud_suffix_problem(connection)
     prefix = next((p for p in NETWORK_PREFIXES if connection.startswith(p)), None)
     if prefix is not None or (":" in connection and not re.match(r"\\\\\.\\", connection)):
         host, _, port = connection[len(prefix or ""):].rpartition(":")
@@ -58,6 +80,8 @@ def connection_problem(connection: str) -> str | None:
                     "(e.g. tcp:127.0.0.1:5760, udpin:0.0.0.0:14550)")
         return None
     device = connection.split(",", 1)[0]
+    if _baud_suffix_problem(connection):
+        return _baud_suffix_problem(connection)
     if re.fullmatch(r"(\\\\\.\\)?COM\d+", device, re.IGNORECASE) \
             or os.path.exists(device):
         return None

@@ -99,6 +99,16 @@ def test_malformed_connection_strings_are_refused_at_start(capsys, tmp_path):
     with pytest.raises(SystemExit) as exit_:  # before any connection attempt: nothing retries for ever
         companion_main(["--connect", "tcp:localhost"])
     assert exit_.value.code == 2 and "--connect: expected tcp:HOST:PORT" in capsys.readouterr().err
+    # a serial device's baud rate: a number the autopilot offers, after the comma or with --baud
+    assert "must be the baud rate, e.g. /dev/ttyUSB0,921600" in connection_problem("/dev/ttyUSB0,abc")
+    assert "not a rate the autopilot offers" in connection_problem("/dev/ttyUSB0,12345")
+    assert "shorthand for 921600" in connection_problem("COM3,921")
+    for argv, error in ((["--connect", "/dev/ttyUSB0,abc"], "must be the baud rate"),
+                        (["--connect", "/dev/ttyUSB0", "--baud", "-9"], "--baud: -9 is not a rate"),
+                        (["--connect", "/dev/ttyUSB0", "--baud", "fast"], "expected a baud rate such as 921600")):
+        with pytest.raises(SystemExit) as exit_:
+            companion_main(argv)
+        assert exit_.value.code == 2 and error in capsys.readouterr().err, argv
 
 
 def test_a_serial_port_held_by_another_program_is_left_alone_and_a_claimed_one_is_exclusive():

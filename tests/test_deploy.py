@@ -65,7 +65,7 @@ def test_relative_checkpoint_is_taken_from_the_config_folder(tmp_path):
     ('[link]\nconnection = "/dev/ttyUSB0"\n[companion]\nsysid = "255"\n', ["[companion] sysid", "must be an integer"]),
     ('[link]\nconnection = "/dev/ttyUSB0"\n[companion]\nsysid = 300\n', ["[companion] sysid = 300", "1..255"]),
     ('[link]\nconnection = "/dev/ttyUSB0"\n[vehicle]\nsysid = 0\n', ["[vehicle] sysid = 0", "1..255"]),
-    ('[link]\nconnection = "/dev/ttyUSB0"\nbaud = 921\n', ["[link] baud = 921", "write baud = 921600"]),
+    ('[link]\nconnection = "/dev/ttyUSB0"\nbaud = 921\n', ["[link] baud = 921", "shorthand for 921600"]),
     ('[link]\nconnection = "/dev/ttyUSB0,57600"\nbaud = 921600\n', ["[link] connection", "give it once"]),
     ('[link]\nconnection = "serial:///dev/ttyUSB0:921600"\n', ["MAVSDK URL", '"/dev/ttyUSB0,921600"']),
     ('[link]\nconnection = "ttyUSB0"\n', ["[link] connection", "/dev/"]),
@@ -417,6 +417,15 @@ def test_preflight_without_a_vehicle_fails_fast(tmp_path):
     assert not results[0].ok and "cannot open" in results[0].detail and results[0].fix
     assert all(not r.ok and "not checked" in r.detail for r in results[1:-1])
     assert results[-1].ok  # the gap follower needs no checkpoint
+
+
+@pytest.mark.parametrize("argv, error", [(["--timeout", "nan"], "--timeout: must be a finite number above 0"),
+                                         (["--timeout", "0"], "--timeout: must be a finite number above 0"),
+                                         (["--baud", "115"], "shorthand for 115200")])
+def test_preflight_refuses_bad_options_before_listening(argv, error, capsys):
+    with pytest.raises(SystemExit) as exit_:  # a NaN timeout would never end
+        main(["preflight", "--connect", "tcp:127.0.0.1:9", "--policy", "gap", *argv])
+    assert exit_.value.code == 2 and error in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------------------ preflight on the sim

@@ -16,7 +16,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from companion.help_format import DefaultsHelpFormatter, mavlink_id
+from companion.help_format import DefaultsHelpFormatter, baud_rate, mavlink_id, positive_float
 from companion.policy_runtime import POLICY_NAMES
 from sim.cli_paths import output_file
 
@@ -50,9 +50,10 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--config", help="companion config: sysids, policy, checkpoint, link")
     s.add_argument("--checkpoint", help="checkpoint or TorchScript file to load (default: the config's)")
     s.add_argument("--policy", choices=POLICY_NAMES, help="policy name (default: the config's, else uanoa)")
-    s.add_argument("--baud", type=int, help="serial baud rate (default: the config's, else 921600)")
+    s.add_argument("--baud", type=baud_rate, help="serial baud rate (default: the config's, else 921600)")
     s.add_argument("--sysid", type=mavlink_id, help="the companion's sysid (default: the config's, else 255)")
-    s.add_argument("--timeout", type=float, default=10.0, help="longest time (s) spent listening to the vehicle")
+    s.add_argument("--timeout", type=positive_float, default=10.0,
+                   help="longest time (s) spent listening to the vehicle")
     return p
 
 
@@ -125,9 +126,6 @@ def _preflight(args) -> int:
             kw[key] = value
     if "connection" not in kw:
         print("uanoa-deploy preflight: give --connect CONN or --config FILE", file=sys.stderr)
-        return EXIT_USAGE
-    if args.timeout <= 0:
-        print("uanoa-deploy preflight: --timeout must be positive", file=sys.stderr)
         return EXIT_USAGE
     results = run_preflight(PreflightOptions(timeout_s=args.timeout, **kw))
     print(report(results))

@@ -15,13 +15,10 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
-from companion.link import connection_problem, serial_device
+from companion.link import baud_problem, connection_problem, serial_device
 from policies.base import POLICY_NAMES
 
 LEARNED_POLICIES = ("uanoa", "dqn")
-STANDARD_BAUDS = (9600, 19200, 38400, 57600, 111100, 115200, 230400, 256000, 460800, 500000, 921600, 1500000,
-                  2000000)
-"""Rates ArduPilot's SERIALn_BAUD offers (its values 9, 19, 38, 57, 111, 115, 230, 256, 460, 500, 921, 1500, 2000)."""
 """MAVSDK-style URLs people paste by habit, with the pymavlink form to write instead."""
 
 
@@ -177,11 +174,7 @@ def parse_config(data: dict[str, Any], path: str | Path = "<config>", base_dir: 
             raise fail("connection", conn, "expected a serial device under /dev/ (e.g. \"/dev/ttyUSB0\") or "
                                            "tcp:HOST:PORT, udpin:0.0.0.0:PORT, udpout:HOST:PORT")
         if "," in conn:
-            try:
-                conn_baud = int(conn.split(",", 1)[1])
-            except ValueError:
-                raise fail("connection", conn, "the part after ',' must be the baud rate, e.g. "
-                                               "\"/dev/ttyUSB0,921600\"; or give baud separately") from None
+            conn_baud = int(conn.split(",", 1)[1])  # a number: connection_problem checked it
             if "baud" in values and values["baud"] != conn_baud:
                 raise fail("connection", conn, f"gives baud {conn_baud} but [link] baud = {values['baud']}; "
                                                "give it once")
@@ -189,11 +182,8 @@ def parse_config(data: dict[str, Any], path: str | Path = "<config>", base_dir: 
             conn = device
     values["connection"] = conn
     baud = values.get("baud", keys["baud"].default)
-    if baud not in STANDARD_BAUDS:
-        shorthand = {int(str(b)[:-3]) if b != 111100 else 111: b for b in STANDARD_BAUDS if b >= 9600}
-        hint = (f"; {baud} is ArduPilot's SERIALn_BAUD shorthand, write baud = {shorthand[baud]}"
-                if baud in shorthand else "")
-        raise fail("baud", baud, f"not a rate the autopilot offers ({', '.join(map(str, STANDARD_BAUDS))}){hint}")
+    if baud_problem(baud):
+        raise fail("baud", baud, baud_problem(baud))
 
     # signing
     if "signing_key" in values:
