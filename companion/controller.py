@@ -57,6 +57,7 @@ would mirror every rudder command). The rest of PARAMS fall back to ArduPilot's 
 DEFAULT_CRUISE_THROTTLE_PCT = 50.0  # ArduPilot Rover's CRUISE_THROTTLE default
 VEHICLE_TIMEOUT_S = 3.0  # heartbeat silence after which the vehicle counts as gone (MAVSDK's figure)
 HEADING_KNOWN_VAR = 0.1  # rad², heading variance below which the estimate may steer
+HOLD_RETRIES, HOLD_RETRY_S = 3, 1.0  # after a stop, HOLD is asked again up to 3 times, 1 s apart
 PREFIX = "UANOA: "
 PWM_LIMITS_US = (1000, 2000)
 """Every steering and throttle value the companion sends lies here (also the preflight's RC limits)."""
@@ -155,6 +156,7 @@ class Companion:
         self._sysid_warned_s = -np.inf
         self._param_defaults_logged = False
         self._not_ready_reason, self._not_ready_noted_s = "", -np.inf
+        self._hold_retries, self._hold_retry_s = 0, np.inf  # HOLD asked again after a stop (_hold_tick)
         # link setup
         self._link_generation = getattr(link, "generation", 0)
         self._setup_due = True
@@ -194,8 +196,6 @@ class Companion:
         self._release_left = 0
         self._release_next_s = 0.0
         self.decision_due_s = np.inf
-        self._new_range = False
-        self._range_rx_perf: float | None = None
         self.last_observation: np.ndarray | None = None
         self.latencies_s: deque[float] = deque(maxlen=100_000)
         self.events: list[tuple[float, str]] = []
@@ -457,12 +457,11 @@ class Companion:
             self._on_new_ranges(now)
 
     def _on_new_ranges(self, now: float) -> None:
-        self._range_rx_perf = time.perf_counter()
-        self._new_range = True
+        rx_perf = time.perf_counter()
         if self.engaged and not self._catching_up and now >= self.decision_due_s - 0.02:
             self._check_failsafe(now)
             if self.engaged:
-                self._decide(now)
+                self._decide(now, fan_rx_perf=rx_perf)
 
     def _on_mission_count(self, msg, now: float) -> None:
         if self.download is not None and msg.target_system in (0, self.sysid):
@@ -614,6 +613,7 @@ class Companion:
         cal1, cal3 = ChannelCal.from_params(self.params, 1), ChannelCal.from_params(self.params, 3)
         self._send(self.build.rc_override(*self.vehicle, safe_pwm(cal1.trim_us), safe_pwm(cal3.trim_us)))
         self._send(self.build.set_mode(*self.vehicle, P.MODE_HOLD))
+        self._hold_retries, self._hold_retry_s = HOLD_RETRIES, now + HOLD_RETRY_S
         self.engaged = False
         self.latched = True
         self._latch_reason, self._latch_noted_s = why, -np.inf
@@ -634,7 +634,9 @@ class Companion:
             self._failsafe_like_stop(f"failsafe: {why}, HOLD")
 
     # ===================================================================================== decide
-    def _decide(self, now: float) -> None:
+    def _decide(self, now: float, fan_rx_perf: float | None = None) -> None:
+        """One decision and its override; ``fan_rx_perf``: when the fan frame it answers came
+        (``time.perf_counter``), for the latency figures."""
         self.ekf.predict_to(now)
         self._check_waypoint(now)
         if not self.engaged:
@@ -658,9 +660,8 @@ class Companion:
                 pos[0], pos[1], np.rad2deg(heading), goal[0], goal[1], np.round(ranges, 1).tolist(), self.rudder_deg)
         self.steer_pwm = rudder_deg_to_pwm(self.rudder_deg, ChannelCal.from_params(self.params, 1))
         self._send_override(now)
-        if self._new_range and self._range_rx_perf is not None:
-            self.latencies_s.append(time.perf_counter() - self._range_rx_perf)
-        self._new_range = False
+        if fan_rx_perf is not None:  # only a decision on a frame just in times the companion's own work
+            self.latencies_s.append(time.perf_counter() - fan_rx_perf)
         finite = ranges[np.isfinite(ranges)]
         t_ms = self._time_boot_ms(now)
         self._send(self.build.named_value_float(t_ms, "rudder", self.rudder_deg))
@@ -749,6 +750,7 @@ class Companion:
             self._setup_link(now)
         self._request_missing(now)
         self._mission_tick(now)
+        self._hold_tick(now)
         if self.engaged:
             self._check_failsafe(now)
         if self.engaged and now - self.vehicle_hb_s > VEHICLE_TIMEOUT_S:
@@ -760,6 +762,21 @@ class Companion:
         if self.engaged and now - self._override_s >= self.cfg.override_period_s:
             self._send_override(now)
         self._arm_tick(now)
+
+    def _hold_tick(self, now: float) -> None:
+        """Ask for HOLD again while the boat stays in MANUAL after a stop (a lost or refused command);
+        a mode the pilot selects ends the retries."""
+        if self._hold_retries == 0 or now < self._hold_retry_s:
+            return
+        if self.mode != P.MODE_MANUAL:
+            self._hold_retries = 0
+            return
+        self._hold_retries -= 1
+        self._hold_retry_s = now + HOLD_RETRY_S
+        self._send(self.build.set_mode(*self.vehicle, P.MODE_HOLD))
+        if self._hold_retries == 0:
+            log.warning("the vehicle stayed in MANUAL after %d requests for HOLD: the pilot's radio has the boat",
+                        HOLD_RETRIES + 1)
 
     def _setup_link(self, now: float) -> None:
         self._setup_due = False

@@ -673,6 +673,33 @@ def test_a_stream_slowed_by_a_ground_stations_request_is_asked_for_again():
     assert not [m for m in h.link.of_type("COMMAND_LONG", start) if m.command == 511 and m.param1 == 33]
 
 
+def test_latency_is_timed_only_for_decisions_on_a_fan_frame_just_in():
+    """The decision at engagement answers an older frame: its age is no processing latency."""
+    h = _engaged_harness()
+    h.run(5.0)
+    h.vehicle.mode = HOLD
+    h.deliver(h.vehicle.heartbeat())
+    h.vehicle.mode = MANUAL
+    h.deliver(h.vehicle.heartbeat())  # engaged again: one more decision off a frame
+    h.run(2.0)
+    assert len(h.companion.latencies_s) == h.companion.runtime.decisions - 2  # both engagements untimed
+
+
+@pytest.mark.parametrize("pilot_selects_loiter", [False, True])
+def test_hold_is_asked_again_while_the_boat_stays_in_manual_after_a_failsafe(pilot_selects_loiter):
+    h = _engaged_harness()
+    h.vehicle.ignore_mode_commands = True  # DO_SET_MODE lost (or refused)
+    start = len(h.link.sent)
+    h.vehicle.send_ranges = False
+    h.run(1.7)  # the failsafe at 0.5 s, a retry at 1.5 s
+    if pilot_selects_loiter:
+        h.vehicle.mode = 5
+        h.deliver(h.vehicle.heartbeat())
+    h.run(4.0)
+    holds = [m for m in h.link.of_type("COMMAND_LONG", start) if m.command == 176 and m.param2 == HOLD]
+    assert len(holds) == (2 if pilot_selects_loiter else 4)  # once, then up to three retries 1 s apart
+
+
 def test_position_staleness_has_its_own_limit():
     h = _engaged_harness(CompanionConfig(position_stale_s=1.5))
     h.vehicle.send_position = False
