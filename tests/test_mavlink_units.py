@@ -343,7 +343,8 @@ def test_modes_flags_and_arming_rules(core):
     saved = list(core.missions.mission)
     core.missions.clear(0)
     assert not v.set_mode(vh.AUTO)
-    assert ("statustext", (4, "No Mission. Can't set AUTO.")) in v.events
+    assert ("statustext", (5, "No Mission. Can't set AUTO.")) in v.events
+    assert ("statustext", (4, "No such mode 99")) in v.events and ("statustext", (4, "Flight mode change failed")) in v.events
     core.missions.replace(0, saved)
     assert v.set_mode(vh.AUTO) and v.set_mode(vh.MANUAL)
     assert v.prearm_failure(gps_ok=False) is None  # MANUAL and HOLD arm without a GPS fix, as Rover's do
@@ -568,6 +569,27 @@ def test_radio_failsafe_follows_rovers_failsafe_trigger():
     assert v.arm(force=False, gps_ok=sim.gps_ok)
     lose_radio(vh.MANUAL)
     assert v.failsafe_radio and not v.armed and v.mode == vh.MANUAL
+
+
+def test_sys_status_prearm_bit_and_mission_state_as_ardupilot_reports_them():
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    _sail(sim, 1.5)
+    prearm = mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    status = sim.telemetry.sys_status()
+    assert status.onboard_control_sensors_enabled & prearm and status.onboard_control_sensors_health & prearm
+    sim.params.set("SIM_RC_FAIL", 1)
+    _sail(sim, 0.2)
+    assert not sim.telemetry.sys_status().onboard_control_sensors_health & prearm  # "Radio failsafe on"
+    sim.vehicle.arm(force=True, gps_ok=sim.gps_ok)
+    assert sim.telemetry.sys_status().onboard_control_sensors_health & prearm  # healthy whenever armed
+    sim.params.set("ARMING_CHECK", 0)
+    assert not sim.telemetry.sys_status().onboard_control_sensors_enabled & prearm
+    sim.vehicle.disarm()
+    sim.params.set("SIM_RC_FAIL", 0)
+    assert sim.vehicle.set_mode(vh.AUTO)
+    assert sim.telemetry.mission_current().mission_state == mavlink.MISSION_STATE_ACTIVE
+    assert sim.vehicle.set_mode(vh.HOLD)  # a mission left is stopped: NOT_STARTED, never PAUSED
+    assert sim.telemetry.mission_current().mission_state == mavlink.MISSION_STATE_NOT_STARTED
 
 
 def test_mission_start_enters_auto_and_refuses_first_and_last_items():

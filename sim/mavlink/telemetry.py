@@ -97,16 +97,20 @@ class Telemetry:
                                                  v.base_mode, v.mode, v.system_status, 3)
 
     def sys_status(self):
+        """Sensor bits as GCS::update_sensor_status_flags: PREARM_CHECK enabled unless ARMING_CHECK is 0,
+        healthy while armed or while the pre-arm checks pass."""
         c = self.core
-        health = SENSORS
+        health = enabled = SENSORS
+        if c.params["ARMING_CHECK"] == 0:
+            enabled &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
         if not c.gps_ok:
             health &= ~mavlink.MAV_SYS_STATUS_SENSOR_GPS
-        if c.vehicle.prearm_failure(c.gps_ok) is not None:
+        if not c.vehicle.armed and c.vehicle.prearm_failure(c.gps_ok) is not None:
             health &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
         if c.vehicle.failsafe_radio:
             health &= ~mavlink.MAV_SYS_STATUS_SENSOR_RC_RECEIVER
         current_ca = int(abs(c.vehicle.throttle_pct) * 10)  # cA: 0…10 A with throttle (cosmetic)
-        return mavlink.MAVLink_sys_status_message(SENSORS, SENSORS, health, 200, BATTERY_MV, current_ca, 100,
+        return mavlink.MAVLink_sys_status_message(SENSORS, enabled, health, 200, BATTERY_MV, current_ca, 100,
                                                   0, 0, 0, 0, 0, 0)
 
     def system_time(self):
@@ -208,9 +212,7 @@ class Telemetry:
             state = mavlink.MISSION_STATE_COMPLETE
         elif v.mode == 10:
             state = mavlink.MISSION_STATE_ACTIVE
-        elif v.mission_started:
-            state = mavlink.MISSION_STATE_PAUSED
-        else:
+        else:  # AP_Mission stopped (GCS_MAVLINK::mission_state has no PAUSED)
             state = mavlink.MISSION_STATE_NOT_STARTED
         return mavlink.MAVLink_mission_current_message(v.mission_seq, max(items - 1, 0), state, 1 if v.mode == 10 else 0)
 

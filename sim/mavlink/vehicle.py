@@ -97,7 +97,6 @@ class Vehicle:
         self._fs_bad_since: float | None = None
         self.mission_seq = 0
         self.mission_complete = False
-        self.mission_started = False
         self.leg_origin: tuple[float, float] | None = None
         self.guided_target: tuple[float, float] | None = None
         self.loiter_point: tuple[float, float] | None = None
@@ -207,8 +206,8 @@ class Vehicle:
         k = self._k
         if mode == self.mode:
             return True
-        if mode not in SUPPORTED_MODES:
-            self.notify(4, "Flight mode change failed")
+        if mode not in SUPPORTED_MODES:  # Rover::set_mode: a number no mode has is notify_no_such_mode's
+            self.notify(4, "Flight mode change failed" if mode in MODE_NAMES else f"No such mode {mode}")
             log.info("mode change to %s refused: not supported", self.mode_name(mode))
             return False
         # Mode::enter checks the estimate only while armed ("we rely on the arming check"); disarmed, only
@@ -223,13 +222,13 @@ class Vehicle:
             return False
         if mode == AUTO:
             if not self.missions.has_navigation():
-                self.notify(4, "No Mission. Can't set AUTO.")
+                self.notify(5, "No Mission. Can't set AUTO.")  # ModeAuto::_enter, then Rover::set_mode's
+                self.notify(4, "Flight mode change failed")
                 log.info("mode change to AUTO refused: no mission")
                 return False
             if self.mission_complete or self.mission_seq < 1 or self.mission_seq >= len(self.missions.mission):
                 self.mission_seq = 1
                 self.mission_complete = False
-            self.mission_started = True
             self.leg_origin = (k.north_m, k.east_m)
         if mode == GUIDED:
             self.guided_target = None
@@ -284,7 +283,6 @@ class Vehicle:
         """After an upload or clear: restart at item 1 (or stop if no navigation is left)."""
         self.mission_seq = 1 if self.missions.has_navigation() else 0
         self.mission_complete = False
-        self.mission_started = False
         if self._k is not None:
             self.leg_origin = (self._k.north_m, self._k.east_m)
         self.events.append(("mission_current", self.mission_seq))
