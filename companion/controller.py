@@ -65,6 +65,7 @@ GPS_FIX_MAX_AGE_S = 3.0
 """Once GPS_RAW_INT has been heard, GLOBAL_POSITION_INT counts as a fix only while a GPS_RAW_INT this
 recent reports a 3D fix: without one ArduPilot keeps sending GLOBAL_POSITION_INT with its last location
 ("we send stale data", GCS_Common.cpp), so the message's age alone would not reveal the loss."""
+GPS_RAW_INT_REREQUEST_S = 1.5  # GPS_RAW_INT silent this long: asked for again (each second)
 MAX_SPEED_MPS = 50.0  # speeds over ground beyond this are corrupt input, not a boat
 MAX_YAW_RATE_RADPS = 10.0
 
@@ -172,6 +173,7 @@ class Companion:
         self.position_s = -np.inf
         self._compass: tuple[float, float] | None = None  # (yaw rad, time)
         self._gps_fix: tuple[int, float] | None = None  # (GPS_RAW_INT fix_type, time); None: none heard yet
+        self._gps_request_s = -np.inf
         self._velocity_s = -np.inf
         # goals
         self._cli_goal = cfg.goal_latlon
@@ -285,7 +287,6 @@ class Companion:
         if now - self.vehicle_hb_s > VEHICLE_TIMEOUT_S:
             self._setup_due = True
         self.vehicle_hb_s = now
-        self._stream_seen_s[P.MSG_HEARTBEAT] = now
         first = self.mode is None
         self.mode = int(msg.custom_mode)
         self.armed = bool(msg.base_mode & P.MAV_MODE_FLAG_SAFETY_ARMED)
@@ -375,11 +376,17 @@ class Companion:
         self._gps_fix = (fix_type, now)
 
     def _gnss_fix_ok(self, now: float) -> bool:
-        """Does the receiver have a fix (``GPS_FIX_MAX_AGE_S``)? True until GPS_RAW_INT is first heard."""
+        return self._gnss_fix_problem(now) is None
+
+    def _gnss_fix_problem(self, now: float) -> str | None:
+        """Why the receiver's fix is not known good (``GPS_FIX_MAX_AGE_S``), or None; None until GPS_RAW_INT
+        is first heard."""
         if self._gps_fix is None:
-            return True
+            return None
         fix_type, heard_s = self._gps_fix
-        return fix_type >= P.GPS_FIX_TYPE_3D and now - heard_s <= GPS_FIX_MAX_AGE_S
+        if now - heard_s > GPS_FIX_MAX_AGE_S:
+            return f"no GPS_RAW_INT for {now - heard_s:.0f}s"
+        return None if fix_type >= P.GPS_FIX_TYPE_3D else "no GPS fix"
 
     def _on_global_position_int(self, msg, now: float) -> None:
         if msg.lat == 0 and msg.lon == 0:
@@ -488,6 +495,8 @@ class Companion:
             self._mission_reread = True
 
     def _on_command_ack(self, msg, now: float) -> None:
+        if msg.command == P.MAV_CMD_DO_SET_MODE and msg.result == P.MAV_RESULT_ACCEPTED:
+            self._hold_retries = 0  # the mode change was taken: whatever the pilot selects next stands
         if msg.target_system in (0, self.sysid) and msg.result != P.MAV_RESULT_ACCEPTED:
             # SET_MESSAGE_INTERVAL for HEARTBEAT is refused by ArduPilot (it is always 1 Hz): not news
             (log.debug if msg.command == P.MAV_CMD_SET_MESSAGE_INTERVAL else log.info)(
@@ -525,8 +534,9 @@ class Companion:
             and np.allclose(previous.current_ne(), self.goals.current_ne(), atol=0.01)
         if not same_goal:
             self.runtime.reset()  # a new goal starts a new episode for the policy's memory
-        if self.engaged and self.goals.finished:
-            self._disengage("mission has no waypoints", release=True)
+        if self.engaged and self.goals.finished:  # cleared, or edited down to waypoints already reached
+            self._failsafe_like_stop("mission complete, HOLD" if len(self.goals) else "mission cleared, HOLD",
+                                     severity=P.SEV_INFO)
 
     def _check_waypoint(self, now: float) -> None:
         if self.goals is None or self.goals.finished:
@@ -550,12 +560,12 @@ class Companion:
         if self.perception.ranges(now) is None:
             return False, "no fresh rangefinder"
         if not self.ekf.initialised or now - self.position_s > self.cfg.position_stale_s:
-            return False, "no fresh position" if self._gnss_fix_ok(now) else "no GPS fix"
+            return False, self._gnss_fix_problem(now) or "no fresh position"
         if self.ekf.P[PSI, PSI] >= HEADING_KNOWN_VAR:
             return False, "no heading"
         if not self._params_ready(now):
-            return False, "waiting for " + ", ".join(self._missing_params(CALIBRATION_PARAMS) or
-                                                     self._missing_params(PARAMS))
+            missing = self._missing_params(CALIBRATION_PARAMS) or self._missing_params(PARAMS)
+            return False, "waiting for " + (missing[0] if len(missing) == 1 else f"{len(missing)} parameters")
         return True, ""
 
     def _update_engagement(self, now: float) -> None:
@@ -575,12 +585,16 @@ class Companion:
             ok, reason = self._ready(now)
             if ok:
                 self._engage(now)
-            elif reason != self._not_ready_reason or now - self._not_ready_noted_s > 30.0:
-                self._not_ready_reason, self._not_ready_noted_s = reason, now  # the pilot armed: say why not
-                self._status(P.SEV_NOTICE, f"not steering: {reason}")  # a pilot armed in MANUAL
+            elif (reason != self._not_ready_reason and now - self._not_ready_noted_s > 2.0) or \
+                    now - self._not_ready_noted_s > 30.0:  # the pilot armed in MANUAL: say why not (at most every 2 s)
+                self._not_ready_reason, self._not_ready_noted_s = reason, now
+                self._status(P.SEV_NOTICE, f"not steering: {reason}")
+                if reason.startswith("waiting for"):
+                    log.info("parameters not answered yet: %s", ", ".join(self._missing_params(PARAMS)))
 
     def _engage(self, now: float) -> None:
         self.engaged = True
+        self._hold_retries = 0
         self._arm_done = True
         self.runtime.reset()
         self.decision_due_s = now
@@ -628,7 +642,7 @@ class Companion:
         if self.perception.ranges(now) is None:
             why = f"rangefinder {self.perception.age_s(now):.1f}s old"
         elif now - self.position_s > self.cfg.position_stale_s:
-            why = f"position {now - self.position_s:.1f}s old" if self._gnss_fix_ok(now) else "no GPS fix"
+            why = self._gnss_fix_problem(now) or f"position {now - self.position_s:.1f}s old"
         if why is not None:
             self.failsafes += 1
             self._failsafe_like_stop(f"failsafe: {why}, HOLD")
@@ -706,6 +720,8 @@ class Companion:
         before the position would otherwise be judged against the old one. A real outage is judged as
         before, that much later."""
         self.vehicle_hb_s = min(self.vehicle_hb_s + pause_s, self.clock.now())
+        if self._gps_fix is not None:  # the fix report due meanwhile could not be read either
+            self._gps_fix = (self._gps_fix[0], min(self._gps_fix[1] + pause_s, self.clock.now()))
         deadline_s = self.clock.now() + max(self.cfg.sensor_stale_s, self.cfg.position_stale_s)
         self._catching_up = True
         try:
@@ -768,7 +784,7 @@ class Companion:
         a mode the pilot selects ends the retries."""
         if self._hold_retries == 0 or now < self._hold_retry_s:
             return
-        if self.mode != P.MODE_MANUAL:
+        if self.mode != P.MODE_MANUAL or self.engaged or not self.latched:
             self._hold_retries = 0
             return
         self._hold_retries -= 1
@@ -809,6 +825,12 @@ class Companion:
                             "autopilot: check that it runs and that its frames are routed to this link); %s",
                             self.vehicle[0], "steering on DISTANCE_SENSOR's 45° sectors, coarser than the fan the "
                             "policy was trained on" if fallback else "no DISTANCE_SENSOR either")
+        # GPS_RAW_INT gates the position (GPS_FIX_MAX_AGE_S): ask for it again well before that runs out
+        if self._gps_fix is not None and now - self._gps_fix[1] > GPS_RAW_INT_REREQUEST_S \
+                and now - self._gps_request_s >= 1.0:
+            self._gps_request_s = now
+            self._send(self.build.set_message_interval(*self.vehicle, P.MSG_GPS_RAW_INT,
+                                                       1.0 / STREAMS_HZ[P.MSG_GPS_RAW_INT]))
         if self.origin is None and now - self._home_request_s >= 1.0:
             self._send(self.build.request_message(*self.vehicle, P.MSG_HOME_POSITION))
             self._home_request_s = now

@@ -54,7 +54,7 @@ def _baud_suffix_problem(connection: str) -> str | None:
     device, comma, baud = connection.partition(",")
     if not comma:
         return None
-    if not baud.isdigit():
+    if not (baud.isascii() and baud.isdigit()):
         return f"the part after ',' must be the baud rate, e.g. {device},921600"
     return baud_problem(int(baud))
 
@@ -80,8 +80,9 @@ def connection_problem(connection: str) -> str | None:
                     "(e.g. tcp:127.0.0.1:5760, udpin:0.0.0.0:14550)")
         return None
     device = connection.split(",", 1)[0]
-    if _baud_suffix_problem(connection):
-        return _baud_suffix_problem(connection)
+    problem = _baud_suffix_problem(connection)
+    if problem:
+        return problem
     if re.fullmatch(r"(\\\\\.\\)?COM\d+", device, re.IGNORECASE) \
             or os.path.exists(device):
         return None

@@ -80,7 +80,7 @@ class QEnsemble:
 
     def warm_up(self) -> None:
         """Trace the one-boat vote now (under a second), so that it does not delay a first decision."""
-        if self.stacked is not None and self._one_boat_vote is None:
+        if self.stacked is not None and self.trace_one_boat and self._one_boat_vote is None:
             self._one_boat_vote = traced_vote(self.stacked)
 
     def act(self, observation: np.ndarray, state: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

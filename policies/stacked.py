@@ -32,7 +32,8 @@ def quiet_jit() -> Iterator[None]:
     small boards still run TorchScript, so its warnings are kept out of the companion's log."""
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", category=DeprecationWarning, message=r".*torch\.jit.*")
-        warnings.filterwarnings("ignore", category=torch.jit.TracerWarning)  # the input-size check, fixed per net
+        # the input-size check of networks.split_inputs, fixed for a given net
+        warnings.filterwarnings("ignore", category=torch.jit.TracerWarning, message=r".*Python boolean.*")
         yield
 
 

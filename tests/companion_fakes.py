@@ -179,7 +179,9 @@ class FakeVehicle:
             elif msg.command == 512 and int(msg.param1) == 242:
                 lat, lon = self.origin.to_latlon_e7(0.0, 0.0)
                 return [self.make("home_position", lat, lon, 0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)]
-            return [self.make("command_ack", msg.command, 0, 0, 0, msg.get_srcSystem(), msg.get_srcComponent())]
+            refused = msg.command == 176 and self.ignore_mode_commands  # answered FAILED, as a refused change
+            return [self.make("command_ack", msg.command, 4 if refused else 0, 0, 0, msg.get_srcSystem(),
+                              msg.get_srcComponent())]
         elif kind == "MISSION_REQUEST_LIST":
             return [self.make("mission_count", msg.get_srcSystem(), msg.get_srcComponent(), len(self.mission) + 1, 0)]
         elif kind == "MISSION_REQUEST_INT":

@@ -428,8 +428,25 @@ def test_an_edited_mission_keeps_the_waypoints_already_reached_and_a_cleared_one
     h.vehicle.mission = []  # cleared: ArduPilot's MISSION_CURRENT counts 0 items (home left out)
     h.deliver(h.vehicle.make("mission_current", 0, 0, 1, 0))
     h.run(1.0, dt_s=0.02)
-    assert not h.companion.engaged
-    assert any("mission has no waypoints" in t for _, t in h.companion.events)
+    assert not h.companion.engaged and h.vehicle.mode == HOLD  # stopped as at the mission's end
+    assert any("mission cleared, HOLD" in t for _, t in h.companion.events)
+
+
+def test_an_edit_that_keeps_the_goal_keeps_the_policys_memory_and_one_that_leaves_nothing_ends_the_mission():
+    h = _engaged_harness()
+    h.vehicle.mission = [(200.0, 0.0), (200.0, 200.0)]
+    resets = []
+    h.companion.runtime.reset = lambda: resets.append(h.clock.now())
+    h.deliver(h.vehicle.make("mission_current", 1, 1, 0, 0))
+    h.deliver(h.vehicle.make("mission_current", 1, 2, 0, 0))  # a waypoint appended: the goal stays WP 1
+    h.run(1.0)
+    assert len(h.companion.goals) == 2 and h.companion.engaged and not resets
+    h.companion.goals.advance()  # as if WP 1 had been reached
+    h.vehicle.mission = [(200.0, 0.0)]  # the unreached WP 2 deleted: nothing is left to sail
+    h.deliver(h.vehicle.make("mission_current", 1, 1, 0, 0))
+    h.run(1.0)
+    assert not h.companion.engaged and h.vehicle.mode == HOLD  # stopped as at the mission's end
+    assert any("mission complete, HOLD" in t for _, t in h.companion.events)
 
 
 def test_goal_from_the_command_line_overrides_the_mission():
@@ -638,6 +655,13 @@ def test_a_lost_gps_fix_is_a_position_failsafe_though_the_autopilot_sends_its_la
     h.vehicle.gps_fix_type, h.vehicle.frozen_ne = 3, None
     h.run(1.0)
     assert h.companion._ready(h.clock.now()) == (True, "")  # fix back: ready once the pilot selects MANUAL again
+    h.vehicle.gps_fix_type = None  # GPS_RAW_INT stops (a GCS turned its stream group off)
+    start = len(h.link.sent)
+    h.run(2.0)
+    asked = [m for m in h.link.of_type("COMMAND_LONG", start) if m.command == 511 and m.param1 == 24]
+    assert asked  # asked for again well before its silence refuses the position
+    h.run(2.0)
+    assert h.companion._ready(h.clock.now()) == (False, "no GPS_RAW_INT for 4s")
 
 
 def test_it_does_not_steer_without_the_rc_calibration_but_takes_defaults_for_the_rest():

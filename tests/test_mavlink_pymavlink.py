@@ -220,7 +220,7 @@ def test_stream_rates_in_simulation_time(shared):
     assert recv(conn, "MESSAGE_INTERVAL", 3, lambda m: m.message_id == 242).interval_us == -1
     assert command(conn, 510, 9999).result == mavlink.MAV_RESULT_FAILED  # not a message it can send: 0
     assert recv(conn, "MESSAGE_INTERVAL", 3, lambda m: m.message_id == 9999).interval_us == 0
-    assert command(conn, 511, 30, -5).result == mavlink.MAV_RESULT_DENIED  # reserved: only −1 stops
+    assert command(conn, 511, 30, -5).result == 0  # as ArduPilot: under 1 ms (−1 apart) is the fastest rate
     assert command(conn, 512, 9999).result == mavlink.MAV_RESULT_FAILED  # REQUEST_MESSAGE: no such message
     command(conn, 511, 74, 0)  # back to default
     command(conn, 511, 30, 0)

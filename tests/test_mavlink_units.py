@@ -619,6 +619,8 @@ def test_do_reposition_follows_rovers_handler():
     assert v.mode == vh.MANUAL and reposition(lat_e7 / 1e7, lon_e7 / 1e7, flags=0) == DENIED  # no change-mode flag
     assert v.mode == vh.MANUAL and reposition(0.0, 0.0) == DENIED  # 0, 0 is no position
     assert reposition(lat_e7 / 1e7, lon_e7 / 1e7) == ACCEPTED and v.mode == vh.GUIDED
+    assert v.set_mode(vh.MANUAL) and reposition(lat_e7 / 1e7, lon_e7 / 1e7, speed_mps=2.0) == ACCEPTED
+    assert v.mode == vh.GUIDED and v._target_speed() == 2.0  # a speed with the change-mode flag
     assert v.guided_target == pytest.approx((100.0, 50.0), abs=0.05)
     assert reposition(lat_e7 / 1e7, lon_e7 / 1e7, speed_mps=2.5, flags=0) == ACCEPTED  # in GUIDED: no flag needed
     assert v._target_speed() == 2.5

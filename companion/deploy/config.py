@@ -182,8 +182,9 @@ def parse_config(data: dict[str, Any], path: str | Path = "<config>", base_dir: 
             conn = device
     values["connection"] = conn
     baud = values.get("baud", keys["baud"].default)
-    if baud_problem(baud):
-        raise fail("baud", baud, baud_problem(baud))
+    problem = baud_problem(baud)
+    if problem:
+        raise fail("baud", baud, problem)
 
     # signing
     if "signing_key" in values:

@@ -208,8 +208,6 @@ class CommandHandler:
         if not _finite(c.p(1), c.p(2)) or not 0 <= c.p(1) < 2 ** 24:
             return DENIED
         msgid, interval = int(c.p(1)), c.p(2)
-        if interval < 0 and interval != -1:  # negative intervals but −1 ("stop") are reserved
-            return DENIED
         if not link.streams.set_interval(msgid, interval, self.core.clock_s):
             if msgid not in self.core.telemetry.builders:  # as GCS_MAVLINK::set_mavlink_message_id_interval
                 self.core.statustext(6, f"No ap_message for mavlink id ({msgid})")
@@ -220,10 +218,10 @@ class CommandHandler:
         return ACCEPTED
 
     def get_message_interval(self, link, c: Command) -> int:
-        if not _finite(c.p(1)) or not 0 <= c.p(1) < 2 ** 24:
-            return DENIED
         """As GCS_MAVLINK::handle_command_get_message_interval: a message this vehicle cannot send is
         answered with interval 0 and FAILED, one it sends but does not stream with −1 (disabled)."""
+        if not _finite(c.p(1)) or not 0 <= c.p(1) < 2 ** 24:
+            return DENIED
         msgid = int(c.p(1))
         streamed_us = link.streams.interval_us(msgid)  # 0: not one of the streams
         if msgid == 0:
@@ -268,9 +266,11 @@ class CommandHandler:
             return DENIED
         if v.mode != vh.GUIDED and not v.set_mode(vh.GUIDED, f"reposition from {c.sysid}/{c.compid}"):
             return FAILED
-        if _finite(c.p(1)) and c.p(1) > 0 and not v.set_desired_speed(c.p(1)):
-            return FAILED
         if not v.set_guided_target(self.core.origin.to_ne(lat, lon)):
+            return FAILED
+        # the speed after the target: Rover sets it first, which a freshly entered GUIDED (its loiter
+        # submode) accepts, where this simulator's GUIDED takes a speed only once it has a target
+        if _finite(c.p(1)) and c.p(1) > 0 and not v.set_desired_speed(c.p(1)):
             return FAILED
         self.core.process_events()
         return ACCEPTED

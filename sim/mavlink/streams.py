@@ -63,10 +63,10 @@ class StreamSchedule:
             return False
         if interval_us == 0:
             self._set(msgid, default_intervals()[msgid], now_s)
-        elif interval_us < 0:
+        elif interval_us == -1:
             self._set(msgid, None, now_s)
-        else:
-            self._set(msgid, max(interval_us * 1e-6, 1.0 / MAX_RATE_HZ), now_s)
+        else:  # GCS_MAVLINK::set_message_interval: under 1 ms (other negatives too) is 1 ms, at most 60 s
+            self._set(msgid, max(min(max(interval_us, 1000.0), 60e6) * 1e-6, 1.0 / MAX_RATE_HZ), now_s)
         return True
 
     def interval_us(self, msgid: int) -> int:
