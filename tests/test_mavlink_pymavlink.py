@@ -107,6 +107,7 @@ def test_params_list_read_and_set_rules(shared):
     conn.mav.param_request_read_send(1, 1, b"FRAME_CLASS", -1)
     m = recv(conn, "PARAM_VALUE", 3, lambda m: m.param_id == "FRAME_CLASS")
     assert m.param_value == 2 and m.param_type == mavlink.MAV_PARAM_TYPE_INT8
+    assert m.param_index == 65535  # a read by name: ArduPilot copies the request's index (−1) back
     conn.mav.param_request_read_send(1, 1, b"", 0)
     assert recv(conn, "PARAM_VALUE", 3, lambda m: m.param_index == 0) is not None
     m = set_param(conn, "WP_RADIUS", 3.25)

@@ -471,7 +471,8 @@ class RoverSitl:
 
     # params
     def _param_value(self, name: str, index: int | None = None):
-        """PARAM_VALUE of ``name``; a reply to PARAM_SET carries index 65535 (ArduPilot sends −1)."""
+        """PARAM_VALUE of ``name``; a reply to PARAM_SET or to a read by name carries index 65535 (ArduPilot
+        sends −1)."""
         return mavlink.MAVLink_param_value_message(name.encode("ascii"), self.params[name], self.params.type_of(name),
                                                    len(self.params), self.params.index(name) if index is None else index)
 
@@ -503,7 +504,7 @@ class RoverSitl:
             return
         name = self._param_name(msg.param_id)
         if name in self.params:
-            link.send(self._param_value(name))
+            link.send(self._param_value(name, 65535))  # GCS_Param.cpp copies the request's index (−1) back
         else:
             log.info("%s: PARAM_REQUEST_READ of unknown parameter %r ignored", link, name)
 
