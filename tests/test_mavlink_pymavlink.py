@@ -112,8 +112,9 @@ def test_params_list_read_and_set_rules(shared):
     assert recv(conn, "PARAM_VALUE", 3, lambda m: m.param_index == 0) is not None
     m = set_param(conn, "WP_RADIUS", 3.25)
     assert m.param_value == 3.25 and m.param_index == 65535  # ArduPilot answers a set with index −1
-    m = set_param(conn, "SYSID_MYGCS", 254.6, mavlink.MAV_PARAM_TYPE_INT16)  # integer type: rounded
-    assert m.param_value == 255.0 and m.param_type == mavlink.MAV_PARAM_TYPE_INT16
+    m = set_param(conn, "SYSID_MYGCS", 254.6, mavlink.MAV_PARAM_TYPE_INT16)  # integer type: truncated as AP_Param
+    assert m.param_value == 254.0 and m.param_type == mavlink.MAV_PARAM_TYPE_INT16
+    assert set_param(conn, "SYSID_MYGCS", 254.995, mavlink.MAV_PARAM_TYPE_INT16).param_value == 255.0  # +0.01
     assert set_param(conn, "NO_SUCH_PARAM", 1.0, timeout_s=1.0) is None  # unknown name: no answer
     set_param(conn, "WP_RADIUS", 2.0)
 

@@ -83,7 +83,9 @@ def test_rc_override_field_semantics_and_expiry():
 
 # -------------------------------------------------------------------------------------- params
 def test_params_coercion_limits_and_file_round_trip(tmp_path):
-    assert coerce(3.6, INT8) == 4.0 and coerce(500, INT8) == 127.0 and coerce(-70000, INT16) == -32768.0
+    # AP_Param::set_float: 0.01 away from zero, clamped, truncated
+    assert coerce(3.6, INT8) == 3.0 and coerce(3.995, INT8) == 4.0 and coerce(-3.995, INT8) == -4.0
+    assert coerce(500, INT8) == 127.0 and coerce(-70000, INT16) == -32768.0
     assert coerce(0.1, REAL32) == float(np.float32(0.1))
     path = tmp_path / "sitl.parm"
     store = ParamStore([ParamDef("A_INT", 3, INT8, 0, 10), ParamDef("B_FLOAT", 1.5), ParamDef("C_KEEP", 7, INT16)],

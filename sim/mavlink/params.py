@@ -113,10 +113,11 @@ def default_params() -> list[ParamDef]:
 
 
 def coerce(value: float, ptype: int) -> float:
-    """``value`` as the parameter type holds it (rounded and clamped to the integer range, or float32)."""
+    """``value`` as the parameter type holds it: float32, or for an integer type as AP_Param::set_float
+    casts it (0.01 added away from zero, clamped to the type's range, then truncated: 2.7 is 2, 2.995 is 3)."""
     if ptype in _INT_RANGES:
         lo, hi = _INT_RANGES[ptype]
-        return float(min(max(int(round(value)), lo), hi))
+        return float(int(min(max(value + math.copysign(0.01, value), lo), hi)))
     return float(np.float32(value))
 
 
