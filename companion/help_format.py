@@ -57,4 +57,3 @@ def baud_rate(text: str) -> int:
     if problem:
         raise argparse.ArgumentTypeError(problem)
     return value
-

@@ -79,7 +79,7 @@ class QEnsemble:
         return np.mean(qs, axis=0), list(states)
 
     def warm_up(self) -> None:
-        """Trace the one-boat vote now (under a second), so that it does not delay a first decision."""
+        """Trace the one-boat vote now (a few hundredths of a second), so that it does not delay a first decision."""
         if self.stacked is not None and self.trace_one_boat and self._one_boat_vote is None:
             self._one_boat_vote = traced_vote(self.stacked)
 

@@ -3,8 +3,9 @@
 A decision is the encoding of the observation (with the memory of returns, ``sim.memory``, and the
 route hint, ``sim.route``, for a policy trained with them) and the net's forward pass, both as the
 companion's ``PolicyRuntime`` runs them. The boat wanders near the origin among random returns with
-its goal 170 m away, so the route hint searches a cluttered grid. An ensemble is timed twice in the same run: with its one-boat
-vote traced (``policies.stacked.traced_vote``, what the companion runs) and eager.
+its goal 170 m away, so the route hint searches a cluttered grid. An ensemble is timed twice in the
+same run: with its one-boat vote traced (``policies.stacked.traced_vote``, what the companion runs) and
+eager.
 
 Usage: .venv/bin/python scripts/bench_policy.py [--checkpoint PATH] [--calls N]
 """

@@ -19,7 +19,6 @@ from companion.link import baud_problem, connection_problem, serial_device
 from policies.base import POLICY_NAMES
 
 LEARNED_POLICIES = ("uanoa", "dqn")
-"""MAVSDK-style URLs people paste by habit, with the pymavlink form to write instead."""
 
 
 class ConfigError(ValueError):

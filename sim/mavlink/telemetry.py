@@ -155,12 +155,10 @@ class Telemetry:
     def global_position_int(self):
         """Also without a fix, as ArduPilot: its last location (0, 0 before the first fix) and no velocity."""
         c = self.core
-        if not c.gps_ok:
-            lat, lon = self._last_fix_latlon_e7
-            return mavlink.MAVLink_global_position_int_message(self.boot_ms, lat, lon, int(round(c.origin.alt_m * 1000)),
-                                                               0, 0, 0, 0, _cdeg(c.plant.compass_rad))
-        lat, lon = self._last_fix_latlon_e7 = self._gnss_latlon_e7()
-        vn, ve = c.plant.velocity_ne_mps
+        if c.gps_ok:
+            self._last_fix_latlon_e7 = self._gnss_latlon_e7()
+        lat, lon = self._last_fix_latlon_e7
+        vn, ve = c.plant.velocity_ne_mps if c.gps_ok else (0.0, 0.0)
         return mavlink.MAVLink_global_position_int_message(self.boot_ms, lat, lon, int(round(c.origin.alt_m * 1000)),
                                                            0, int(round(vn * 100)), int(round(ve * 100)), 0,
                                                            _cdeg(c.plant.compass_rad))

@@ -321,7 +321,10 @@ class Vehicle:
             self.failsafe_radio = False
             return
         # without the radio only a held override is RC input; RC_OVERRIDE_TIME 0 disables overrides
-        last_frame = now_s if radio_frames else self.rc.last_override_s if self.p["RC_OVERRIDE_TIME"] != 0 else -1e9
+        if radio_frames:
+            last_frame = now_s
+        else:
+            last_frame = self.rc.last_override_s if self.p["RC_OVERRIDE_TIME"] != 0 else -1e9
         thr_ch = int(self.p["RCMAP_THROTTLE"])
         bad = (now_s - last_frame > NO_RC_FRAME_S) or self.rc.value_us(thr_ch, self.p["RC_OVERRIDE_TIME"] != 0) < \
             self.p["FS_THR_VALUE"]
