@@ -16,8 +16,8 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim.geodesy import DEFAULT_ORIGIN
 from sim.mavlink.params import ParamStore
-from sitl_helpers import (OPEN_WATER, SitlFactory, arm, arm_when_ready, command, recv, set_mode, set_param,
-                          wait_gps)
+from sitl_helpers import (OPEN_WATER, SitlFactory, arm, arm_when_ready, command, free_port, recv, set_mode,
+                          set_param, wait_gps)
 
 REQUIRED = ("FRAME_CLASS", "SYSID_THISMAV", "SYSID_MYGCS", "RC_OVERRIDE_TIME", "RC1_MIN", "RC1_TRIM", "RC1_MAX",
             "RC3_MIN", "RC3_TRIM", "RC3_MAX", "FS_THR_ENABLE", "FS_TIMEOUT", "FS_ACTION", "CRUISE_SPEED",
@@ -243,6 +243,50 @@ def test_params_persist_across_a_restart(sitl, tmp_path):
     assert recv(conn, "PARAM_VALUE", 3, lambda m: m.param_id == "CRUISE_SPEED").param_value == 4.5
     conn.mav.param_request_read_send(1, 1, b"SYSID_MYGCS", -1)
     assert recv(conn, "PARAM_VALUE", 3, lambda m: m.param_id == "SYSID_MYGCS").param_value == 200
+    conn.close()
+
+
+def _sim_rate_hz(conn, kind: str, seconds: float = 2.0) -> float:
+    """Rate of ``kind`` in simulation time over ``seconds`` of wall time; 0 when none or one came."""
+    msgs = drain(conn, seconds, kind)
+    return _rate_hz(msgs, "time_boot_ms", 1e-3) if len(msgs) > 1 else 0.0
+
+
+def _read_param(conn, name: str) -> float:
+    conn.mav.param_request_read_send(1, 1, name.encode(), -1)
+    return recv(conn, "PARAM_VALUE", 3, lambda m: m.param_id == name).param_value
+
+
+def test_stream_rates_are_the_srn_params_of_each_endpoint(sitl, tmp_path):
+    """Endpoint n is MAVLink channel n: its links start at the SRn_ rates, and REQUEST_DATA_STREAM saves
+    them, as Rover persists stream rates; another channel keeps its own."""
+    path, second = tmp_path / "sitl.parm", free_port()
+    proc = sitl("--params", str(path), "--master", f"tcp:127.0.0.1:{second}", speedup=5)
+    conn = proc.gcs()
+    conn.mav.request_data_stream_send(1, 1, mavlink.MAV_DATA_STREAM_POSITION, 5, 1)
+    conn.mav.request_data_stream_send(1, 1, mavlink.MAV_DATA_STREAM_EXTRA1, 3, 7)  # start_stop 7: ignored
+    drain(conn, 0.3)
+    assert _sim_rate_hz(conn, "GLOBAL_POSITION_INT") == pytest.approx(5.0, rel=0.2)
+    assert _read_param(conn, "SR0_POSITION") == 5 and _read_param(conn, "SR0_EXTRA1") == 1
+    assert "SR0_POSITION,5" in path.read_text()
+    other = mavutil.mavlink_connection(f"tcp:127.0.0.1:{second}", source_system=254, dialect="ardupilotmega",
+                                       autoreconnect=False)
+    assert other.wait_heartbeat(timeout=10) is not None
+    assert _sim_rate_hz(other, "GLOBAL_POSITION_INT") == pytest.approx(1.0, rel=0.3)  # channel 1: SR1_ untouched
+    assert set_param(other, "SR1_EXTRA1", 0, mavlink.MAV_PARAM_TYPE_INT16).param_value == 0
+    other.close()
+    conn.close()
+    proc.stop()
+
+    proc2 = sitl("--params", str(path), "--master", f"tcp:127.0.0.1:{second}", speedup=5)
+    conn = proc2.gcs()
+    assert _sim_rate_hz(conn, "GLOBAL_POSITION_INT") == pytest.approx(5.0, rel=0.2)  # without asking again
+    other = mavutil.mavlink_connection(f"tcp:127.0.0.1:{second}", source_system=254, dialect="ardupilotmega",
+                                       autoreconnect=False)
+    assert other.wait_heartbeat(timeout=10) is not None
+    got = {m.get_type() for m in drain(other, 1.5)}
+    assert "VFR_HUD" in got and "ATTITUDE" not in got  # SR1_EXTRA1 0 from the start
+    other.close()
     conn.close()
 
 

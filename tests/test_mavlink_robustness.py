@@ -69,7 +69,7 @@ def test_absurd_command_and_parameter_values_are_refused(sim):
     assert command(conn, 511, 30, NAN).result == mavlink.MAV_RESULT_DENIED
     assert command(conn, 512, 99_999_999).result == mavlink.MAV_RESULT_DENIED
     assert command(conn, 192, -1, 1, 0, 0, 1000, 2000).result == mavlink.MAV_RESULT_DENIED
-    assert command(conn, 178, 0, 1e9).result == mavlink.MAV_RESULT_DENIED
+    assert command(conn, 178, 0, 1e9).result == mavlink.MAV_RESULT_FAILED  # MANUAL takes no speed
     assert command(conn, 178, NAN, 2).result == mavlink.MAV_RESULT_DENIED
     conn.mav.mission_item_int_send(1, 1, 0, 3, 16, 2, 1, 0, 0, 0, 0, 950_000_000, 0, 0)  # guided goto to 95°
     assert recv(conn, "MISSION_ACK", 3).type == mavlink.MAV_MISSION_INVALID_PARAM5_X

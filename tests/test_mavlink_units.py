@@ -123,16 +123,45 @@ def _count(sched: st.StreamSchedule, msgid: int, t_end: float, dt: float = 0.01)
     return sum(msgid in sched.due(t) for t in np.arange(0.0, t_end, dt))
 
 
+def test_a_link_starts_at_its_channels_group_rates():
+    s = st.StreamSchedule({st.POSITION: 5, st.EXTRA1: 0})
+    assert s.interval_us(st.GLOBAL_POSITION_INT) == s.interval_us(st.LOCAL_POSITION_NED) == 200_000
+    assert s.interval_us(st.ATTITUDE) == -1 and s.interval_us(st.VFR_HUD) == 1_000_000  # unnamed: 1 Hz
+    assert st.StreamSchedule({st.EXTRA2: 400}).interval_us(st.VFR_HUD) == 20_000  # at most 50 Hz
+    assert st.rate_param(3, st.EXTENDED_STATUS) == "SR3_EXT_STAT"
+    assert st.data_stream_ids(0) == list(st.SR_SUFFIX) and st.data_stream_ids(7) == []
+    assert st.data_stream_ids(st.RAW_SENSORS) == [st.RAW_SENSORS]  # kept, though no message of it is sent here
+    # GCS_MAVLINK::handle_request_data_stream: start_stop 1 starts, 0 stops, anything else is ignored
+    assert st.request_rate_hz(4, 1) == 4.0 and st.request_rate_hz(4, 0) == 0.0 and st.request_rate_hz(4, 2) is None
+    assert st.request_rate_hz(200, 1) == st.MAX_RATE_HZ
+
+
+def test_set_and_save_if_changed_writes_the_file_once(tmp_path):
+    path = tmp_path / "p.parm"
+    store = ParamStore(path=path)
+    assert store.set_and_save_if_changed({"SR0_POSITION": 1, "SR0_EXTRA1": 1}) == [] and not path.exists()
+    assert store.set_and_save_if_changed({"SR0_POSITION": 4.2, "SR0_EXTRA1": 1, "SR1_EXTRA2": 99}) == \
+        ["SR0_POSITION", "SR1_EXTRA2"]
+    assert store["SR0_POSITION"] == 4 and store["SR1_EXTRA2"] == 50  # INT16, range 0-50 Hz
+    assert read_parm_file(path) == {"SR0_POSITION": 4.0, "SR1_EXTRA2": 50.0}
+    with pytest.raises(ValueError):
+        store.set_and_save_if_changed({"SR0_EXTRA3": float("nan")})
+
+
 def test_stream_rates_groups_and_intervals():
     s = st.StreamSchedule()
     assert _count(s, st.ATTITUDE, 10.0) == 10  # groups default to 1 Hz
     s = st.StreamSchedule()
-    s.request_data_stream(st.POSITION, 4, True, 0.0)
+    s.request_data_stream(st.POSITION, 4, 0.0)
     assert _count(s, st.GLOBAL_POSITION_INT, 10.0) == 40 and _count(st.StreamSchedule(), st.SYS_STATUS, 10.0) == 10
-    s.request_data_stream(0, 0, False, 0.0)  # all off
+    assert s.set_interval(st.GLOBAL_POSITION_INT, 100_000, 0.0) and s.interval_us(st.GLOBAL_POSITION_INT) == 100_000
+    assert s.set_interval(st.GLOBAL_POSITION_INT, 0, 0.0)  # 0: back to its group's rate, not to 1 Hz
+    assert s.interval_us(st.GLOBAL_POSITION_INT) == 250_000
+    assert s.set_interval(st.ATTITUDE, 0, 0.0) and s.interval_us(st.ATTITUDE) == 1_000_000
+    s.request_data_stream(0, 0, 0.0)  # all off
     assert s.next_time() is None and all(s.intervals[m] is None for g in st.GROUPS.values() for m in g)
     assert s.set_interval(st.ATTITUDE, 200_000, 0.0) and s.interval_us(st.ATTITUDE) == 200_000
-    assert s.set_interval(st.ATTITUDE, 0, 0.0) and s.interval_us(st.ATTITUDE) == 1_000_000
+    assert s.set_interval(st.ATTITUDE, 0, 0.0) and s.interval_us(st.ATTITUDE) == -1  # its group is off
     assert not s.set_interval(330, 1000, 0.0)  # OBSTACLE_DISTANCE is the fan's, not a stream of the autopilot
     assert not s.set_interval(9999, 1000, 0.0)
     # a stalled loop does not produce a burst afterwards
@@ -653,6 +682,7 @@ def test_do_change_speed_needs_a_speed_target_and_lasts_until_the_mode_changes()
     for mode in (vh.RTL, vh.SMART_RTL, vh.AUTO):  # entering a mode resets the speed; each takes one
         assert v.set_mode(mode) and v._target_speed() == default, mode
         assert change_speed(3.0) == ACCEPTED and v._target_speed() == 3.0, mode
+    assert change_speed(1e9) == ACCEPTED and v._target_speed() == vh.MAX_SPEED_MPS  # no upper limit in Rover
     assert v.set_mode(vh.GUIDED) and v.set_guided_target((100.0, 50.0)) and v._target_speed() == default
     # a mission DO_CHANGE_SPEED holds until the mission's RTL, which resets it as RTL mode does
     lat, lon = sim.origin.to_latlon_e7(150.0, 120.0)
@@ -666,6 +696,12 @@ def test_do_change_speed_needs_a_speed_target_and_lasts_until_the_mode_changes()
     assert v.set_mission_current(3)
     _sail(sim, 0.2)
     assert v.mission_seq == 4 and v._target_speed() == default
+    # at an unlimited loiter AUTO runs ModeLoiter, which takes no speed
+    sim.missions.replace(0, [sim._home_item(), ms.MissionItem(1, 3, 17, x=lat, y=lon)])
+    v.mission_changed()
+    assert v.set_mode(vh.AUTO)
+    _sail(sim, 0.2)
+    assert v.mission_seq == 1 and change_speed(3.0) == FAILED
 
 
 def test_guided_goto_is_checked_and_clear_all_is_refused_while_the_mission_runs():

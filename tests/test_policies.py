@@ -918,7 +918,7 @@ def test_quantile_head_learns_the_quantiles_of_a_two_valued_return():
     z = head.quantiles(x[:1])[0, 0].detach()
     # tau 0.05 … 0.25 below the mass at -2, the rest above (Huber quantiles: between the two values, |z| > kappa)
     assert (z[:3] < -1.0).all() and (z[3:] > 1.0).all() and (z.diff() > 0).all()
-    assert abs(float(head(x[:1])) - 0.8) < 0.3  # the mean the policy acts on: 0.3·(-2) + 0.7·2
+    assert abs(float(head(x[:1]).detach()) - 0.8) < 0.3  # the mean the policy acts on: 0.3·(-2) + 0.7·2
 
 
 def test_a_quantile_net_trains_by_quantile_regression_on_replayed_sequences(tmp_path):

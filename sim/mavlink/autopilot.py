@@ -34,6 +34,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sim.boat import PHYSICS_DT_S
 from sim.geodesy import DEFAULT_ORIGIN, GeoOrigin, parse_origin
 from sim.mavlink import mission as ms
+from sim.mavlink import streams
 from sim.mavlink import vehicle as vh
 from sim.mavlink.commands import CommandHandler
 from sim.mavlink.episode import EpisodeRecorder, write_json
@@ -102,7 +103,7 @@ class RoverSitl:
         self.sysid = int(self.params["SYSID_THISMAV"])
         self.compid = COMPID
         self.signing = Signing(load_key(cfg.signing_key)) if cfg.signing_key else None
-        self.links = LinkManager(self.sysid, self.compid, self.signing)
+        self.links = LinkManager(self.sysid, self.compid, self.signing, self._stream_rates)
         self._refused: dict[str, list[float]] = {}  # kind -> [count, count at last log, time of last log]
         self.routes: dict[tuple[int, int], Link] = {}
         self.physics_steps = 0
@@ -550,11 +551,27 @@ class RoverSitl:
         fields = [int(getattr(msg, f"chan{i}_raw", 0)) for i in range(1, 19)]
         self.rc.apply_override(fields, self.t)
 
+    def _stream_rates(self, channel: int) -> dict[int, float]:
+        """Group rates (stream id → Hz) a new link on ``channel`` starts with: its SRn_ parameters."""
+        if channel >= streams.SR_CHANNELS:
+            return {}
+        return {sid: self.params[streams.rate_param(channel, sid)] for sid in streams.SR_SUFFIX}
+
     def _on_request_data_stream(self, link: Link, msg) -> None:
-        changed = link.streams.request_data_stream(int(msg.req_stream_id), float(msg.req_message_rate),
-                                                   bool(msg.start_stop), self.clock_s)
-        log.info("%s: data stream %d %s at %d Hz (%d messages)", link, msg.req_stream_id,
-                 "started" if msg.start_stop else "stopped", msg.req_message_rate, len(changed))
+        stream_id = int(msg.req_stream_id)
+        rate_hz = streams.request_rate_hz(msg.req_message_rate, msg.start_stop)
+        if rate_hz is None:
+            log.info("%s: REQUEST_DATA_STREAM with start_stop %d ignored (0 stops, 1 starts)", link, msg.start_stop)
+            return
+        changed = link.streams.request_data_stream(stream_id, rate_hz, self.clock_s)
+        log.info("%s: data stream %d %s at %g Hz (%d messages)", link, stream_id,
+                 "started" if rate_hz else "stopped", rate_hz, len(changed))
+        if link.channel is not None and link.channel < streams.SR_CHANNELS:
+            rates = {streams.rate_param(link.channel, sid): rate_hz for sid in streams.data_stream_ids(stream_id)}
+            try:  # Rover persists stream rates (GCS_MAVLINK_Rover::persist_streamrates)
+                self.params.set_and_save_if_changed(rates)
+            except OSError as exc:
+                log.error("could not save parameters to %s: %s", self.params.path, exc)
 
     def _on_heartbeat(self, link: Link, msg) -> None:
         pass  # routes are learnt in route(); GCS failsafe is not simulated

@@ -178,9 +178,10 @@ class CommandHandler:
     def change_speed(self, link, c: Command) -> int:
         """As GCS_MAVLINK_Rover::handle_command_int_packet (Rover/GCS_MAVLink_Rover.cpp): speed types 2-4
         (climb, descent) are DENIED; FAILED where the mode takes no speed or below 0.05 m/s, so −1 ("no
-        change") and −2 ("default") too: Rover has neither. The speed holds until the next mode change."""
+        change") and −2 ("default") too: Rover has neither. Any faster speed is taken, as by
+        AR_WPNav::set_speed_max. The speed holds until the next mode change."""
         speed_type, speed = c.p(1), c.p(2)
-        if not _finite(speed_type, speed) or speed > vh.MAX_SPEED_MPS or int(speed_type) in (2, 3, 4):
+        if not _finite(speed_type, speed) or int(speed_type) in (2, 3, 4):
             return DENIED
         if not self.core.vehicle.set_desired_speed(speed):
             return FAILED

@@ -22,6 +22,7 @@ import logging
 import select
 import socket
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -102,6 +103,7 @@ class Link:
             self.set_signing(signing)
         self.rxbuf = bytearray()
         self.outbuf = bytearray()
+        self.channel: int | None = None  # MAVLink channel (endpoint order), set by LinkManager
         self.streams = StreamSchedule()
         self.param_queue: list[int] = []
         self.closed = False
@@ -373,8 +375,9 @@ class UdpLink(Link):
 class TcpServer:
     """A listening TCP socket; every accepted client becomes a TcpLink."""
 
-    def __init__(self, endpoint: Endpoint) -> None:
+    def __init__(self, endpoint: Endpoint, channel: int) -> None:
         self.endpoint = endpoint
+        self.channel = channel
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
         self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
@@ -398,15 +401,22 @@ class TcpServer:
 
 
 class LinkManager:
-    """All servers and links; ``poll`` moves bytes and returns decoded (link, message) pairs."""
+    """All servers and links; ``poll`` moves bytes and returns decoded (link, message) pairs.
 
-    def __init__(self, sysid: int, compid: int, signing: Signing | None = None) -> None:
+    Endpoints are MAVLink channels 0, 1, … in the order opened; every client of a TCP server shares its
+    channel. ``stream_rates(channel)`` gives a new link its group rates (stream id → Hz).
+    """
+
+    def __init__(self, sysid: int, compid: int, signing: Signing | None = None,
+                 stream_rates: Callable[[int], dict[int, float]] = lambda channel: {}) -> None:
         self.sysid = sysid
         self.compid = compid
         self.signing = signing
+        self.stream_rates = stream_rates
         self.servers: list[TcpServer] = []
         self.links: list[Link] = []
         self.closed_links: list[Link] = []
+        self._channels = 0
 
     def set_signing(self, signing: Signing | None) -> None:
         """Every link, and every link opened from now on, signs with ``signing`` (None: none)."""
@@ -416,13 +426,21 @@ class LinkManager:
 
     def open(self, endpoint: Endpoint) -> str:
         """Open a server or UDP link; returns a description with the real port."""
+        channel = self._channels
         if endpoint.kind == "tcp":
-            server = TcpServer(endpoint)
+            server = TcpServer(endpoint, channel)
             self.servers.append(server)
-            return f"tcp:{endpoint.host}:{server.port}"
-        link = UdpLink(endpoint, self.sysid, self.compid, self.signing)
+            desc = f"tcp:{endpoint.host}:{server.port}"
+        else:
+            self._add(UdpLink(endpoint, self.sysid, self.compid, self.signing), channel)
+            desc = str(endpoint)
+        self._channels += 1
+        return desc
+
+    def _add(self, link: Link, channel: int) -> None:
+        link.channel = channel
+        link.streams = StreamSchedule(self.stream_rates(channel))
         self.links.append(link)
-        return str(endpoint)
 
     def poll(self, timeout_s: float) -> list[tuple[Link, object]]:
         """Wait up to ``timeout_s`` for input, accept clients, read, decode and flush."""
@@ -468,7 +486,7 @@ class LinkManager:
                 log.warning("accept on :%d failed: %s", server.port, exc)
                 return
             link = TcpLink(sock, addr, server, self.sysid, self.compid, self.signing)
-            self.links.append(link)
+            self._add(link, server.channel)
             log.info("%s: client connected", link)
 
     def _drop_closed(self) -> None:

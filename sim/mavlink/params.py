@@ -25,6 +25,7 @@ import numpy as np
 from sim.atomic_file import write_text_atomic
 from sim.boat import CRUISE_SPEED_MPS, BoatParams
 from sim.geodesy import DEFAULT_ORIGIN
+from sim.mavlink.streams import GROUP_DEFAULT_HZ, SR_CHANNELS, SR_SUFFIX, rate_param
 
 log = logging.getLogger(__name__)
 
@@ -59,8 +60,11 @@ def default_params() -> list[ParamDef]:
                ParamDef(f"RC{ch}_MAX", 2000, INT16, 800, 2200, "RC max PWM (µs)"),
                ParamDef(f"RC{ch}_DZ", 30, INT16, 0, 200, "RC dead zone (µs)"),
                ParamDef(f"RC{ch}_REVERSED", 0, INT8, 0, 1, "RC reversed")]
+    # stream rates of each MAVLink channel (GCS_MAVLINK_Parameters: AP_Int16, 0-50 Hz, Rover's default 1)
+    streams = [ParamDef(rate_param(ch, sid), GROUP_DEFAULT_HZ, INT16, 0, 50, f"channel {ch} {suffix} stream rate (Hz)")
+               for ch in range(SR_CHANNELS) for sid, suffix in SR_SUFFIX.items()]
     o = DEFAULT_ORIGIN
-    return rc + [
+    return rc + streams + [
         ParamDef("FRAME_CLASS", 2, INT8, 0, 3, "frame class: 2 = boat"),
         ParamDef("FRAME_TYPE", 0, INT8, 0, 10, "frame type"),
         ParamDef("SYSID_THISMAV", 1, INT16, 1, 255, "vehicle MAVLink system id (at next start)"),
@@ -185,10 +189,10 @@ class ParamStore:
     def type_of(self, name: str) -> int:
         return self.defs[name].ptype
 
-    def set(self, name: str, value: float, persist: bool = True) -> float:
-        """Set ``name`` (must exist) to ``value`` coerced to its type and range; returns the held value.
+    def held_value(self, name: str, value: float) -> float:
+        """``value`` as ``name`` (must exist) would hold it: clamped to its range and coerced to its type.
 
-        Non-finite values are refused (ValueError) and leave the parameter as it was.
+        Non-finite values are refused (ValueError).
         """
         d = self.defs[name]
         value = float(value)
@@ -198,11 +202,27 @@ class ParamStore:
             value = max(value, d.low)
         if d.high is not None:
             value = min(value, d.high)
-        self.values[name] = coerce(value, d.ptype)
+        return coerce(value, d.ptype)
+
+    def set(self, name: str, value: float, persist: bool = True) -> float:
+        """Set ``name`` to ``value`` as ``held_value`` takes it; returns the held value. A refused value
+        (ValueError) leaves the parameter as it was."""
+        self.values[name] = self.held_value(name, value)
         if persist:
             self.stored.add(name)
             self.save()
         return self.values[name]
+
+    def set_and_save_if_changed(self, values: dict[str, float]) -> list[str]:
+        """Set several parameters and rewrite the file once if any held value changed (as
+        AP_Param::set_and_save_ifchanged); returns the names that changed."""
+        held = {n: self.held_value(n, v) for n, v in values.items()}
+        changed = {n: h for n, h in held.items() if h != self.values[n]}
+        self.values.update(changed)
+        self.stored.update(changed)
+        if changed:
+            self.save()
+        return list(changed)
 
     def load(self, path: str | Path | None = None) -> tuple[int, list[str]]:
         """Apply a .parm file; returns (values applied, warnings). Unknown names are skipped."""

@@ -13,7 +13,8 @@ what a boat SITL needs:
   boat brakes (reverse thrust) and then idles until it has drifted REAPPROACH_M beyond the radius, then
   it motors back (the Viknes turns wide at low speed, so a short re-approach would only circle);
 - a DO_CHANGE_SPEED holds until the next mode change (every mode's entry resets the speed, as Rover's
-  wp_nav.init() does) or a mission RTL; only AUTO, RTL, SMART_RTL and GUIDED with a target take one;
+  wp_nav.init() does) or a mission RTL; only AUTO, RTL, SMART_RTL and GUIDED take one, and not while
+  they loiter;
 - radio failsafe: no RC frame for 0.5 s, or throttle PWM below FS_THR_VALUE, for FS_TIMEOUT s
   → FS_ACTION (clears overrides; fires when disarmed too), except in RTL and HOLD; with FS_THR_ENABLE 2
   AUTO carries on with its mission.
@@ -53,7 +54,7 @@ NO_RC_FRAME_S = 0.5
 DECEL_MPS2 = 0.5
 ARRIVAL_MARGIN_M = 3.0  # a final target passed abeam closer than radius + this counts as reached
 REAPPROACH_M = 10.0  # a held final target is approached again beyond radius + this (the boat turns wide)
-MAX_SPEED_MPS = 20.0  # the simulator's limit on a commanded speed
+MAX_SPEED_MPS = 20.0  # the simulator's limit on a commanded speed (ArduPilot takes any, the hull cannot)
 WP_SPEED_MIN_MPS = 0.05  # AR_WPNav::set_speed_max refuses slower speeds (AR_WPNAV_SPEED_MIN)
 # Radio failsafe (Rover::failsafe_trigger, Rover/failsafe.cpp): FS_ACTION → the modes tried in turn; SMART_RTL
 # is RTL here and can be entered wherever RTL can. 0 does nothing, 5 (Terminate) disarms.
@@ -255,10 +256,15 @@ class Vehicle:
         return True
 
     def set_desired_speed(self, speed_mps: float) -> bool:
-        """DO_CHANGE_SPEED (command or mission item); False where Rover's Mode::set_desired_speed fails: a
-        mode without a speed target (GUIDED before its first target loiters) or below WP_SPEED_MIN_MPS."""
-        has_target = self.mode in (AUTO, RTL, SMART_RTL) or (self.mode == GUIDED and self.guided_target is not None)
-        if not has_target or not speed_mps >= WP_SPEED_MIN_MPS:
+        """DO_CHANGE_SPEED (command or mission item); False where Rover's set_desired_speed fails: in a
+        mode that does not override Mode's (MANUAL, HOLD, LOITER, …), while GUIDED (before its first
+        target) or AUTO (at a NAV_LOITER_UNLIM) loiters, as ModeLoiter takes no speed, or below
+        WP_SPEED_MIN_MPS (AR_WPNav::set_speed_max, which has no upper limit; the boat holds at most
+        MAX_SPEED_MPS)."""
+        loitering = (self.mode == GUIDED and self.guided_target is None) or (
+            self.mode == AUTO and not self.mission_complete and self.mission_seq < len(self.missions.mission)
+            and self.missions.mission[self.mission_seq].command == ms.NAV_LOITER_UNLIM)
+        if self.mode not in (AUTO, RTL, SMART_RTL, GUIDED) or loitering or not speed_mps >= WP_SPEED_MIN_MPS:
             return False
         self.speed_override_mps = float(min(speed_mps, MAX_SPEED_MPS))
         return True
