@@ -6,7 +6,8 @@ companion's ``PolicyRuntime`` runs them. The boat wanders near the origin among 
 its goal 170 m away, so the route hint searches a cluttered grid. An ensemble is timed twice in the
 same run: with its one-boat vote traced (``policies.stacked.traced_vote``, what the companion runs) and
 eager. ``--busy N`` keeps N CPU-bound processes spinning beside the timing, as on a companion computer
-whose other work (logging, a video link) takes the cores.
+whose other work (logging, a video link) takes the cores; they run at nice 0, so starting the benchmark
+with ``nice -n -10`` (root) shows what the companion's service priority buys.
 
 Usage: .venv/bin/python scripts/bench_policy.py [--checkpoint PATH] [--calls N] [--busy N]
 """
@@ -15,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
+import os
 import time
 
 import numpy as np
@@ -26,6 +28,8 @@ from policies.ensemble import load_q_policy
 
 
 def _spin() -> None:
+    """Burn a core at the default priority (nice 0), whatever the benchmark itself was started with."""
+    os.setpriority(os.PRIO_PROCESS, 0, 0)
     while True:
         pass
 

@@ -186,7 +186,7 @@ def test_install_writes_unit_and_config_idempotently_and_refuses_to_overwrite(tm
     lines = _unit_lines(unit)
     for expected in ("User=uanoa", "Group=uanoa", "SupplementaryGroups=dialout", "Restart=on-failure", "RestartSec=3",
                      "BindsTo=dev-ttyACM0.device", "After=dev-ttyACM0.device", "KillSignal=SIGTERM",
-                     "CacheDirectory=uanoa", "Environment=NUMBA_CACHE_DIR=/var/cache/uanoa/numba"):
+                     "CacheDirectory=uanoa", "Environment=NUMBA_CACHE_DIR=/var/cache/uanoa/numba", "Nice=-10"):
         assert expected in lines, expected
     assert any(line.startswith("WantedBy=") and "dev-ttyACM0.device" in line for line in lines)
     argv = _exec_argv(unit)

@@ -90,6 +90,7 @@ HOOKED_OPTIONS = (
 
 
 CACHE_DIRECTORY = "uanoa"
+SERVICE_NICE = -10  # systemd's Nice=: above the default 0 of everything else on the computer
 """Under /var/cache, made by systemd for the service user (CacheDirectory=): numba's cache goes there."""
 
 
@@ -146,6 +147,8 @@ def render_unit(cfg: DeployConfig, exec_path: str, argv: list[str], options: set
                 "# SIGTERM: the companion releases the RC channels before it exits",
                 "KillSignal=SIGTERM", "TimeoutStopSec=5",
                 "Environment=PYTHONUNBUFFERED=1 OMP_NUM_THREADS=1",
+                "# the companion's decisions before the computer's other work (docs/deployment.md)",
+                f"Nice={SERVICE_NICE}",
                 "# numba's compiled kernels: the service user cannot write beside a root-owned install",
                 f"CacheDirectory={CACHE_DIRECTORY}", f"Environment=NUMBA_CACHE_DIR=/var/cache/{CACHE_DIRECTORY}/numba",
                 "NoNewPrivileges=yes", "ProtectSystem=full"]
