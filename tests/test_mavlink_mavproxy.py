@@ -1,5 +1,5 @@
 """MAVProxy 1.8 (headless, driven through stdin) connects, recognises an ArduPilot rover, fetches
-every parameter and lists the waypoints (home + the scenario goal)."""
+every parameter, lists the waypoints (home + the scenario goal) and leaves its stream rate in SR0_."""
 
 from __future__ import annotations
 
@@ -70,6 +70,14 @@ def test_mavproxy_reads_params_and_lists_waypoints(tmp_path):
         proc.stdin.write("param show SYSID_MYGCS\n")
         proc.stdin.flush()
         assert _wait_line(lines, seen, lambda l: "SYSID_MYGCS" in l and "255" in l, 10), seen
+        # MAVProxy asks every stream at its --streamrate (4 Hz) once it is connected; Rover keeps that in SR0_
+        end = time.monotonic() + 20
+        while "data stream 0 started at 4 Hz" not in sitl.log() and time.monotonic() < end:
+            time.sleep(0.2)
+        proc.stdin.write("param fetch SR0_POSITION\n")
+        proc.stdin.flush()
+        assert _wait_line(lines, seen, lambda l: l.split("> ")[-1].startswith("SR0_POSITION = 4"), 10), \
+            [l for l in seen if "SR0" in l]
     finally:
         if proc is not None:
             proc.kill()  # MAVProxy tries to reconnect on SIGTERM; it holds no state worth a clean exit here
