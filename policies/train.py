@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import io
 import json
 import logging
 import sys
@@ -44,6 +45,7 @@ from policies.networks import cpu_has_native_bf16
 from policies.replay import SequenceReplay
 from policies.rollout import Episode, Rollout
 from policies.teacher import MPCTeacher
+from sim.atomic_file import write_text_atomic
 from sim.cli_paths import output_folder
 from sim.memory import MemoryConfig
 from sim.scenario import ScenarioError, load_scenario
@@ -203,6 +205,33 @@ def training_rollout(cfg: TrainConfig, net: torch.nn.Module, rng: np.random.Gene
                    decision_periods=cfg.decision_periods)
 
 
+LOG_COLUMNS = ["episode", "env_steps", "wall_s", "outcome", "return", "steps", "distance_sailed_m",
+               "closest_distance_to_goal_m", "rudder_switches", "epsilon", "loss", "teacher_driven"]
+
+
+def resume_log(path: Path, episodes: int) -> deque[str]:
+    """Ready ``train_log.csv`` for a run at ``episodes`` finished episodes: rows past that count (played
+    after the last checkpoint, then lost with the interruption) are dropped, so the log matches the state
+    training goes on from. Returns the outcomes of the net's own last RECENT_EPISODES episodes, the
+    running success rate's window."""
+    recent: deque[str] = deque(maxlen=RECENT_EPISODES)
+    if not path.exists():
+        return recent
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    kept = [r for r in rows if int(r["episode"]) <= episodes]
+    if len(kept) < len(rows):
+        log.warning("%s: %d episodes after the checkpoint's %d dropped; they are played again", path,
+                    len(rows) - len(kept), episodes)
+        text = io.StringIO()
+        writer = csv.DictWriter(text, LOG_COLUMNS, extrasaction="ignore")
+        writer.writeheader()
+        writer.writerows(kept)
+        write_text_atomic(path, text.getvalue())
+    recent.extend(r["outcome"] for r in kept if r["teacher_driven"] != "1")
+    return recent
+
+
 class Trainer:
     def __init__(self, cfg: TrainConfig, out_dir: Path, tensorboard: bool = False) -> None:
         self.cfg = cfg
@@ -297,13 +326,11 @@ class Trainer:
         burn, learn = (c.burn_in, c.learn_len) if self.online.recurrent else (0, 1)
         self.out.mkdir(parents=True, exist_ok=True)
         log_path = self.out / "train_log.csv"
-        new_log = not log_path.exists()
+        recent = resume_log(log_path, self.episodes)
         log_file = open(log_path, "a", newline="")
         writer = csv.writer(log_file)
-        if new_log:
-            writer.writerow(["episode", "env_steps", "wall_s", "outcome", "return", "steps", "distance_sailed_m",
-                             "closest_distance_to_goal_m", "rudder_switches", "epsilon", "loss", "teacher_driven"])
-        recent: deque[str] = deque(maxlen=RECENT_EPISODES)
+        if log_path.stat().st_size == 0:
+            writer.writerow(LOG_COLUMNS)
         last_ckpt = time.time()
         t_start = time.time() - self.wall_s
         stats = {"loss": float("nan")}

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 from dataclasses import replace
@@ -16,7 +17,7 @@ from policies.ensemble import load_q_policy
 from policies.learner import burn_in_without_graph, munchausen_targets, online_q, sequence_loss, td_targets
 from policies.networks import FeedForwardQNet, RecurrentQNet
 from policies.replay import SequenceBatch, SequenceReplay
-from policies.train import TrainConfig, Trainer, training_rollout
+from policies.train import LOG_COLUMNS, TrainConfig, Trainer, resume_log, training_rollout
 from policies.stacked import quiet_jit
 
 torch.set_num_threads(1)
@@ -384,6 +385,25 @@ def test_smoke_train_resume_and_hidden_reset_at_episode_start(tmp_path):
     assert t2.env_steps >= 640
     t2.run()
     assert t2.env_steps >= 960 and t2.updates > trainer.updates
+    # the log runs on without a gap or a repeat, and the summary's success rate covers it, not the resumed part
+    with open(tmp_path / "train_log.csv", newline="") as f:
+        log_rows = list(csv.DictReader(f))
+    assert [int(r["episode"]) for r in log_rows] == list(range(1, t2.episodes + 1))
+    own = [r["outcome"] for r in log_rows if r["teacher_driven"] == "0"][-500:]
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["final_success_last_500"] == pytest.approx(own.count("success") / len(own))
+
+
+def test_resume_log_drops_the_episodes_after_the_checkpoint_and_keeps_the_success_window(tmp_path):
+    path = tmp_path / "train_log.csv"
+    outcomes = ["success", "collision", "success", "timeout", "success", "success", "collision"]
+    rows = [[i + 1, 64 * (i + 1), i, o, 1.0, 10, 50.0, 3.0, 2, 0.5, 0.1, int(i == 2)] for i, o in enumerate(outcomes)]
+    path.write_text("\n".join(",".join(map(str, r)) for r in [LOG_COLUMNS] + rows) + "\n")
+    recent = resume_log(path, 5)  # the checkpoint was saved after episode 5
+    assert list(recent) == ["success", "collision", "timeout", "success"]  # episode 3 was the teacher's
+    with open(path, newline="") as f:
+        assert [r["episode"] for r in csv.DictReader(f)] == ["1", "2", "3", "4", "5"]
+    assert list(resume_log(path, 5)) == list(recent) and not resume_log(tmp_path / "none.csv", 0)
 
 
 def test_learning_rate_decays_linearly_to_its_end_fraction(tmp_path):
