@@ -31,10 +31,29 @@ NETWORK_PREFIXES = ("tcp:", "tcpin:", "udp:", "udpin:", "udpout:", "udpbcast:")
 """pymavlink's network connection forms; each takes HOST:PORT after the prefix."""
 OTHER_PREFIXES = ("mcast:", "uds:", "unix:", "ws:", "wss:", "wsserver:")
 """pymavlink's other connection forms (multicast, Unix sockets, WebSockets), passed through unchecked."""
-MAVSDK_PREFIXES = {"serial://": "/dev/ttyUSB0,921600", "udpin://": "udpin:0.0.0.0:14540",
-                   "udpout://": "udpout:HOST:14540", "tcpout://": "tcp:HOST:5760", "tcpin://": "tcpin:0.0.0.0:5760",
-                   "udp://": "udpin:0.0.0.0:14540", "tcp://": "tcp:HOST:5760"}
-"""MAVSDK connection URLs, which users bring from MAVSDK examples, and the pymavlink string for each."""
+MAVSDK_SCHEMES = {"serial": "", "udpin": "udpin", "udp": "udpin", "udpout": "udpout", "tcpout": "tcp", "tcp": "tcp",
+                  "tcpin": "tcpin"}
+"""MAVSDK connection URL schemes, which users bring from MAVSDK examples, and pymavlink's form of each
+(serial: a bare device); MAVSDK's udp:// listens and its tcp:// connects."""
+MAVSDK_PREFIXES = tuple(f"{scheme}://" for scheme in MAVSDK_SCHEMES)
+_MAVSDK_DEFAULT_PORT = {"udpin": 14540, "udpout": 14540, "tcp": 5760, "tcpin": 5760}
+
+
+def pymavlink_form(mavsdk_url: str) -> str:
+    """The pymavlink string for a MAVSDK URL (one of ``MAVSDK_PREFIXES``), keeping its device, host and
+    port: serial:///dev/ttyACM0:57600 → /dev/ttyACM0,57600; udpin://0.0.0.0:14550 → udpin:0.0.0.0:14550."""
+    scheme, _, rest = mavsdk_url.partition("://")
+    form = MAVSDK_SCHEMES[scheme]
+    if not form:
+        device, colon, baud = rest.rpartition(":")
+        return f"{device},{baud}" if colon and device and baud.isdigit() else rest or "/dev/ttyUSB0,921600"
+    host, colon, port = rest.rpartition(":")
+    if not colon:
+        host, port = rest, ""
+    host = host or ("0.0.0.0" if form in ("udpin", "tcpin") else "HOST")
+    return f"{form}:{host}:{port or _MAVSDK_DEFAULT_PORT[form]}"
+
+
 STANDARD_BAUDS = (9600, 19200, 38400, 57600, 111100, 115200, 230400, 256000, 460800, 500000, 921600, 1500000,
                   2000000)
 """Rates ArduPilot's SERIALn_BAUD offers (its values 9, 19, 38, 57, 111, 115, 230, 256, 460, 500, 921, 1500, 2000)."""
@@ -65,9 +84,8 @@ def connection_problem(connection: str) -> str | None:
     colon and no known prefix is UDP there too), or a serial device that is neither under /dev/ nor a
     Windows COM port nor an existing file (pymavlink would retry each of those for ever). A device under
     /dev/ is taken even when absent, since a USB adapter may be plugged in later."""
-    for prefix, instead in MAVSDK_PREFIXES.items():
-        if connection.startswith(prefix):
-            return f"that is a MAVSDK URL; the companion uses pymavlink strings, e.g. \"{instead}\""
+    if connection.startswith(MAVSDK_PREFIXES):
+        return f"that is a MAVSDK URL; the companion uses pymavlink strings: \"{pymavlink_form(connection)}\""
     if connection.startswith(OTHER_PREFIXES):
         return None
     if connection.startswith("/dev/"):
@@ -93,7 +111,7 @@ def connection_problem(connection: str) -> str | None:
 def serial_device(connection: str) -> str | None:
     """The serial device a connection string names (``/dev/ttyUSB0`` from ``/dev/ttyUSB0,921600``, ``COM3``),
     or None for a network, socket or WebSocket one (the forms of ``connection_problem``)."""
-    if connection.startswith(NETWORK_PREFIXES + OTHER_PREFIXES + tuple(MAVSDK_PREFIXES)):
+    if connection.startswith(NETWORK_PREFIXES + OTHER_PREFIXES + MAVSDK_PREFIXES):
         return None
     if not connection.startswith("/dev/") and ":" in connection and not re.match(r"\\\\\.\\", connection):
         return None  # bare HOST:PORT is UDP to pymavlink

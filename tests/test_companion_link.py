@@ -88,6 +88,12 @@ def test_malformed_connection_strings_are_refused_at_start(capsys, tmp_path):
     for bad in ("tcp:localhost", "udp:1.2.3", "udpin:0.0.0.0:99999", "udpout::14550", "tcp:host:port"):
         assert "HOST:PORT" in connection_problem(bad), bad
     assert "MAVSDK URL" in connection_problem("udp://:14540")
+    for url, form in (("udp://:14540", "udpin:0.0.0.0:14540"), ("udpin://0.0.0.0:14550", "udpin:0.0.0.0:14550"),
+                      ("udpout://10.0.0.2:14551", "udpout:10.0.0.2:14551"), ("tcp://127.0.0.1:5762", "tcp:127.0.0.1:5762"),
+                      ("tcpin://:5770", "tcpin:0.0.0.0:5770"), ("serial:///dev/ttyACM0:57600", "/dev/ttyACM0,57600"),
+                      ("serial:///dev/ttyAMA0", "/dev/ttyAMA0"), ("serial://COM3:115200", "COM3,115200")):
+        assert connection_problem(url).endswith(f'"{form}"'), url  # the user's own device, host and port
+        assert connection_problem(form) is None, form
     assert "HOST:PORT" in connection_problem("foo:bar:baz")  # a colon and no prefix: pymavlink's UDP
     for bad in ("nonsense", "ttyUSB0", "COM", str(tmp_path / "no-pty")):
         assert "no serial device" in connection_problem(bad), bad
