@@ -79,10 +79,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0, help="seed of the random policy")
     p.add_argument("--cruise-throttle", type=percent, default=None, metavar="PCT",
                    help="throttle (%%) to hold while steering (default: the vehicle's CRUISE_THROTTLE)")
-    p.add_argument("--sensor-stale", type=positive_float, default=0.5, metavar="S",
-                   help="rangefinder age (s) that triggers the failsafe")
-    p.add_argument("--position-stale", type=positive_float, default=0.5, metavar="S",
-                   help="position age (s) that triggers the failsafe")
+    p.add_argument("--sensor-stale", type=positive_float, default=None, metavar="S",
+                   help="rangefinder age (s) that triggers the failsafe (default: 0.5, or against a simulator "
+                        "at SIM_SPEEDUP k, and without --position-stale, 0.15 s of wall time if longer)")
+    p.add_argument("--position-stale", type=positive_float, default=None, metavar="S",
+                   help="position age (s) that triggers the failsafe (default: as --sensor-stale)")
     p.add_argument("--compid", type=mavlink_id, default=MAV_COMP_ID_ONBOARD_COMPUTER, help="component id to send as")
     p.add_argument("--target-system", type=mavlink_id, default=None,
                    help="sysid of the vehicle to steer (default: the first autopilot heard)")
@@ -189,7 +190,9 @@ def main(argv: list[str] | None = None) -> int:
     fan = policy_fan(policy, args.max_range)
     cfg = CompanionConfig(goal_latlon=args.goal, arm=args.arm, sysid=args.sysid, wp_radius_m=args.wp_radius,
                           time_scale=args.time_scale, fan=fan,
-                          sensor_stale_s=args.sensor_stale, position_stale_s=args.position_stale,
+                          sensor_stale_s=args.sensor_stale or CompanionConfig.sensor_stale_s,
+                          position_stale_s=args.position_stale or CompanionConfig.position_stale_s,
+                          stale_follows_speedup=args.sensor_stale is None and args.position_stale is None,
                           cruise_throttle_pct=args.cruise_throttle, dry_run=args.dry_run, compid=args.compid,
                           target_system=args.target_system, target_component=args.target_component)
     clock = Clock(args.time_scale or 1.0)
@@ -202,7 +205,10 @@ def main(argv: list[str] | None = None) -> int:
     log.info("companion up: policy %s, link %s%s%s; stale limits: fan %g s, position %g s", args.policy,
              args.connect, " (dry run)" if args.dry_run else "",
              (", signed, unsigned input ignored" if args.require_signing else ", signed") if key else "",
-             args.sensor_stale, args.position_stale)
+             cfg.sensor_stale_s, cfg.position_stale_s)
+    if args.dry_run and args.arm:
+        log.warning("--arm does nothing with --dry-run, which sends no command: arm the boat from the radio or "
+                    "the ground station and the companion will decide and report")
     code = 0
     try:
         run(companion, link, clock)

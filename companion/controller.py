@@ -19,7 +19,7 @@ from __future__ import annotations
 import logging
 import time
 from collections import deque
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -100,6 +100,19 @@ def param_plausible(name: str, value: float) -> bool:
     return True
 
 
+SIM_WALL_PAUSE_S = 0.15
+"""Wall-clock pause of a process that a shared machine may cause (on this project's 2-core machine,
+pauses of 50–60 ms, minutes apart, failsafed 3 of 80 parity episodes at 10× with 0.5 s limits;
+docs/companion.md). At a simulator's speed-up k a pause lasts k times as long in vehicle time."""
+
+
+def stale_limit_s(speedup: float, field_limit_s: float = 0.5) -> float:
+    """A stale limit (vehicle s) against a simulator at ``speedup``: the field's, or ``SIM_WALL_PAUSE_S`` of
+    wall time at this speed-up if that is longer, so the failsafe catches a sensor that stops, not the
+    scheduler."""
+    return max(field_limit_s, SIM_WALL_PAUSE_S * speedup)
+
+
 @dataclass(frozen=True)
 class CompanionConfig:
     """Everything the companion is told at start (``uanoa-companion`` options)."""
@@ -112,6 +125,7 @@ class CompanionConfig:
     override_period_s: float = 0.05  # 20 Hz, twice the 10 Hz minimum
     sensor_stale_s: float = 0.5
     position_stale_s: float = 0.5
+    stale_follows_speedup: bool = False  # at a simulator's SIM_SPEEDUP k, both limits at least stale_limit_s(k)
     cruise_throttle_pct: float | None = None  # None: the vehicle's CRUISE_THROTTLE
     dry_run: bool = False  # decide and report, but never touch the sticks (no overrides, no arming)
     compid: int = P.MAV_COMP_ID_ONBOARD_COMPUTER
@@ -326,11 +340,25 @@ class Companion:
         self.params[name] = value
         if name == "SYSID_MYGCS":
             self._check_sysid(now)
-        elif name == "SIM_SPEEDUP" and self.cfg.time_scale is None and abs(self.clock.scale - value) > 1e-6:
-            log.info("vehicle runs at SIM_SPEEDUP %.3g: companion periods follow", value)
-            self.clock.set_scale(value)
+        elif name == "SIM_SPEEDUP":
+            if self.cfg.time_scale is None and abs(self.clock.scale - value) > 1e-6:
+                log.info("vehicle runs at SIM_SPEEDUP %.3g: companion periods follow", value)
+                self.clock.set_scale(value)
+            self._stale_limits_follow(self.clock.scale)
         elif name.startswith(("RC1_", "RC3_", "CRUISE_THROTTLE")):
             self._update_output_calibration()
+
+    def _stale_limits_follow(self, speedup: float) -> None:
+        """With ``stale_follows_speedup``: widen both stale limits to ``stale_limit_s(speedup)``."""
+        sensor_s, position_s = (stale_limit_s(speedup, limit) for limit in
+                                (CompanionConfig.sensor_stale_s, CompanionConfig.position_stale_s))
+        if not self.cfg.stale_follows_speedup or (sensor_s, position_s) == (self.cfg.sensor_stale_s,
+                                                                            self.cfg.position_stale_s):
+            return
+        log.info("stale limits %g s (fan) and %g s (position) at the simulator's %.3g× speed-up: %g s of wall time",
+                 sensor_s, position_s, speedup, SIM_WALL_PAUSE_S)
+        self.cfg = replace(self.cfg, sensor_stale_s=sensor_s, position_stale_s=position_s)
+        self.perception.max_age_s = sensor_s
 
     def _check_sysid(self, now: float) -> None:
         gcs, param = int(self.params["SYSID_MYGCS"]), self._gcs_param

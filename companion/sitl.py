@@ -27,6 +27,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
+from companion.controller import stale_limit_s
 from companion.help_format import DefaultsHelpFormatter
 from companion.policy_runtime import POLICY_NAMES
 from sim.atomic_file import write_text_atomic
@@ -36,12 +37,6 @@ from sim.vector_env import DECISION_PERIOD_S
 
 log = logging.getLogger("uanoa.sitl")
 REPO_ROOT = Path(__file__).resolve().parents[1]
-SITL_WALL_PAUSE_S = 0.15
-"""Wall-clock pause of a process that a shared machine may cause (on this project's 2-core machine,
-pauses of 50–60 ms, minutes apart, failsafed 3 of 80 parity episodes at 10× with 0.5 s limits;
-docs/companion.md). At ``--speedup`` k a pause lasts k times as long in vehicle time, so uanoa-sitl
-gives the companion stale limits of ``stale_limit_s(k)`` vehicle seconds: the failsafe still
-catches a sensor that stops, not the scheduler."""
 RECORD_KEYS = ("outcome", "steps", "distance_sailed_m", "closest_distance_to_goal_m", "rudder_switches",
                "shortest_path_m", "start_goal_distance_m", "sim_time_s", "final_distance_to_goal_m")
 
@@ -115,12 +110,6 @@ def companion_command(port: int, policy: str, checkpoint: str | None, extra: tup
     if checkpoint:
         cmd += ["--checkpoint", str(checkpoint)]
     return cmd + list(extra)
-
-
-def stale_limit_s(speedup: float) -> float:
-    """The companion's ``--sensor-stale``/``--position-stale`` in SITL (vehicle s): its field default 0.5 s,
-    or ``SITL_WALL_PAUSE_S`` of wall time at this speed-up if that is longer."""
-    return max(0.5, SITL_WALL_PAUSE_S * speedup)
 
 
 def signing_args(key_file: str | None) -> tuple[tuple[str, ...], tuple[str, ...]]:

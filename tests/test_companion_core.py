@@ -733,6 +733,26 @@ def test_position_staleness_has_its_own_limit():
     assert not h.companion.engaged and h.companion.failsafes == 1
 
 
+@pytest.mark.parametrize("follows", [True, False])
+def test_stale_limits_follow_a_simulators_speed_up_unless_given(follows):
+    """uanoa-companion by hand against the simulator at 10×: 0.15 s of wall time is 1.5 s of the boat's, so
+    without --sensor-stale/--position-stale both limits widen to that; given ones stay."""
+    h = Harness(CompanionConfig(stale_follows_speedup=follows))
+    h.vehicle.params["SIM_SPEEDUP"] = 10.0
+    h.vehicle.mission = [(200.0, 0.0)]
+    h.vehicle.armed = True
+    h.run(2.0)
+    assert h.companion.engaged
+    limit = 1.5 if follows else 0.5
+    assert (h.companion.cfg.sensor_stale_s, h.companion.cfg.position_stale_s) == (limit, limit)
+    assert h.companion.perception.max_age_s == limit
+    h.vehicle.send_ranges = False
+    h.run(1.0)
+    assert h.companion.engaged == follows
+    h.run(1.0)
+    assert not h.companion.engaged and h.companion.failsafes == 1
+
+
 @pytest.mark.parametrize("periods", [1, 2])
 def test_the_companion_decides_as_often_as_its_policy_was_trained_to(periods):
     """A policy trained with uanoa-train --decision-periods k holds each command k × 0.5 s: the companion
