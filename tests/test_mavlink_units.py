@@ -608,6 +608,8 @@ def test_sys_status_prearm_bit_and_mission_state_as_ardupilot_reports_them():
     prearm = mavlink.MAV_SYS_STATUS_PREARM_CHECK
     status = sim.telemetry.sys_status()
     assert status.onboard_control_sensors_enabled & prearm and status.onboard_control_sensors_health & prearm
+    fence = mavlink.MAV_SYS_STATUS_GEOFENCE  # no fence: not present, but healthy (not breached), as ArduPilot
+    assert status.onboard_control_sensors_health & fence and not status.onboard_control_sensors_present & fence
     sim.params.set("SIM_RC_FAIL", 1)
     _sail(sim, 0.2)
     assert not sim.telemetry.sys_status().onboard_control_sensors_health & prearm  # "Radio failsafe on"

@@ -98,9 +98,11 @@ class Telemetry:
 
     def sys_status(self):
         """Sensor bits as GCS::update_sensor_status_flags: PREARM_CHECK enabled unless ARMING_CHECK is 0,
-        healthy while armed or while the pre-arm checks pass."""
+        healthy while armed or while the pre-arm checks pass; GEOFENCE healthy (no fence is breached)
+        though not present, or MAVProxy reports a fence breach."""
         c = self.core
-        health = enabled = SENSORS
+        enabled = SENSORS
+        health = SENSORS | mavlink.MAV_SYS_STATUS_GEOFENCE
         if c.params["ARMING_CHECK"] == 0:
             enabled &= ~mavlink.MAV_SYS_STATUS_PREARM_CHECK
         if not c.gps_ok:
