@@ -1,5 +1,8 @@
 """``uanoa-ship RUN_DIR [RUN_DIR …]``: copy a training run's checkpoint into ``policies/pretrained/`` for shipping.
 
+What is there is the embedded default of every command, so replacing it takes ``--force``; ``--out DIR``
+ships elsewhere (a folder to pass to ``--checkpoint DIR/ALGO.pt``).
+
 Writes ``ALGO.pt`` (weights, config and encoding version only: no optimiser or target net),
 ``ALGO_train_log.csv`` and ``ALGO_summary.json`` (wall time, episodes, steps, updates, and the
 command that produced the run). Given several runs, ``ALGO.pt`` is their ensemble
@@ -60,11 +63,12 @@ def _read_run(run_dir: Path, checkpoint: str | None, snapshot_steps: list[int]) 
 
 
 def ship(run_dir: Path | list[Path], checkpoint: str | None = None, dest: Path = PRETRAINED_DIR,
-         snapshot_steps: list[int] | None = None) -> Path:
+         snapshot_steps: list[int] | None = None, replace: bool = True) -> Path:
     """Copy the run's weights, log and summary into ``dest``; several runs, or ``snapshot_steps`` (the
     snapshots after those boat-steps join each run's checkpoint), ship as their ensemble. Reads and
     checks everything first, so a run that is unfinished or damaged leaves ``dest`` as it was
-    (CheckpointError / FileNotFoundError / ValueError)."""
+    (CheckpointError / FileNotFoundError / ValueError), as does one that would replace ``dest/ALGO.pt``
+    without ``replace`` (FileExistsError)."""
     runs = [run_dir] if isinstance(run_dir, Path) else list(run_dir)
     read = [_read_run(r, checkpoint, list(snapshot_steps or [])) for r in runs]
     policies = [p for nets, _ in read for p in nets]
@@ -72,6 +76,10 @@ def ship(run_dir: Path | list[Path], checkpoint: str | None = None, dest: Path =
     summaries = [s for _, s in read]
     algo = policies[0].algo
     ensemble = QEnsemble(policies) if len(policies) > 1 else None  # ValueError where the nets do not fit together
+    if not replace and (dest / f"{algo}.pt").exists():
+        default = " (the embedded default of every command)" if dest.resolve() == PRETRAINED_DIR.resolve() else ""
+        raise FileExistsError(f"{dest / f'{algo}.pt'} exists{default}; pass --force to replace it, or --out DIR to "
+                              "ship elsewhere")
     logs = {f"{algo}_train_log.csv": runs[0] / "train_log.csv"} if len(runs) == 1 else \
         {f"{algo}_train_log_{i + 1}.csv": r / "train_log.csv" for i, r in enumerate(runs)}
     summary = summaries[0] if len(runs) == 1 else {"members": summaries}
@@ -100,9 +108,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--snapshots", type=int, nargs="+", default=[], metavar="STEPS",
                     help="also ship each run's snapshots after these boat-steps (uanoa-train "
                     "--snapshot-every-steps), all voting with its checkpoint: a snapshot ensemble")
+    ap.add_argument("--out", type=Path, default=PRETRAINED_DIR, metavar="DIR",
+                    help="where to ship (default: policies/pretrained/, what every command loads by default)")
+    ap.add_argument("--force", action="store_true", help="replace a checkpoint of the same algorithm in --out")
     args = ap.parse_args(argv)
     try:
-        print(ship(args.run_dir, args.checkpoint, snapshot_steps=args.snapshots))
+        print(ship(args.run_dir, args.checkpoint, args.out, args.snapshots, replace=args.force))
     except (CheckpointError, OSError, json.JSONDecodeError, ValueError) as exc:
         print(f"uanoa-ship: {exc}", file=sys.stderr)
         return 2

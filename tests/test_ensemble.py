@@ -118,7 +118,7 @@ def test_members_that_read_different_observations_are_refused():
         QEnsemble([])
 
 
-def test_shipping_two_runs_ships_their_ensemble_which_every_loader_reads(tmp_path, monkeypatch):
+def test_shipping_two_runs_ships_their_ensemble_which_every_loader_reads(tmp_path, monkeypatch, capsys):
     """uanoa-ship RUN RUN: one checkpoint holding both nets, a summary and a log per run; uanoa-eval's
     loader, the TorchScript export and uanoa-results' training table all take it; a single run shipped
     after it replaces it whole."""
@@ -176,7 +176,12 @@ def test_shipping_two_runs_ships_their_ensemble_which_every_loader_reads(tmp_pat
     odd = tmp_path / "odd"
     Trainer(TrainConfig(env_steps=640, lanes=16, replay_steps=200, warmup_steps=160, batch=8, checkpoint_every_s=1e9,
                         memory_sectors=8), odd).run()
-    assert ship_main([str(runs[0]), str(odd), "--checkpoint", "final.pt"]) == 2  # different observations
+    assert ship_main([str(runs[0]), str(odd), "--checkpoint", "final.pt", "--out", str(tmp_path / "x")]) == 2
+    assert not (tmp_path / "x").exists()  # different observations: refused before anything is written
+    before = {f.name: f.read_bytes() for f in dest.iterdir()}
+    assert ship_main([str(runs[1]), "--out", str(dest)]) == 2  # would replace dest/uanoa.pt: needs --force
+    assert "--force" in capsys.readouterr().err and {f.name: f.read_bytes() for f in dest.iterdir()} == before
+    assert ship_main([str(runs[0]), "--out", str(dest), "--force"]) == 0
 
     # a snapshot ensemble: each run's averaged weights with its averaged snapshot after 320 boat-steps
     path = ship(runs, dest=dest, snapshot_steps=[320])
