@@ -17,11 +17,11 @@ from companion.deploy import preflight as pf
 from companion.deploy.cli import main
 from companion.deploy.config import (POLICY_NAMES, SCHEMA, ConfigError, DeployConfig, load_config, parse_config,
                                      to_toml)
-from companion.deploy.export import TorchScriptPolicy, is_torchscript, load_any_policy, onnx_available
+from companion.deploy.export import TorchScriptPolicy, default_out, is_torchscript, load_any_policy, onnx_available
 from companion.deploy.install import InstallError, install, plan
 from companion.deploy.systemd import (CONFIG_PATH, SYSUSERS_PATH, UNIT_PATH, companion_argv, device_unit,
                                       escape_path, quote_arg)
-from policies.agents import NetConfig, QPolicy, build_net
+from policies.agents import PRETRAINED_DIR, NetConfig, QPolicy, build_net
 from policies.checkpoint import CheckpointError
 from sim.sensors import SensorConfig
 from sitl_helpers import SitlFactory, set_param
@@ -487,3 +487,9 @@ def test_preflight_names_a_sysid_mismatch_and_a_corrupted_checkpoint(sim, tmp_pa
     policy = results["policy/checkpoint"]
     assert not policy.ok and str(bad) in policy.detail and "corrupted" in policy.detail
     assert results["link/heartbeat"].ok and results["rangefinder rate"].ok and results["RC1 (steering)"].ok
+
+
+def test_export_writes_beside_a_run_checkpoint_but_not_into_the_package(tmp_path):
+    assert default_out(tmp_path / "run" / "final.pt", "torchscript") == tmp_path / "run" / "final.ts"
+    assert default_out(tmp_path / "run" / "final.pt", "onnx") == tmp_path / "run" / "final.onnx"
+    assert default_out(PRETRAINED_DIR / "dqn.pt", "torchscript") == Path("dqn.ts")  # the current folder

@@ -43,7 +43,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--format", choices=("torchscript", "onnx"), default="torchscript",
                    help="TorchScript runs with torch alone; ONNX needs the onnx package")
     s.add_argument("--out", type=output_file(example="uanoa.ts"),
-                   help="output file (default: the checkpoint's name with .ts or .onnx)")
+                   help="output file (default: beside the checkpoint, with .ts or .onnx; for a shipped "
+                        "checkpoint of policies/pretrained/, in the current folder)")
 
     s = command("preflight", "PASS/FAIL checks against the live vehicle before the first launch")
     s.add_argument("--connect", help="pymavlink connection string (default: [link] connection of --config)")

@@ -23,7 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from policies.agents import net_config_from
+from policies.agents import PRETRAINED_DIR, net_config_from
 from policies.base import zero_rows
 from policies.checkpoint import CheckpointError
 from policies.stacked import quiet_jit
@@ -135,7 +135,10 @@ def _meta(policy, checkpoint: Path) -> dict:
 
 
 def default_out(checkpoint: str | Path, fmt: str) -> Path:
-    return Path(checkpoint).with_suffix(".ts" if fmt == "torchscript" else ".onnx")
+    """Beside the checkpoint, with .ts or .onnx; for a shipped checkpoint (``policies/pretrained/``, inside
+    the package) in the current folder instead."""
+    out = Path(checkpoint).with_suffix(".ts" if fmt == "torchscript" else ".onnx")
+    return Path(out.name) if out.resolve().parent == PRETRAINED_DIR.resolve() else out
 
 
 def export_torchscript(checkpoint: str | Path, out: str | Path | None = None) -> Path:
