@@ -113,6 +113,12 @@ def stale_limit_s(speedup: float, field_limit_s: float = 0.5) -> float:
     return max(field_limit_s, SIM_WALL_PAUSE_S * speedup)
 
 
+GOAL_HOLD_MARGIN_M = 5.0
+"""A switch to HOLD this close beyond the last waypoint's radius is the mission's end, not a pilot taking
+over: the simulator holds the boat once its true position is inside the goal radius, which the
+companion's filtered one may still be a few metres short of (GNSS noise, the filter's lag)."""
+
+
 @dataclass(frozen=True)
 class CompanionConfig:
     """Everything the companion is told at start (``uanoa-companion`` options)."""
@@ -596,10 +602,22 @@ class Companion:
             return False, "waiting for " + (missing[0] if len(missing) == 1 else f"{len(missing)} parameters")
         return True, ""
 
+    def _near_last_waypoint(self, now: float) -> bool:
+        """Is the boat sailing to the last waypoint and within ``GOAL_HOLD_MARGIN_M`` beyond its radius?"""
+        if self.goals is None or self.goals.finished or self.goals.index != len(self.goals) - 1:
+            return False
+        self.ekf.predict_to(now)
+        distance_m = float(np.hypot(*(self.goals.current_ne() - self.ekf.position_ne())))
+        return distance_m <= self.goals.current.radius_m + GOAL_HOLD_MARGIN_M
+
     def _update_engagement(self, now: float) -> None:
         in_manual = self.mode == P.MODE_MANUAL
         if self.engaged:
-            if not in_manual or not self.armed:
+            if self.mode == P.MODE_HOLD and self.armed and self._near_last_waypoint(now):
+                self.goals.advance()
+                self._status(P.SEV_INFO, f"goal reached ({self.goals.index}/{len(self.goals)}): the vehicle holds")
+                self._disengage("mission complete", release=True, severity=P.SEV_INFO)
+            elif not in_manual or not self.armed:
                 why = "disarmed" if in_manual else f"mode {P.mode_name(self.mode)}"
                 self._disengage(f"pilot took over ({why})", release=True)
             return

@@ -155,6 +155,29 @@ def test_a_mode_change_releases_every_channel_within_one_decision_period():
     assert h.companion.engaged
 
 
+@pytest.mark.parametrize("goal_north_m, complete", [(13.0, True), (30.0, False)])
+def test_hold_just_short_of_the_last_waypoint_is_the_missions_end(goal_north_m, complete):
+    """The simulator holds the boat at its goal, by its true position, while the companion's filtered one
+    may be a few metres short of the radius (10 m here): that HOLD ends the mission, a HOLD far off is a
+    pilot's."""
+    h = Harness(CompanionConfig())
+    h.vehicle.mission = [(goal_north_m, 0.0)]
+    h.vehicle.armed = True
+    h.run(2.0)
+    assert h.companion.engaged
+    start = len(h.link.sent)
+    h.vehicle.mode = HOLD
+    h.deliver(h.vehicle.heartbeat())
+    h.run(0.5)
+    texts = [m.text for m in h.link.of_type("STATUSTEXT", start)]
+    assert not h.companion.engaged and h.companion.goals.finished == complete, texts
+    assert any("goal reached (1/1)" in t for t in texts) == complete
+    assert any("pilot took over (mode HOLD)" in t for t in texts) != complete
+    h.vehicle.mode = MANUAL  # after the mission's end nothing is left to steer to
+    h.deliver(h.vehicle.heartbeat())
+    assert h.companion.engaged != complete
+
+
 def test_disarming_releases_too_and_arm_flag_arms_only_once():
     h = Harness(CompanionConfig(arm=True))
     h.vehicle.mission = [(200.0, 0.0)]
