@@ -378,3 +378,27 @@ def test_a_new_plant_has_its_physics_compiled_before_the_first_moving_step():
     out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr
     assert all(int(n) >= 1 for n in out.stdout.split())
+
+
+def test_watch_companion_shows_what_mavproxy_hides(sitl, tmp_path):
+    """scripts/watch_companion.py on the simulator's UDP output prints a companion's (255/191) STATUSTEXT
+    and NAMED_VALUE_FLOATs, which the simulator forwards once the watcher's heartbeat has been heard."""
+    udp = free_udp_port()
+    proc = sitl("--out", f"udp:127.0.0.1:{udp}", speedup=1)
+    watcher = subprocess.Popen([sys.executable, "scripts/watch_companion.py", "--connect", f"udpin:127.0.0.1:{udp}",
+                                "--seconds", "6", "--every", "0.5"], cwd=Path(__file__).resolve().parents[1],
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    companion = proc.gcs(source_system=255, source_component=191)
+    try:
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end:
+            companion.mav.heartbeat_send(18, 8, 0, 0, 4)
+            companion.mav.statustext_send(6, b"UANOA: engaged: policy steering")
+            companion.mav.named_value_float_send(0, b"rudder", 12.5)
+            companion.mav.named_value_float_send(0, b"near_rng", 30.0)
+            time.sleep(0.25)
+        out, _ = watcher.communicate(timeout=20)
+    finally:
+        watcher.kill()
+    assert "255/191 UANOA: engaged: policy steering" in out, out
+    assert "near_rng 30.0 rudder 12.5" in out, out
