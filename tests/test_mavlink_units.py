@@ -851,3 +851,19 @@ def test_setup_signing_keys_every_link_and_the_zero_key_turns_it_off():
     link.outbuf.clear()
     sim.broadcast(sim.telemetry.heartbeat())
     assert sim.signing is None and link.outbuf and not is_signed(link.outbuf)
+
+
+def test_ftp_requests_are_refused_at_once_so_clients_fall_back():
+    import struct
+
+    from sim.mavlink import ftp
+
+    header = struct.Struct("<HBBBBBBI")
+    open_ro = header.pack(5, 0, 4, 24, 0, 0, 0, 0) + b"@PARAM/param.pck"  # OpenFileRO, as MAVProxy asks
+    seq, session, opcode, size, req_opcode = header.unpack_from(reply := ftp.reply_payload(open_ro))[:5]
+    assert (seq, opcode, size, req_opcode, reply[header.size]) == (6, ftp.OP_NAK, 1, 4, ftp.ERR_UNKNOWN_COMMAND)
+    assert len(reply) == ftp.PAYLOAD_BYTES
+    assert header.unpack_from(ftp.reply_payload(header.pack(9, 3, ftp.OP_TERMINATE_SESSION, 0, 0, 0, 0, 0)))[2] == \
+        ftp.OP_ACK
+    assert ftp.reply_payload(header.pack(6, 0, ftp.OP_NAK, 1, 4, 0, 0, 0)) is None  # a reply is not answered
+    assert ftp.reply_payload(b"\x01\x02") is None

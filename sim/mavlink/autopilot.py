@@ -33,6 +33,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim.boat import PHYSICS_DT_S
 from sim.geodesy import DEFAULT_ORIGIN, GeoOrigin, parse_origin
+from sim.mavlink import ftp
 from sim.mavlink import mission as ms
 from sim.mavlink import streams
 from sim.mavlink import vehicle as vh
@@ -638,6 +639,12 @@ class RoverSitl:
         log.warning("%s: signing %s by SETUP_SIGNING from %d/%d", link, "on" if self.signing else "off",
                     msg.get_srcSystem(), msg.get_srcComponent())
 
+    def _on_file_transfer(self, link: Link, msg) -> None:
+        payload = ftp.reply_payload(bytes(msg.payload))
+        if payload is not None:
+            link.send(mavlink.MAVLink_file_transfer_protocol_message(0, msg.get_srcSystem(), msg.get_srcComponent(),
+                                                                     list(payload)))
+
     _handlers = {
         "PARAM_REQUEST_LIST": _on_param_request_list,
         "PARAM_REQUEST_READ": _on_param_request_read,
@@ -653,6 +660,7 @@ class RoverSitl:
         "SET_POSITION_TARGET_GLOBAL_INT": _on_position_target_global,
         "SET_POSITION_TARGET_LOCAL_NED": _on_position_target_local,
         "SETUP_SIGNING": _on_setup_signing,
+        "FILE_TRANSFER_PROTOCOL": _on_file_transfer,
     }
 
 
