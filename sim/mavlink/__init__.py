@@ -13,9 +13,11 @@ Modules, one job each:
 | ``commands`` | COMMAND_LONG / COMMAND_INT / SET_MODE and their COMMAND_ACK                     |
 | ``params``   | parameter table and ``.parm`` persistence                                      |
 | ``mission``  | mission storage and the mission protocol                                       |
-| ``streams``  | telemetry rates per link (REQUEST_DATA_STREAM, SET_MESSAGE_INTERVAL)           |
+| ``streams``  | telemetry rates per link (SRn_ params, REQUEST_DATA_STREAM, SET_MESSAGE_INTERVAL) |
 | ``telemetry``| the messages themselves                                                        |
 | ``links``    | TCP servers, UDP links, robust framing over pymavlink                           |
+| ``ftp``      | MAVLink FTP refused at once (the simulator holds no files)                      |
+| ``signing``  | MAVLink 2 signing keys and checks                                               |
 
 Geodesy (local NED ↔ lat/lon) lives in ``sim.geodesy`` because the companion uses it too.
 """
