@@ -319,7 +319,8 @@ class Companion:
         a crash, a cable plugged back in) onto a boat the radio has taken back, so it stands by, as after a
         failsafe, until the pilot leaves MANUAL and selects it again (``--arm`` asks to sail at once)."""
         self.latched = True
-        self._latch_reason, self._latch_noted_s = "started with the boat already armed in MANUAL", -np.inf
+        self._latch_reason = "started with the boat already armed in MANUAL"
+        self._latch_noted_s = self.clock.now()  # the pilot is told here; the reminder follows in 30 s
         self._status(P.SEV_WARNING, "armed in MANUAL at start: standing by")
         log.warning("the boat was armed in MANUAL when this companion started: it steers once the pilot leaves "
                     "MANUAL and selects it again")
@@ -617,16 +618,16 @@ class Companion:
                 self.goals.advance()
                 self._status(P.SEV_INFO, f"goal reached ({self.goals.index}/{len(self.goals)}): the vehicle holds")
                 self._disengage("mission complete", release=True, severity=P.SEV_INFO)
-            elif not in_manual or not self.armed:
-                why = "disarmed" if in_manual else f"mode {P.mode_name(self.mode)}"
-                self._disengage(f"pilot took over ({why})", release=True)
+            elif not in_manual or not self.armed:  # the pilot's, or a failsafe's of the vehicle: it does not say
+                self._disengage("disarmed" if in_manual else f"mode {P.mode_name(self.mode)}", release=True)
             return
         if self.mode is not None and not in_manual:
             self.latched = False
         if in_manual and self.armed and self.latched and now - self._latch_noted_s > 30.0:
-            self._latch_noted_s = now
+            self._latch_noted_s = now  # the pilot armed, or stays, in MANUAL after a stop: say why nothing happens
             log.info("standing by after '%s': the pilot re-engages by leaving MANUAL and selecting it again",
                      self._latch_reason)
+            self._status(P.SEV_NOTICE, "standing by: leave MANUAL, then select it")
         if in_manual and self.armed and not self.latched and now - self.vehicle_hb_s <= VEHICLE_TIMEOUT_S:
             ok, reason = self._ready(now)
             if ok:
@@ -837,8 +838,13 @@ class Companion:
         self._hold_retry_s = now + HOLD_RETRY_S
         self._send(self.build.set_mode(*self.vehicle, P.MODE_HOLD))
         if self._hold_retries == 0:
-            log.warning("the vehicle stayed in MANUAL after %d requests for HOLD: the pilot's radio has the boat",
-                        HOLD_RETRIES + 1)
+            silent_s = now - self.vehicle_hb_s
+            if silent_s > VEHICLE_TIMEOUT_S:
+                log.warning("no word from the vehicle for %.0f s: the %d requests for HOLD may not have reached it; "
+                            "its own failsafes and the pilot's radio have the boat", silent_s, HOLD_RETRIES + 1)
+            else:
+                log.warning("the vehicle stayed in MANUAL after %d requests for HOLD: the pilot's radio has the boat",
+                            HOLD_RETRIES + 1)
 
     def _setup_link(self, now: float) -> None:
         self._setup_due = False

@@ -25,6 +25,8 @@ log = logging.getLogger(__name__)
 
 RECONNECT_BACKOFF_S = 0.5
 """Wall-clock pause between two attempts to (re)open the connection."""
+OPEN_FAILURE_LOG_S = 30.0
+"""After the first, a connection that keeps failing to open is logged at most this often (wall s)."""
 
 
 NETWORK_PREFIXES = ("tcp:", "tcpin:", "udp:", "udpin:", "udpout:", "udpbcast:")
@@ -154,6 +156,8 @@ class MavlinkLink:
         self.generation = 0
         self.conn = None
         self._next_attempt = 0.0
+        self._failed_opens = 0
+        self._open_failure_logged_s = -float("inf")
         self._last_rx = 0.0
         self._last_parse_error = -1e9
         self.parse_errors = 0
@@ -170,17 +174,15 @@ class MavlinkLink:
         device = serial_device(self.connection)
         others = serial_port.holders(device) if device else []
         if others:  # opening would reset its speed under the other program and split the bytes with it
-            log.error("%s is open in process %s (a second companion, or uanoa-deploy preflight?): not opening it; "
-                      "retrying", device, ", ".join(map(str, others)))
-            self.conn = None
+            self._open_failed(logging.ERROR, f"{device} is open in process {', '.join(map(str, others))} (a second "
+                              "companion, or uanoa-deploy preflight?): not opening it")
             return
         try:
             conn = mavutil.mavlink_connection(self.connection, baud=self.baud, source_system=self.source_system,
                                               source_component=self.source_component, autoreconnect=False,
                                               retries=0)
         except (OSError, ValueError) as exc:
-            log.warning("cannot open %s: %s (retrying)", self.connection, exc)
-            self.conn = None
+            self._open_failed(logging.WARNING, f"cannot open {self.connection}: {exc}")
             return
         serial_port.claim(conn)  # TIOCEXCL: a later open of the port by another program fails
         if hasattr(conn, "handle_eof"):  # TCP: make a closed peer visible instead of spinning
@@ -192,7 +194,20 @@ class MavlinkLink:
         self.conn = conn
         self.generation += 1
         self._last_rx = time.monotonic()
-        log.info("link %s open (generation %d)", self.connection, self.generation)
+        log.info("link %s open (generation %d%s)", self.connection, self.generation,
+                 f", after {self._failed_opens} failed attempts" if self._failed_opens else "")
+        self._failed_opens = 0
+
+    def _open_failed(self, level: int, problem: str) -> None:
+        """Log a failed open: the first at once, then at most every OPEN_FAILURE_LOG_S with a count (a
+        network link to an autopilot that is down retries twice a second)."""
+        self.conn = None
+        self._failed_opens += 1
+        now = time.monotonic()
+        if self._failed_opens == 1 or now - self._open_failure_logged_s >= OPEN_FAILURE_LOG_S:
+            self._open_failure_logged_s = now
+            more = f" ({self._failed_opens} attempts so far)" if self._failed_opens > 1 else ""
+            log.log(level, "%s; retrying every %g s%s", problem, RECONNECT_BACKOFF_S, more)
 
     def _accept_unsigned(self, mav, msg_id: int) -> bool:
         """pymavlink's allow_unsigned_callback: unsigned (or wrongly signed) frame ``msg_id`` in or out?"""

@@ -172,7 +172,7 @@ def test_hold_just_short_of_the_last_waypoint_is_the_missions_end(goal_north_m, 
     texts = [m.text for m in h.link.of_type("STATUSTEXT", start)]
     assert not h.companion.engaged and h.companion.goals.finished == complete, texts
     assert any("goal reached (1/1)" in t for t in texts) == complete
-    assert any("pilot took over (mode HOLD)" in t for t in texts) != complete
+    assert any("disengaged: mode HOLD" in t for t in texts) != complete
     h.vehicle.mode = MANUAL  # after the mission's end nothing is left to steer to
     h.deliver(h.vehicle.heartbeat())
     assert h.companion.engaged != complete
@@ -788,3 +788,31 @@ def test_the_companion_decides_as_often_as_its_policy_was_trained_to(periods):
     assert h.companion.decision_period_s == pytest.approx(0.5 * periods)
     assert abs((h.companion.runtime.decisions - first) - 20 / periods) <= 1
     assert len(_steering(h.vehicle.overrides)) >= 150  # 20 Hz whatever the decision rate
+
+
+def test_a_latched_companion_tells_the_pilot_why_it_does_not_steer():
+    """After a failsafe the boat may stay in MANUAL (a HOLD that never arrived, a link that came back): the
+    pilot is told at once, then every 30 s, what brings the companion back."""
+    h = _engaged_harness()
+    h.vehicle.ignore_mode_commands = True
+    start = len(h.link.sent)
+    h.vehicle.send_ranges = False
+    h.run(1.0)
+    h.vehicle.send_ranges = True
+    assert h.companion.failsafes == 1 and h.companion.latched and h.vehicle.mode == MANUAL
+    h.run(40.0)
+    reminders = [t for t, text in h.companion.events if text == "standing by: leave MANUAL, then select it"]
+    assert len(reminders) == 2 and reminders[1] - reminders[0] == pytest.approx(30.0, abs=0.2), h.companion.events
+    assert all(len(m.text) <= 50 for m in h.link.of_type("STATUSTEXT", start))
+    assert not h.companion.engaged
+
+
+def test_hold_requests_into_a_silent_link_are_not_reported_as_refused(caplog):
+    h = _engaged_harness()
+    h.vehicle.send_heartbeat = h.vehicle.send_ranges = h.vehicle.send_position = False  # the link is gone
+    h.vehicle.ignore_mode_commands = True  # (the fake still answers commands: as refused, not taken)
+    with caplog.at_level("WARNING", logger="companion.controller"):
+        h.run(6.0)
+    assert h.companion.failsafes == 1
+    assert any("may not have reached it" in r.message for r in caplog.records), caplog.text
+    assert not any("stayed in MANUAL" in r.message for r in caplog.records)

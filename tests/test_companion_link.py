@@ -146,3 +146,20 @@ def test_a_serial_port_held_by_another_program_is_left_alone_and_a_claimed_one_i
         link.close()
         os.close(master)
         os.close(slave)
+
+
+def test_a_link_that_keeps_failing_to_open_logs_once_then_a_count(monkeypatch, caplog):
+    import companion.link as link_module
+
+    monkeypatch.setattr(link_module, "RECONNECT_BACKOFF_S", 0.02)
+    with socket.socket() as probe:  # a port nobody listens on
+        probe.bind(("127.0.0.1", 0))
+        dead_port = probe.getsockname()[1]
+    with caplog.at_level("INFO", logger="companion.link"):
+        link = MavlinkLink(f"tcp:127.0.0.1:{dead_port}", 255, 191)
+        end = time.monotonic() + 0.5
+        while time.monotonic() < end:
+            link.recv(0.01)
+        assert link._failed_opens >= 5
+        assert sum("cannot open" in r.getMessage() for r in caplog.records) == 1  # not one per attempt
+        link.close()

@@ -867,3 +867,16 @@ def test_ftp_requests_are_refused_at_once_so_clients_fall_back():
         ftp.OP_ACK
     assert ftp.reply_payload(header.pack(6, 0, ftp.OP_NAK, 1, 4, 0, 0, 0)) is None  # a reply is not answered
     assert ftp.reply_payload(b"\x01\x02") is None
+
+
+def test_distance_sensor_stops_half_a_second_after_the_last_scan():
+    """AP_Proximity_MAV reports no data 500 ms after its last message and ArduPilot then sends no
+    DISTANCE_SENSOR: a fan that slows to 1 Hz leaves gaps, as on a real Rover."""
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    sim.params.set("SIM_LASER_HZ", 1)
+    _sail(sim, 1.5)
+    ages = []
+    for _ in range(10):
+        _sail(sim, 0.1)
+        ages.append((round(sim.t - sim.last_laser_s, 1), bool(sim.telemetry.distance_sensor())))
+    assert {fresh for age, fresh in ages if age <= 0.5} == {True} and {fresh for age, fresh in ages if age > 0.5} == {False}

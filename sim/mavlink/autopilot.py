@@ -119,7 +119,7 @@ class RoverSitl:
         self._hb_sim = -math.inf
         self._hb_wall = -math.inf
         self._last_gps_s = -math.inf
-        self._last_laser_s = -math.inf
+        self.last_laser_s = -math.inf
         self._scan_unsent = False
         self._ignored_rc_from: set[int] = set()
         self._rc_options_warned = False
@@ -287,9 +287,9 @@ class RoverSitl:
         if self.t - self._last_gps_s >= 1.0 / self.params["SIM_GPS_HZ"] - 1e-9:
             p.measure_gnss(noise=self.noise_on)
             self._last_gps_s = self.t
-        if self.t - self._last_laser_s >= 1.0 / self.params["SIM_LASER_HZ"] - 1e-9:
+        if self.t - self.last_laser_s >= 1.0 / self.params["SIM_LASER_HZ"] - 1e-9:
             p.measure_laser(noise=self.noise_on)
-            self._last_laser_s = self.t
+            self.last_laser_s = self.t
             self._scan_unsent = True
         v.observe(self.kinematics())
         self.process_events()

@@ -42,6 +42,7 @@ EKF_OK_FLAGS = (mavlink.EKF_ATTITUDE | mavlink.EKF_VELOCITY_HORIZ | mavlink.EKF_
                 | mavlink.EKF_PRED_POS_HORIZ_REL | mavlink.EKF_PRED_POS_HORIZ_ABS)
 LASER_MIN_CM = 10
 PROXIMITY_SENSOR_ID0 = 10
+PROXIMITY_TIMEOUT_S = 0.5  # AP_Proximity_MAV.cpp PROXIMITY_MAV_TIMEOUT_MS
 BATTERY_MV = 12600
 
 
@@ -256,7 +257,11 @@ class Telemetry:
                                                          float(-cfg.laser_span_deg / 2.0), mavlink.MAV_FRAME_BODY_FRD)
 
     def distance_sensor(self):
+        """One DISTANCE_SENSOR per covered 45° sector, while the last scan is under PROXIMITY_TIMEOUT_S old
+        (AP_Proximity_MAV: no data after 500 ms, and GCS_MAVLINK::send_proximity sends only good data)."""
         c = self.core
+        if c.t - c.last_laser_s > PROXIMITY_TIMEOUT_S + 1e-9:
+            return []
         cfg = c.plant.sensors
         max_cm = int(round(cfg.laser_range_m * 100))
         angles = np.rad2deg(cfg.ray_offsets_rad)
