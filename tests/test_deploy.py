@@ -493,3 +493,18 @@ def test_export_writes_beside_a_run_checkpoint_but_not_into_the_package(tmp_path
     assert default_out(tmp_path / "run" / "final.pt", "torchscript") == tmp_path / "run" / "final.ts"
     assert default_out(tmp_path / "run" / "final.pt", "onnx") == tmp_path / "run" / "final.onnx"
     assert default_out(PRETRAINED_DIR / "dqn.pt", "torchscript") == Path("dqn.ts")  # the current folder
+
+
+def test_a_log_folder_outside_var_log_must_be_the_service_users(tmp_path, checkpoint, caplog):
+    root = tmp_path / "root"
+    text = (f'[link]\nconnection = "tcp:127.0.0.1:5760"\n[policy]\nname = "uanoa"\ncheckpoint = "{checkpoint}"\n'
+            '[log]\nfolder = "/srv/uanoa-log"\n[service]\nuser = "nobody"\n')
+    cfg_file = _write(tmp_path / "companion.toml", text)
+    assert main(["install", "--config", str(cfg_file), "--root", str(root)]) == 0  # missing: a warning naming the fix
+    assert "does not exist and systemd does not create it" in caplog.text and "install -d -o nobody" in caplog.text
+    folder = root / "srv" / "uanoa-log"
+    folder.mkdir(parents=True, mode=0o755)  # root's: nobody cannot write there
+    folder.chmod(0o755)
+    assert main(["install", "--config", str(cfg_file), "--root", str(root), "--force"]) == 1
+    folder.chmod(0o777)
+    assert main(["install", "--config", str(cfg_file), "--root", str(root), "--force"]) == 0

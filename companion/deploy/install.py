@@ -51,7 +51,7 @@ def _identity(user: str) -> tuple[int | None, set[int]]:
 
 
 def _allowed(st: os.stat_result, uid: int | None, groups: set[int], bit: int) -> bool:
-    """Whether the mode bits grant ``bit`` (4 read, 1 execute/search) to that user (root aside)."""
+    """Whether the mode bits grant ``bit`` (4 read, 2 write, 1 execute/search) to that user (root aside)."""
     if uid is not None and st.st_uid == uid:
         return bool(st.st_mode & (bit << 6))
     if st.st_gid in groups:
@@ -101,6 +101,21 @@ def _check_service_user_reach(cfg: DeployConfig, exec_path: str) -> None:
         if why:
             raise InstallError(f"{key}: {why}, so the service would fail at start; put it where the user can "
                                f"reach it (e.g. /opt/uanoa, /etc/uanoa), or chmod/chgrp it")
+
+
+def _check_log_folder(cfg: DeployConfig, root: Path) -> None:
+    """A log folder outside /var/log is not made by systemd (LogsDirectory= is only for /var/log): the
+    service user must be able to write in it, or the companion exits 2 at start and stays down."""
+    folder, user = cfg.log_folder, cfg.service_user
+    fix = f"sudo install -d -o {user} -g {user} {folder} (after systemd-sysusers), or a folder under /var/log"
+    if not _exists(root, folder):
+        log.warning("[log] folder: %s does not exist and systemd does not create it outside /var/log: %s", folder, fix)
+        return
+    uid, groups = _identity(user)
+    st = _under(root, folder).stat() if _under(root, folder).exists() else Path(folder).stat()
+    if uid is not None and not _allowed(st, uid, groups, 2):
+        raise InstallError(f"[log] folder: {user} cannot write in {folder} (mode {stat.S_IMODE(st.st_mode):o}), so "
+                           f"the companion would exit 2 at start; {fix}")
 
 
 @dataclass(frozen=True)
@@ -163,6 +178,8 @@ def plan(cfg: DeployConfig, root: Path, options: set[str] | None = None, check_p
             load_key(under if under.exists() else cfg.signing_key)
         except SigningKeyError as exc:
             raise InstallError(f"[link] signing_key: {exc}") from None
+    if cfg.log_folder and not Path(cfg.log_folder).is_relative_to("/var/log"):
+        _check_log_folder(cfg, root)
     if root == Path("/"):
         _check_service_user_reach(cfg, exec_path)
     if check_policy:
