@@ -83,7 +83,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rangefinder age (s) that triggers the failsafe (default: 0.5, or against a simulator "
                         "at SIM_SPEEDUP k, and without --position-stale, 0.15 s of wall time if longer)")
     p.add_argument("--position-stale", type=positive_float, default=None, metavar="S",
-                   help="position age (s) that triggers the failsafe (default: as --sensor-stale)")
+                   help="position age (s) that triggers the failsafe (default: 0.5, widened against a simulator "
+                        "as --sensor-stale's when neither is given)")
     p.add_argument("--compid", type=mavlink_id, default=MAV_COMP_ID_ONBOARD_COMPUTER, help="component id to send as")
     p.add_argument("--target-system", type=mavlink_id, default=None,
                    help="sysid of the vehicle to steer (default: the first autopilot heard)")

@@ -623,7 +623,8 @@ class Companion:
             return
         if self.mode is not None and not in_manual:
             self.latched = False
-        if in_manual and self.armed and self.latched and now - self._latch_noted_s > 30.0:
+        resumable = self.goals is not None and not self.goals.finished  # nothing to resume after the mission
+        if in_manual and self.armed and self.latched and resumable and now - self._latch_noted_s > 30.0:
             self._latch_noted_s = now  # the pilot armed, or stays, in MANUAL after a stop: say why nothing happens
             log.info("standing by after '%s': the pilot re-engages by leaving MANUAL and selecting it again",
                      self._latch_reason)

@@ -217,17 +217,19 @@ def resume_log(path: Path, episodes: int) -> deque[str]:
     recent: deque[str] = deque(maxlen=RECENT_EPISODES)
     if not path.exists():
         return recent
-    with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    kept = [r for r in rows if int(r["episode"]) <= episodes]
-    if len(kept) < len(rows):
-        log.warning("%s: %d episodes after the checkpoint's %d dropped; they are played again", path,
-                    len(rows) - len(kept), episodes)
-        text = io.StringIO()
-        writer = csv.DictWriter(text, LOG_COLUMNS, extrasaction="ignore")
+    text = path.read_text()
+    lines = text.splitlines(keepends=True)
+    cut = bool(lines) and not lines[-1].endswith("\n")  # the last row, cut short by the interruption
+    rows = list(csv.DictReader(lines[:-1] if cut else lines))
+    kept = [r for r in rows if None not in r.values() and r["episode"].isdigit() and int(r["episode"]) <= episodes]
+    if cut or len(kept) < len(rows):
+        log.warning("%s: %d rows after the checkpoint's episode %d, or cut short, dropped; those episodes are "
+                    "played again", path, len(rows) - len(kept) + cut, episodes)
+        out = io.StringIO()
+        writer = csv.DictWriter(out, LOG_COLUMNS, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(kept)
-        write_text_atomic(path, text.getvalue())
+        write_text_atomic(path, out.getvalue())
     recent.extend(r["outcome"] for r in kept if r["teacher_driven"] != "1")
     return recent
 

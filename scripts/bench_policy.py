@@ -28,8 +28,12 @@ from policies.ensemble import load_q_policy
 
 
 def _spin() -> None:
-    """Burn a core at the default priority (nice 0), whatever the benchmark itself was started with."""
-    os.setpriority(os.PRIO_PROCESS, 0, 0)
+    """Burn a core at the default priority (nice 0) where allowed (lowering one's nice takes root), else at
+    the benchmark's own."""
+    try:
+        os.setpriority(os.PRIO_PROCESS, 0, 0)
+    except PermissionError:
+        pass
     while True:
         pass
 
@@ -47,6 +51,9 @@ def main() -> None:
     spinners = [mp.Process(target=_spin, daemon=True) for _ in range(args.busy)]
     for proc in spinners:
         proc.start()
+    time.sleep(0.2)
+    if not all(proc.is_alive() for proc in spinners):
+        ap.error("a --busy process did not start")
     try:
         _bench(args)
     finally:

@@ -816,3 +816,15 @@ def test_hold_requests_into_a_silent_link_are_not_reported_as_refused(caplog):
     assert h.companion.failsafes == 1
     assert any("may not have reached it" in r.message for r in caplog.records), caplog.text
     assert not any("stayed in MANUAL" in r.message for r in caplog.records)
+
+
+def test_no_stand_by_reminder_once_the_mission_is_done():
+    h = Harness(CompanionConfig())
+    h.vehicle.mission = [(13.0, 0.0)]
+    h.vehicle.armed = h.vehicle.moving = True
+    h.vehicle.ignore_mode_commands = True  # the HOLD after the last waypoint never arrives
+    h.run(2.0)
+    h.run(40.0)
+    texts = [text for _, text in h.companion.events]
+    assert any(t.startswith("mission complete") for t in texts), texts
+    assert not any(t.startswith("standing by") for t in texts), texts

@@ -162,4 +162,7 @@ def test_a_link_that_keeps_failing_to_open_logs_once_then_a_count(monkeypatch, c
             link.recv(0.01)
         assert link._failed_opens >= 5
         assert sum("cannot open" in r.getMessage() for r in caplog.records) == 1  # not one per attempt
+        monkeypatch.setattr(link_module, "OPEN_FAILURE_LOG_S", 0.0)
+        link.recv(0.05)
+        assert "attempts so far" in caplog.records[-1].getMessage()  # the reminder carries the count
         link.close()

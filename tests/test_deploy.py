@@ -6,6 +6,7 @@ from __future__ import annotations
 import shlex
 import shutil
 import subprocess
+import tempfile
 import tomllib
 from pathlib import Path
 
@@ -18,7 +19,7 @@ from companion.deploy.cli import main
 from companion.deploy.config import (POLICY_NAMES, SCHEMA, ConfigError, DeployConfig, load_config, parse_config,
                                      to_toml)
 from companion.deploy.export import TorchScriptPolicy, default_out, is_torchscript, load_any_policy, onnx_available
-from companion.deploy.install import InstallError, install, plan
+from companion.deploy.install import InstallError, install, plan, unwritable
 from companion.deploy.systemd import (CONFIG_PATH, SYSUSERS_PATH, UNIT_PATH, companion_argv, device_unit,
                                       escape_path, quote_arg)
 from policies.agents import PRETRAINED_DIR, NetConfig, QPolicy, build_net
@@ -502,9 +503,17 @@ def test_a_log_folder_outside_var_log_must_be_the_service_users(tmp_path, checkp
     cfg_file = _write(tmp_path / "companion.toml", text)
     assert main(["install", "--config", str(cfg_file), "--root", str(root)]) == 0  # missing: a warning naming the fix
     assert "does not exist and systemd does not create it" in caplog.text and "install -d -o nobody" in caplog.text
-    folder = root / "srv" / "uanoa-log"
-    folder.mkdir(parents=True, mode=0o755)  # root's: nobody cannot write there
-    folder.chmod(0o755)
-    assert main(["install", "--config", str(cfg_file), "--root", str(root), "--force"]) == 1
-    folder.chmod(0o777)
-    assert main(["install", "--config", str(cfg_file), "--root", str(root), "--force"]) == 0
+    # on a real install the mode bits decide (a folder of this machine, outside pytest's 0700 tmp folder)
+    outer = Path(tempfile.mkdtemp(prefix="uanoa-srv-", dir="/tmp"))
+    try:
+        folder = outer / "uanoa-log"
+        folder.mkdir()
+        for outer_mode, mode, ok in ((0o755, 0o755, False), (0o755, 0o722, False), (0o700, 0o777, False),
+                                     (0o755, 0o777, True)):
+            outer.chmod(outer_mode)
+            folder.chmod(mode)
+            assert (unwritable(str(folder), "nobody") is None) == ok, (oct(outer_mode), oct(mode))
+        assert unwritable(str(folder), "no-such-user-yet") is None  # sysusers has not made it: nothing to judge
+    finally:
+        outer.chmod(0o755)
+        shutil.rmtree(outer)

@@ -698,12 +698,19 @@ def test_do_change_speed_needs_a_speed_target_and_lasts_until_the_mode_changes()
     assert v.set_mission_current(3)
     _sail(sim, 0.2)
     assert v.mission_seq == 4 and v._target_speed() == default
-    # at an unlimited loiter AUTO runs ModeLoiter, which takes no speed
+    # on the way to an unlimited loiter AUTO drives to it as to a waypoint and takes a speed; once there a
+    # boat loiters (ModeLoiter), which takes none; so does GUIDED once a boat has reached its target
     sim.missions.replace(0, [sim._home_item(), ms.MissionItem(1, 3, 17, x=lat, y=lon)])
     v.mission_changed()
-    assert v.set_mode(vh.AUTO)
+    assert v.set_mode(vh.AUTO) and v.arm(force=True, gps_ok=sim.gps_ok)
     _sail(sim, 0.2)
-    assert v.mission_seq == 1 and change_speed(3.0) == FAILED
+    assert v.mission_seq == 1 and change_speed(3.0) == ACCEPTED
+    _sail(sim, 60.0)
+    assert v.loiter_target is not None and change_speed(3.0) == FAILED
+    assert v.set_mode(vh.GUIDED) and v.set_guided_target((v._k.north_m + 20.0, v._k.east_m))
+    assert change_speed(3.0) == ACCEPTED
+    _sail(sim, 30.0)
+    assert v.loiter_target == v.guided_target and change_speed(3.0) == FAILED
 
 
 def test_guided_goto_is_checked_and_clear_all_is_refused_while_the_mission_runs():

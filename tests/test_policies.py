@@ -404,6 +404,11 @@ def test_resume_log_drops_the_episodes_after_the_checkpoint_and_keeps_the_succes
     with open(path, newline="") as f:
         assert [r["episode"] for r in csv.DictReader(f)] == ["1", "2", "3", "4", "5"]
     assert list(resume_log(path, 5)) == list(recent) and not resume_log(tmp_path / "none.csv", 0)
+    # a power cut in the middle of a row: the part written is dropped, not read as a short episode
+    path.write_text(path.read_text() + "6,384,5,succ")
+    assert list(resume_log(path, 7)) == list(recent)
+    with open(path, newline="") as f:
+        assert [r["episode"] for r in csv.DictReader(f)] == ["1", "2", "3", "4", "5"]
 
 
 def test_learning_rate_decays_linearly_to_its_end_fraction(tmp_path):

@@ -105,17 +105,32 @@ def _check_service_user_reach(cfg: DeployConfig, exec_path: str) -> None:
 
 def _check_log_folder(cfg: DeployConfig, root: Path) -> None:
     """A log folder outside /var/log is not made by systemd (LogsDirectory= is only for /var/log): the
-    service user must be able to write in it, or the companion exits 2 at start and stays down."""
+    service user must be able to reach it and write in it, or the companion exits 2 at start and stays
+    down. Checked by mode bits on a real install; under ``--root`` only whether it exists."""
     folder, user = cfg.log_folder, cfg.service_user
     fix = f"sudo install -d -o {user} -g {user} {folder} (after systemd-sysusers), or a folder under /var/log"
     if not _exists(root, folder):
         log.warning("[log] folder: %s does not exist and systemd does not create it outside /var/log: %s", folder, fix)
         return
+    why = unwritable(folder, user) if root == Path("/") else None
+    if why:
+        raise InstallError(f"[log] folder: {why}, so the companion would exit 2 at start; {fix}")
+
+
+def unwritable(folder: str, user: str) -> str | None:
+    """Why ``user`` could not create files in ``folder``, or None (also for a user not made yet): every
+    folder on the way searchable, the folder itself writable and searchable."""
     uid, groups = _identity(user)
-    st = _under(root, folder).stat() if _under(root, folder).exists() else Path(folder).stat()
-    if uid is not None and not _allowed(st, uid, groups, 2):
-        raise InstallError(f"[log] folder: {user} cannot write in {folder} (mode {stat.S_IMODE(st.st_mode):o}), so "
-                           f"the companion would exit 2 at start; {fix}")
+    if uid is None:
+        return None
+    real = Path(os.path.realpath(folder))
+    for parent in reversed(real.parents):
+        if not _allowed(parent.stat(), uid, groups, 1):
+            return f"{user} cannot enter {parent} (mode {stat.S_IMODE(parent.stat().st_mode):o})"
+    st = real.stat()
+    if not (_allowed(st, uid, groups, 2) and _allowed(st, uid, groups, 1)):
+        return f"{user} cannot write in {real} (mode {stat.S_IMODE(st.st_mode):o})"
+    return None
 
 
 @dataclass(frozen=True)

@@ -90,8 +90,9 @@ HOOKED_OPTIONS = (
 
 
 CACHE_DIRECTORY = "uanoa"
-SERVICE_NICE = -10  # systemd's Nice=: above the default 0 of everything else on the computer
 """Under /var/cache, made by systemd for the service user (CacheDirectory=): numba's cache goes there."""
+SERVICE_NICE = -10
+"""systemd's Nice= for the service: its decisions before the rest of the computer's work (nice 0)."""
 
 
 class UnsupportedOption(ValueError):

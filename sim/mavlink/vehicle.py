@@ -109,6 +109,7 @@ class Vehicle:
         self.nav_dist_m = 0.0
         self.nav_err_deg = 0.0
         self._arrived_at: tuple[float, float] | None = None
+        self.loiter_target: tuple[float, float] | None = None  # a held target once reached (Rover: loiter submode)
         self._k: Kinematics | None = None
         missions.running = self.mission_running
 
@@ -239,7 +240,7 @@ class Vehicle:
             self.leg_origin = (k.north_m, k.east_m)
         old = self.mode
         self.mode = mode
-        self._arrived_at = None
+        self._arrived_at = self.loiter_target = None
         self.speed_override_mps = None  # ModeAuto/ModeGuided/ModeRTL::_enter: g2.wp_nav.init() → default speed
         self.events.append(("mode", (old, mode)))
         log.info("mode %s -> %s (%s)", self.mode_name(old), self.mode_name(mode), reason)
@@ -252,18 +253,21 @@ class Vehicle:
         k = self._k
         self.guided_target = (float(ne[0]), float(ne[1]))
         self.leg_origin = (k.north_m, k.east_m) if k is not None else self.guided_target
-        self._arrived_at = None
+        self._arrived_at = self.loiter_target = None
         return True
 
     def set_desired_speed(self, speed_mps: float) -> bool:
         """DO_CHANGE_SPEED (command or mission item); False where Rover's set_desired_speed fails: in a
         mode that does not override Mode's (MANUAL, HOLD, LOITER, …), while GUIDED (before its first
-        target) or AUTO (at a NAV_LOITER_UNLIM) loiters, as ModeLoiter takes no speed, or below
+        target, or once a boat has reached it) or AUTO (once at a NAV_LOITER_UNLIM's point) loiters, as
+        ModeLoiter takes no speed (on the way there both are in their WP submode, which does), or below
         WP_SPEED_MIN_MPS (AR_WPNav::set_speed_max, which has no upper limit; the boat holds at most
         MAX_SPEED_MPS)."""
-        loitering = (self.mode == GUIDED and self.guided_target is None) or (
-            self.mode == AUTO and not self.mission_complete and self.mission_seq < len(self.missions.mission)
-            and self.missions.mission[self.mission_seq].command == ms.NAV_LOITER_UNLIM)
+        items = self.missions.mission
+        loitering = (self.mode == GUIDED and (self.guided_target is None or self.loiter_target == self.guided_target)) \
+            or (self.mode == AUTO and not self.mission_complete and self.mission_seq < len(items)
+                and items[self.mission_seq].command == ms.NAV_LOITER_UNLIM
+                and self.loiter_target is not None and self.loiter_target == self.ne_of(items[self.mission_seq]))
         if self.mode not in (AUTO, RTL, SMART_RTL, GUIDED) or loitering or not speed_mps >= WP_SPEED_MIN_MPS:
             return False
         self.speed_override_mps = float(min(speed_mps, MAX_SPEED_MPS))
@@ -438,7 +442,7 @@ class Vehicle:
                 self._arrived_at = None
                 self.leg_origin = (k.north_m, k.east_m)
             elif hold_radius > 0 and dist <= hold_radius + ARRIVAL_MARGIN_M and self._reached(target, k, hold_radius):
-                self._arrived_at = target
+                self._arrived_at = self.loiter_target = target
                 self.nav_target, self.nav_dist_m = target, dist
                 return 0.0, min(self._speed_to_throttle(0.0, k), 0.0)
         speed = self._target_speed()
