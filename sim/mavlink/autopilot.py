@@ -552,11 +552,16 @@ class RoverSitl:
         fields = [int(getattr(msg, f"chan{i}_raw", 0)) for i in range(1, 19)]
         self.rc.apply_override(fields, self.t)
 
+    @staticmethod
+    def _rate_params(channel: int | None, stream_ids) -> dict[int, str]:
+        """Stream id → the SRn_ parameter holding its rate on ``channel``; none beyond SR6_ (or no channel)."""
+        if channel is None or channel >= streams.SR_CHANNELS:
+            return {}
+        return {sid: streams.rate_param(channel, sid) for sid in stream_ids}
+
     def _stream_rates(self, channel: int) -> dict[int, float]:
         """Group rates (stream id → Hz) a new link on ``channel`` starts with: its SRn_ parameters."""
-        if channel >= streams.SR_CHANNELS:
-            return {}
-        return {sid: self.params[streams.rate_param(channel, sid)] for sid in streams.SR_SUFFIX}
+        return {sid: self.params[name] for sid, name in self._rate_params(channel, streams.SR_SUFFIX).items()}
 
     def _on_request_data_stream(self, link: Link, msg) -> None:
         stream_id = int(msg.req_stream_id)
@@ -567,12 +572,11 @@ class RoverSitl:
         changed = link.streams.request_data_stream(stream_id, rate_hz, self.clock_s)
         log.info("%s: data stream %d %s at %g Hz (%d messages)", link, stream_id,
                  "started" if rate_hz else "stopped", rate_hz, len(changed))
-        if link.channel is not None and link.channel < streams.SR_CHANNELS:
-            rates = {streams.rate_param(link.channel, sid): rate_hz for sid in streams.data_stream_ids(stream_id)}
-            try:  # Rover persists stream rates (GCS_MAVLINK_Rover::persist_streamrates)
-                self.params.set_and_save_if_changed(rates)
-            except OSError as exc:
-                log.error("could not save parameters to %s: %s", self.params.path, exc)
+        names = self._rate_params(link.channel, streams.data_stream_ids(stream_id)).values()
+        try:  # Rover persists stream rates (GCS_MAVLINK_Rover::persist_streamrates)
+            self.params.set_and_save_if_changed({name: rate_hz for name in names})
+        except OSError as exc:
+            log.error("could not save parameters to %s: %s", self.params.path, exc)
 
     def _on_heartbeat(self, link: Link, msg) -> None:
         pass  # routes are learnt in route(); GCS failsafe is not simulated
