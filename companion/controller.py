@@ -592,8 +592,9 @@ class Companion:
         """Can the policy steer now (apart from mode and arming)? (ok, reason if not)."""
         if self.goals is None or self.goals.finished:
             return False, "no goal"
-        if self.perception.ranges(now) is None:
-            return False, "no fresh rangefinder"
+        problem = self.perception.problem(now)
+        if problem is not None:
+            return False, problem
         if not self.ekf.initialised or now - self.position_s > self.cfg.position_stale_s:
             return False, self._gnss_fix_problem(now) or "no fresh position"
         if self.ekf.P[PSI, PSI] >= HEADING_KNOWN_VAR:
@@ -686,10 +687,8 @@ class Companion:
     def _check_failsafe(self, now: float) -> None:
         if not self.engaged:
             return
-        why = None
-        if self.perception.ranges(now) is None:
-            why = f"rangefinder {self.perception.age_s(now):.1f}s old"
-        elif now - self.position_s > self.cfg.position_stale_s:
+        why = self.perception.problem(now)
+        if why is None and now - self.position_s > self.cfg.position_stale_s:
             why = self._gnss_fix_problem(now) or f"position {now - self.position_s:.1f}s old"
         if why is not None:
             self.failsafes += 1

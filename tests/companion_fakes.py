@@ -112,6 +112,7 @@ class FakeVehicle:
         self.overrides: list = []
         self.commands: list = []
         self.send_ranges = True
+        self.unmeasured_rays: set[int] = set()  # fan elements sent as 65535 (unused: a narrower sensor)
         self.send_heartbeat = True
         self.send_position = True
         self.position_every = 1  # GLOBAL_POSITION_INT with every n-th sensor frame (10 Hz / n)
@@ -136,7 +137,7 @@ class FakeVehicle:
     def obstacle_distance(self, t_s: float):
         d = [65535] * 72
         for i, r in enumerate(self.ranges_m):
-            d[i] = 3001 if not np.isfinite(r) else int(round(r * 100))
+            d[i] = 65535 if i in self.unmeasured_rays else 3001 if not np.isfinite(r) else int(round(r * 100))
         return self.make("obstacle_distance", int(t_s * 1e6), 0, d, 15, 20, 3000, 15.0, -90.0, 12, tx=self.fan_tx)
 
     def global_position_int(self, t_s: float):

@@ -687,6 +687,29 @@ def test_a_lost_gps_fix_is_a_position_failsafe_though_the_autopilot_sends_its_la
     assert h.companion._ready(h.clock.now()) == (False, "no GPS_RAW_INT for 4s")
 
 
+def test_a_fan_with_unmeasured_rays_is_no_fan_before_and_after_engaging():
+    # A 120° sensor leaves the outer rays of the trained 180° fan unmeasured: they must not read as
+    # open water. The companion does not engage and says why; losing rays while steering fails safe.
+    vehicle = FakeVehicle()
+    vehicle.mission, vehicle.armed = [(200.0, 0.0)], True
+    vehicle.unmeasured_rays = {0, 1, 11, 12}
+    h = Harness(CompanionConfig(), vehicle=vehicle)
+    h.run(3.0)
+    assert not h.companion.engaged
+    assert h.companion._ready(h.clock.now()) == (False, "rangefinder lacks 4/13 rays")
+    assert any(m.text == "UANOA: not steering: rangefinder lacks 4/13 rays" for m in h.link.of_type("STATUSTEXT"))
+    vehicle.unmeasured_rays = set()
+    h.run(1.0)
+    assert h.companion.engaged
+    start = len(h.link.sent)
+    vehicle.unmeasured_rays = {12}  # the starboard beam's element stops being filled
+    h.run(1.0)
+    assert not h.companion.engaged and h.companion.failsafes == 1
+    texts = [m.text for m in h.link.of_type("STATUSTEXT", start)]
+    assert any(t.startswith("UANOA: failsafe: rangefinder") for t in texts), texts
+    assert any(m.command == 176 and m.param2 == HOLD for m in h.link.of_type("COMMAND_LONG", start))
+
+
 def test_it_does_not_steer_without_the_rc_calibration_but_takes_defaults_for_the_rest():
     vehicle = FakeVehicle()
     vehicle.mission, vehicle.armed = [(200.0, 0.0)], True

@@ -61,10 +61,10 @@ def _obstacle_distance(dist_cm, increment=15.0, offset=-90.0, frame=12, max_cm=3
 
 def test_obstacle_distance_maps_one_to_one_onto_the_13_ray_fan():
     cm = [500 + 100 * i for i in range(13)]
-    cm[3], cm[7] = 3001, 65535  # nothing seen; unused element
+    cm[3], cm[7] = 3001, 65535  # nothing seen; unused element (unmeasured, not nothing seen)
     r = ranges_from_obstacle_distance(_obstacle_distance(cm), FanConfig())
     expect = np.array(cm, dtype=float) / 100.0
-    expect[[3, 7]] = np.inf
+    expect[3], expect[7] = np.inf, np.nan
     np.testing.assert_allclose(r, expect)
 
 
@@ -88,24 +88,72 @@ def test_finer_sensor_takes_the_nearest_return_within_each_ray_sector():
     assert np.isinf(np.delete(r, [6, 7])).all()
 
 
+def _distance_sensor(orientation: int, current_cm: int, max_cm: int = 3000):
+    return _msg("distance_sensor", 0, 20, max_cm, current_cm, 0, 10 + orientation, orientation, 0)
+
+
+FORWARD_ORIENTATIONS = (6, 7, 0, 1, 2)  # yaw 270°, 315°, 0°, 45°, 90°: the sectors of a 180° fan
+
+
 def test_distance_sensor_fallback_fills_the_45_degree_sectors():
     bank = DistanceSensorBank()
-    bank.add(_msg("distance_sensor", 0, 20, 3000, 600, 0, 10, 0, 0), 0.0)  # forward, 6 m
-    bank.add(_msg("distance_sensor", 0, 20, 3000, 3001, 0, 12, 2, 0), 0.0)  # starboard: nothing
-    r = bank.ranges(FanConfig(), 0.2, 0.5)
+    for o in FORWARD_ORIENTATIONS:
+        bank.add(_distance_sensor(o, 3000), 0.0)  # nothing seen: current = max_distance
+    bank.add(_distance_sensor(0, 600), 0.0)  # forward, 6 m
+    r, measured_s = bank.rays(FanConfig(), 0.2, 0.5)
     bearings = FanConfig().bearings_deg
     assert np.all(r[np.abs(bearings) <= 22.5] == 6.0)
     assert np.isinf(r[np.abs(bearings) > 22.5]).all()
-    assert bank.ranges(FanConfig(), 0.6, 0.5) is None  # stale
+    assert np.all(measured_s == 0.0)
+    assert np.isnan(bank.rays(FanConfig(), 0.6, 0.5)[0]).all()  # stale
 
 
 def test_perception_prefers_obstacle_distance_and_goes_stale():
     p = Perception(FanConfig(), 0.5)
     p.handle_obstacle_distance(_obstacle_distance([1000] * 13), 1.0, None)
-    p.handle_distance_sensor(_msg("distance_sensor", 0, 20, 3000, 300, 0, 10, 0, 0), 1.2)
+    for o in FORWARD_ORIENTATIONS:
+        p.handle_distance_sensor(_distance_sensor(o, 300), 1.2)
     assert p.ranges(1.3)[6] == pytest.approx(10.0)
     assert p.ranges(1.6)[6] == pytest.approx(3.0)  # obstacle distance stale: distance sensors
-    assert p.ranges(1.8) is None
+    assert p.ranges(1.8) is None and p.problem(1.8) == "rangefinder 0.6s old"
+    assert p.last_update_s() == pytest.approx(1.2)
+
+
+def test_a_ray_no_sensor_measures_is_no_fan_not_open_water():
+    # a 120° lidar (elements −60° … +60°) leaves the fan's outer rays unmeasured: no fan, and why
+    p = Perception(FanConfig(), 0.5)
+    p.handle_obstacle_distance(_obstacle_distance([65535] * 2 + [3001] * 9 + [65535] * 2), 1.0, None)
+    assert p.ranges(1.1) is None and p.problem(1.1) == "rangefinder lacks 4/13 rays"
+    assert p.last_update_s() == -np.inf  # the fan as a whole was never measured: stale from the start
+    # a single forward DISTANCE_SENSOR does not make up the rest of the fan once OBSTACLE_DISTANCE stops
+    p = Perception(FanConfig(), 0.5)
+    p.handle_obstacle_distance(_obstacle_distance([3001] * 13), 1.0, None)
+    p.handle_distance_sensor(_distance_sensor(0, 3000), 1.4)
+    assert p.ranges(1.45) is not None
+    assert p.ranges(1.6) is None and p.problem(1.6) == "rangefinder 0.6s old"
+    assert p.age_s(1.6) == pytest.approx(0.6)  # the failsafe's age is the stalest ray's, not the newest reading's
+    # two sensors each covering half the fan make one fan together
+    p = Perception(FanConfig(), 0.5)
+    p.handle_obstacle_distance(_obstacle_distance([3001] * 7 + [65535] * 6), 1.0, None)
+    assert p.ranges(1.0) is None
+    p.handle_obstacle_distance(_obstacle_distance([65535] * 7 + [800] * 6), 1.1, None)
+    np.testing.assert_allclose(p.ranges(1.2), [np.inf] * 7 + [8.0] * 6)
+
+
+def test_nothing_seen_by_a_short_sensor_is_not_open_water_to_the_trained_range():
+    p = Perception(FanConfig(), 0.5)  # trained on 30 m
+    cm = [1201] * 13
+    cm[6] = 500  # one obstacle within the sensor's 12 m
+    p.handle_obstacle_distance(_obstacle_distance(cm, max_cm=1200), 1.0, None)
+    assert p.ranges(1.1) is None and p.problem(1.1) == "rangefinder max 12 m < 30 m"
+    assert p.obstacle_ranges[6] == pytest.approx(5.0)  # its returns are still read
+    bank = DistanceSensorBank()
+    for o in FORWARD_ORIENTATIONS:
+        bank.add(_distance_sensor(o, 1200, max_cm=1200), 0.0)
+    assert np.isnan(bank.rays(FanConfig(), 0.1, 0.5)[0]).all()
+    # a sensor reaching beyond the fan reads as the fan: its far returns are nothing seen
+    p.handle_obstacle_distance(_obstacle_distance([4000] * 13, max_cm=5000), 2.0, None)
+    assert np.isinf(p.ranges(2.1)).all() and p.problem(2.1) is None
 
 
 # ---------------------------------------------------------------------------------------------- EKF

@@ -411,6 +411,27 @@ def test_rangefinder_rate_estimate():
     assert pf.measured_rate_hz([i * 0.1 for i in range(5)], 1.5) == pytest.approx(5 / 1.5)  # stopped early
 
 
+def _fan_frame(distances_cm, max_cm=3000):
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink2
+
+    tx = mavlink2.MAVLink(None, srcSystem=1, srcComponent=158)
+    d = list(distances_cm) + [65535] * (72 - len(distances_cm))
+    msg = tx.obstacle_distance_encode(0, 0, d, 15, 20, max_cm, 15.0, -90.0, 12)
+    return mavlink2.MAVLink(None).decode(bytearray(msg.pack(tx)))
+
+
+@pytest.mark.parametrize("distances_cm, max_cm, ok, expect", [
+    ([3001] * 13, 3000, True, "13/13 rays covered"),
+    ([65535] * 2 + [3001] * 9 + [65535] * 2, 3000, False, "9/13 rays covered"),  # a 120° sensor
+    ([1201] * 13, 1200, False, "--max-range"),  # a 12 m sensor: its "nothing seen" is not clear to 30 m
+])
+def test_preflight_reads_the_fan_as_the_companion_does(distances_cm, max_cm, ok, expect):
+    frames = [_fan_frame(distances_cm, max_cm) for _ in range(16)]
+    probe = pf.Probe(obstacle_times=[0.1 * i for i in range(16)], obstacle_last=frames[-1])
+    res = pf.check_rangefinder(probe, pf.PreflightOptions("tcp:127.0.0.1:9"))
+    assert res.ok == ok and expect in res.detail + (res.fix or ""), res
+
+
 def test_preflight_without_a_vehicle_fails_fast(tmp_path):
     from sitl_helpers import free_port
 

@@ -21,8 +21,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
+
 from companion import serial_port
 from companion.link import serial_device
+from companion.perception import BODY_FRAMES, FanConfig, ranges_from_obstacle_distance, reaches_fan
 from companion.protocol import GCS_SYSID_PARAMS
 from sim.mavlink.rc import RC_OPTIONS_IGNORE_OVERRIDES
 
@@ -50,9 +53,6 @@ RC_OVERRIDE_TIME_RANGE_S = (0.5, 10.0)
 20 Hz); above 10 s the boat keeps the last rudder that long after the companion stops. ArduPilot: 3 s."""
 PWM_RANGE_US = (1000, 2000)
 STEERING_CH, THROTTLE_CH = 1, 3
-FAN_BEARINGS_DEG = tuple(-90.0 + 15.0 * i for i in range(13))
-"""The policy's fan: 13 rays, 15° apart, port to starboard (sim.sensors.SensorConfig)."""
-BODY_FRAMES = (8, 12)
 PARAM_RETRY_S = 0.7
 PARAM_TRIES = 3
 STREAM_WAIT_S = 3.0
@@ -308,18 +308,17 @@ def check_gnss(probe: Probe, opts: PreflightOptions) -> CheckResult:
                        "wait for a 3D fix under open sky (rerun preflight), check the antenna")
 
 
-def _fan_coverage(msg) -> tuple[int, str]:
-    """How many of the policy's 13 rays the message's elements cover, and its layout in words."""
+def _fan_coverage(msg, fan: FanConfig = FanConfig()) -> tuple[int, str]:
+    """How many rays of the fan the message measures, read as the companion reads it
+    (``companion.perception``; a reach short of the fan's leaves open water unmeasured), and its layout."""
     inc = float(msg.increment_f) if msg.increment_f > 0 else float(msg.increment)
-    dist = list(msg.distances)
-    used = [i for i, d in enumerate(dist) if d != 65535]
-    layout = f"increment {inc:g}°, offset {msg.angle_offset:g}°, frame {msg.frame}, {len(used)} elements"
-    if inc <= 0 or msg.frame not in BODY_FRAMES:
+    used = sum(d != 65535 for d in msg.distances)
+    layout = (f"increment {inc:g}°, offset {msg.angle_offset:g}°, frame {msg.frame}, {used} elements, "
+              f"max {msg.max_distance / 100:g} m")
+    if msg.frame not in BODY_FRAMES:
         return 0, layout
-    half = max(inc, 15.0) / 2.0 + 1e-6
-    bearings = [((msg.angle_offset + inc * i) + 180.0) % 360.0 - 180.0 for i in used]
-    covered = sum(any(abs(((b - f) + 180.0) % 360.0 - 180.0) <= half for b in bearings) for f in FAN_BEARINGS_DEG)
-    return covered, layout
+    ranges = ranges_from_obstacle_distance(msg, fan)
+    return (0 if ranges is None else int(np.sum(~np.isnan(ranges)))), layout
 
 
 def measured_rate_hz(times: list[float], window_s: float) -> float:
@@ -341,12 +340,16 @@ def check_rangefinder(probe: Probe, opts: PreflightOptions) -> CheckResult:
     rate = measured_rate_hz(probe.obstacle_times, opts.rate_window_s)
     covered, layout = _fan_coverage(probe.obstacle_last)
     detail = (f"OBSTACLE_DISTANCE from compid {probe.obstacle_last.get_srcComponent()}: {rate:.1f} Hz over "
-              f"{opts.rate_window_s:g} s ({layout}; {covered}/13 rays covered)")
+              f"{opts.rate_window_s:g} s ({layout}; {covered}/{FanConfig().n_rays} rays covered)")
     if rate < opts.min_rate_hz:
         return CheckResult(name, False, detail + f", below {opts.min_rate_hz:g} Hz",
                            "the sensor sets its own rate: raise it in its driver, or use a faster link "
                            "(SERIAL2_BAUD=921) or a faster sensor; the policy decides on 10 Hz data")
-    if covered < len(FAN_BEARINGS_DEG):
+    if not reaches_fan(probe.obstacle_last.max_distance, FanConfig()):
+        return CheckResult(name, False, detail, f"the policy was trained on a {FanConfig().max_range_m:g} m fan: use a "
+                                                "sensor that reaches as far, or accept the shorter reach with the "
+                                                "companion's --max-range (ranges the policy never saw in training)")
+    if covered < FanConfig().n_rays:
         return CheckResult(name, False, detail, "the sensor must cover -90°..+90° from the bow in the body frame "
                                                 "(MAV_FRAME_BODY_FRD); check its orientation settings")
     return CheckResult(name, True, detail)
