@@ -221,7 +221,10 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         for sig in (signal.SIGTERM, signal.SIGHUP, signal.SIGINT):
             signal.signal(sig, signal.SIG_IGN)  # let the release go out whole
-        companion.shutdown()
+        try:
+            companion.shutdown("companion failed" if code else "exiting", hold=code != 0)
+        except Exception:  # noqa: BLE001 - the link itself may be what failed
+            log.exception("could not release the channels")
         link.close()
         stats = companion.stats()
         if stats["latency_ms"]:

@@ -697,7 +697,16 @@ class Companion:
     # ===================================================================================== decide
     def _decide(self, now: float, fan_rx_perf: float | None = None) -> None:
         """One decision and its override; ``fan_rx_perf``: when the fan frame it answers came
-        (``time.perf_counter``), for the latency figures."""
+        (``time.perf_counter``), for the latency figures. An error in it fails safe: the boat must not sail
+        on under the last command while the data stay fresh."""
+        try:
+            self._decide_once(now, fan_rx_perf)
+        except Exception:
+            log.exception("decision failed")
+            self.failsafes += 1
+            self._failsafe_like_stop("failsafe: decision error, HOLD")
+
+    def _decide_once(self, now: float, fan_rx_perf: float | None) -> None:
         self.ekf.predict_to(now)
         self._check_waypoint(now)
         if not self.engaged:
@@ -939,12 +948,20 @@ class Companion:
         return out
 
     # =================================================================================== shutdown
-    def shutdown(self, why: str = "exiting") -> None:
-        """Release every channel if the companion has been steering (call it in ``finally``)."""
+    def shutdown(self, why: str = "exiting", hold: bool = False) -> None:
+        """Release every channel if the companion has been steering (call it in ``finally``); with ``hold``
+        (the companion failed) rudder amidships and HOLD first, so that the boat stops rather than follows
+        whatever the sticks say."""
         was = self.engaged or self._overriding
         self.engaged = False
         if was and self.vehicle is not None:
+            if hold:
+                cal1, cal3 = ChannelCal.from_params(self.params, 1), ChannelCal.from_params(self.params, 3)
+                self._send(self.build.rc_override(*self.vehicle, safe_pwm(cal1.trim_us), safe_pwm(cal3.trim_us)))
+                for _ in range(3):
+                    self._send(self.build.set_mode(*self.vehicle, P.MODE_HOLD))
             for _ in range(3):
                 self._send(self.build.rc_release(*self.vehicle))
             self._overriding = False
-            self._status(P.SEV_NOTICE, f"{why}, channels released")
+            self._status(P.SEV_CRITICAL if hold else P.SEV_NOTICE,
+                         f"{why}, HOLD, channels released" if hold else f"{why}, channels released")

@@ -586,6 +586,32 @@ def test_every_way_out_releases_the_channels(monkeypatch, exit_how, code):
     assert all(_is_release(m) for m in ov[last_steer + 1:])
     assert any("released" in m.text for m in link.of_type("STATUSTEXT"))
     assert link.closed
+    # a crash asks for HOLD (rudder amidships first) so the boat stops; a stop on purpose gives it back
+    holds = [m for m in link.of_type("COMMAND_LONG") if m.command == 176 and m.param2 == HOLD]
+    assert bool(holds) == (exit_how == "exception")
+    if holds:
+        assert (ov[last_steer].chan1_raw, ov[last_steer].chan3_raw) == (1500, 1500)
+        assert any(m.text == "UANOA: companion failed, HOLD, channels released" for m in link.of_type("STATUSTEXT"))
+
+
+def test_an_error_in_a_decision_fails_safe_instead_of_sailing_on_the_last_command():
+    class BrokenPolicy(FixedPolicy):
+        calls = 0
+
+        def act(self, observation, state):
+            BrokenPolicy.calls += 1
+            if BrokenPolicy.calls > 3:
+                raise RuntimeError("boom")
+            return super().act(observation, state)
+
+    h = Harness(CompanionConfig(), policy=BrokenPolicy(action=12))
+    h.vehicle.mission, h.vehicle.armed = [(200.0, 0.0)], True
+    h.run(3.0)
+    assert not h.companion.engaged and h.companion.failsafes == 1 and h.vehicle.mode == HOLD
+    texts = [m.text for m in h.link.of_type("STATUSTEXT")]
+    assert "UANOA: failsafe: decision error, HOLD" in texts
+    assert any(m.command == 176 and m.param2 == HOLD for m in h.link.of_type("COMMAND_LONG"))
+    assert _is_release(h.link.of_type("RC_CHANNELS_OVERRIDE")[-1])
 
 
 def test_the_log_file_rolls_over_instead_of_filling_the_disk(monkeypatch, tmp_path):
