@@ -58,6 +58,7 @@ DEFAULT_CRUISE_THROTTLE_PCT = 50.0  # ArduPilot Rover's CRUISE_THROTTLE default
 VEHICLE_TIMEOUT_S = 3.0  # heartbeat silence after which the vehicle counts as gone (MAVSDK's figure)
 HEADING_KNOWN_VAR = 0.1  # rad², heading variance below which the estimate may steer
 HOLD_RETRIES, HOLD_RETRY_S = 3, 1.0  # after a stop, HOLD is asked again up to 3 times, 1 s apart
+ARM_ATTEMPTS = 10  # --arm: commands (MANUAL, then ARM) sent at most, one a second, before it gives up
 PREFIX = "UANOA: "
 PWM_LIMITS_US = (1000, 2000)
 """Every steering and throttle value the companion sends lies here (also the preflight's RC limits)."""
@@ -210,6 +211,8 @@ class Companion:
         self._latch_reason, self._latch_noted_s = "", -np.inf
         self._arm_done = not cfg.arm or cfg.dry_run
         self._arm_cmd_s = -np.inf
+        self._arm_attempts = 0
+        self._arm_saw_manual = False
         self.rudder_deg = 0.0
         self.steer_pwm = 1500
         self.throttle_pwm = 1500
@@ -924,17 +927,39 @@ class Companion:
             self._after_download(now)
 
     def _arm_tick(self, now: float) -> None:
+        """``--arm``: select MANUAL and arm, once. It is done when the boat is armed in MANUAL, and gives up
+        when someone else takes the mode away from MANUAL on the way or the vehicle keeps refusing, so that
+        a pilot's or a failsafe's HOLD or disarm before engagement is not undone."""
         if self._arm_done or self.engaged or now - self._arm_cmd_s < 1.0:
             return
-        if now - self.vehicle_hb_s > VEHICLE_TIMEOUT_S or not self._ready(now)[0]:
+        if now - self.vehicle_hb_s > VEHICLE_TIMEOUT_S or self.mode is None:
+            return
+        if self.mode == P.MODE_MANUAL and self.armed:
+            self._arm_done = True  # what --arm asked for; a later HOLD or disarm is the pilot's
+            return
+        if self._arm_saw_manual and self.mode != P.MODE_MANUAL:
+            self._give_up_arm(f"mode changed to {P.mode_name(self.mode)}")
+            return
+        self._arm_saw_manual |= self.mode == P.MODE_MANUAL
+        if not self._ready(now)[0]:
+            return
+        if self._arm_attempts >= ARM_ATTEMPTS:
+            self._give_up_arm(f"not armed after {ARM_ATTEMPTS} tries")
             return
         self._arm_cmd_s = now
+        self._arm_attempts += 1
         if self.mode != P.MODE_MANUAL:
             log.info("--arm: setting MANUAL")
             self._send(self.build.set_mode(*self.vehicle, P.MODE_MANUAL))
         elif not self.armed:
             log.info("--arm: arming")
             self._send(self.build.arm(*self.vehicle))
+
+    def _give_up_arm(self, why: str) -> None:
+        self._arm_done = True
+        log.warning("--arm gives up (%s): arm in MANUAL from the radio or the ground station, whose PreArm "
+                    "messages say what the vehicle refuses", why)
+        self._status(P.SEV_WARNING, f"--arm gave up: {why}")
 
     def stats(self) -> dict:
         """Counters and the decision latency (sensor frame handled → override sent), for logs and benchmarks."""

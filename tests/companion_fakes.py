@@ -121,6 +121,7 @@ class FakeVehicle:
         self.gps_fix_type: int | None = None  # GPS_RAW_INT's fix_type; None: GPS_RAW_INT not sent
         self.frozen_ne: np.ndarray | None = None  # GLOBAL_POSITION_INT's position, when held (ArduPilot without a fix)
         self.ignore_mode_commands = False
+        self.refuse_arm = False  # ARM answered FAILED (a PreArm check fails)
         self.yaw_rate = 0.0
 
     # ----------------------------------------------------------------------------------- messages
@@ -175,12 +176,12 @@ class FakeVehicle:
                 self.mode = int(msg.param2)
                 if self.mode != MANUAL:
                     self.moving, self.speed, self.yaw_rate = False, 0.0, 0.0
-            elif msg.command == 400:
+            elif msg.command == 400 and not (self.refuse_arm and msg.param1):
                 self.armed = bool(msg.param1)
             elif msg.command == 512 and int(msg.param1) == 242:
                 lat, lon = self.origin.to_latlon_e7(0.0, 0.0)
                 return [self.make("home_position", lat, lon, 0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0)]
-            refused = msg.command == 176 and self.ignore_mode_commands  # answered FAILED, as a refused change
+            refused = (msg.command == 176 and self.ignore_mode_commands) or (msg.command == 400 and self.refuse_arm)
             return [self.make("command_ack", msg.command, 4 if refused else 0, 0, 0, msg.get_srcSystem(),
                               msg.get_srcComponent())]
         elif kind == "MISSION_REQUEST_LIST":

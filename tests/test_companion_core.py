@@ -194,6 +194,28 @@ def test_disarming_releases_too_and_arm_flag_arms_only_once():
     assert all(m.command != 400 for m in h.link.of_type("COMMAND_LONG", start))
 
 
+@pytest.mark.parametrize("abort", ["refused", "pilot_holds"])
+def test_arm_flag_gives_up_rather_than_undo_the_pilot_or_insist(abort):
+    h = Harness(CompanionConfig(arm=True))
+    h.vehicle.mission, h.vehicle.mode, h.vehicle.refuse_arm = [(200.0, 0.0)], HOLD, True
+    h.run(2.5)
+    assert h.vehicle.mode == MANUAL and not h.vehicle.armed  # MANUAL selected, the arming refused
+    if abort == "pilot_holds":
+        h.vehicle.mode = HOLD  # the pilot aborts before the boat is armed
+        h.run(3.0)
+        assert h.vehicle.mode == HOLD  # not taken back to MANUAL
+        why = "--arm gave up: mode changed to HOLD"
+    else:
+        h.run(12.0)
+        why = "--arm gave up: not armed after 10 tries"
+    start = len(h.link.sent)
+    h.run(3.0)
+    arming = [m for m in h.link.of_type("COMMAND_LONG") if m.command == 400]
+    assert len(arming) <= 10 and not any(m.command in (176, 400) for m in h.link.of_type("COMMAND_LONG", start))
+    assert any(m.text == "UANOA: " + why for m in h.link.of_type("STATUSTEXT")), why
+    assert not h.companion.engaged
+
+
 # --------------------------------------------------------------------------------------- failsafes
 @pytest.mark.parametrize("lost", ["ranges", "position"])
 def test_stale_sensor_failsafe_centres_the_rudder_holds_releases_and_waits_for_the_pilot(lost):
