@@ -605,6 +605,12 @@ class Companion:
         if not self._params_ready(now):
             missing = self._missing_params(CALIBRATION_PARAMS) or self._missing_params(PARAMS)
             return False, "waiting for " + (missing[0] if len(missing) == 1 else f"{len(missing)} parameters")
+        if not self.cfg.dry_run:  # overrides the vehicle would ignore: the ground station must not see "engaged"
+            gcs = self.params.get("SYSID_MYGCS")
+            if gcs is not None and int(gcs) != self.sysid:
+                return False, f"{self._gcs_param} is {int(gcs)}, not {self.sysid}"
+            if self.params.get("RC_OVERRIDE_TIME") == 0:
+                return False, "RC_OVERRIDE_TIME is 0"  # 0: overrides disabled
         return True, ""
 
     def _near_last_waypoint(self, now: float) -> bool:

@@ -758,6 +758,25 @@ def test_a_fan_with_unmeasured_rays_is_no_fan_before_and_after_engaging():
     assert any(m.command == 176 and m.param2 == HOLD for m in h.link.of_type("COMMAND_LONG", start))
 
 
+@pytest.mark.parametrize("param, bad, good, reason", [
+    ("SYSID_MYGCS", 42.0, 255.0, "SYSID_MYGCS is 42, not 255"),
+    ("RC_OVERRIDE_TIME", 0.0, 3.0, "RC_OVERRIDE_TIME is 0"),
+])
+def test_it_does_not_engage_while_the_vehicle_would_ignore_its_overrides(param, bad, good, reason):
+    vehicle = FakeVehicle()
+    vehicle.mission, vehicle.armed = [(200.0, 0.0)], True
+    vehicle.params[param] = bad
+    h = Harness(CompanionConfig(sysid=255), vehicle=vehicle)
+    h.run(4.0)
+    assert not h.companion.engaged and not _steering(h.link.of_type("RC_CHANNELS_OVERRIDE"))
+    assert h.companion._ready(h.clock.now()) == (False, reason)
+    assert any(m.text == "UANOA: not steering: " + reason for m in h.link.of_type("STATUSTEXT"))
+    vehicle.params[param] = good  # set on the vehicle: the companion asks again and engages
+    h.deliver(vehicle.make("param_value", param.encode(), good, 9, len(vehicle.params), 0))
+    h.run(1.0)
+    assert h.companion.engaged
+
+
 def test_it_does_not_steer_without_the_rc_calibration_but_takes_defaults_for_the_rest():
     vehicle = FakeVehicle()
     vehicle.mission, vehicle.armed = [(200.0, 0.0)], True
