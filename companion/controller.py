@@ -115,9 +115,10 @@ def stale_limit_s(speedup: float, field_limit_s: float = 0.5) -> float:
 
 
 GOAL_HOLD_MARGIN_M = 5.0
-"""A switch to HOLD this close beyond the last waypoint's radius is the mission's end, not a pilot taking
-over: the simulator holds the boat once its true position is inside the goal radius, which the
-companion's filtered one may still be a few metres short of (GNSS noise, the filter's lag)."""
+"""Against the simulator (a vehicle that reports SIM_SPEEDUP), a switch to HOLD this close beyond the last
+waypoint's radius is the mission's end, not a pilot taking over: the simulator holds the boat once its
+true position is inside the goal radius, which the companion's filtered one may still be a few metres
+short of (GNSS noise, the filter's lag). A real boat's HOLD there is the pilot's or a failsafe's."""
 
 
 @dataclass(frozen=True)
@@ -321,6 +322,8 @@ class Companion:
         """A boat first heard armed in MANUAL is the pilot's: this process may be a restart (systemd after
         a crash, a cable plugged back in) onto a boat the radio has taken back, so it stands by, as after a
         failsafe, until the pilot leaves MANUAL and selects it again (``--arm`` asks to sail at once)."""
+        if self.cfg.dry_run:
+            return  # shadow mode takes no helm: it decides along from the start
         self.latched = True
         self._latch_reason = "started with the boat already armed in MANUAL"
         self._latch_noted_s = self.clock.now()  # the pilot is told here; the reminder follows in 30 s
@@ -614,8 +617,9 @@ class Companion:
         return True, ""
 
     def _near_last_waypoint(self, now: float) -> bool:
-        """Is the boat sailing to the last waypoint and within ``GOAL_HOLD_MARGIN_M`` beyond its radius?"""
-        if self.goals is None or self.goals.finished or self.goals.index != len(self.goals) - 1:
+        """Against the simulator: is the boat sailing to the last waypoint and within ``GOAL_HOLD_MARGIN_M``
+        beyond its radius?"""
+        if "SIM_SPEEDUP" not in self.params or self.goals is None or self.goals.finished or self.goals.index != len(self.goals) - 1:
             return False
         self.ekf.predict_to(now)
         distance_m = float(np.hypot(*(self.goals.current_ne() - self.ekf.position_ne())))
@@ -680,8 +684,15 @@ class Companion:
         self._release_next_s = now + self.cfg.override_period_s
 
     def _failsafe_like_stop(self, why: str, severity: int = P.SEV_CRITICAL) -> None:
-        """Rudder amidships, HOLD, channels released, latched until the pilot re-engages."""
+        """Rudder amidships, HOLD, channels released, latched until the pilot re-engages. In a dry run none
+        of it reaches the vehicle, so it says so and does not latch: shadow mode decides along again once
+        the data are back, as the pilot never leaves MANUAL."""
         now = self.clock.now()
+        if self.cfg.dry_run:
+            self.engaged = False
+            self.decision_due_s = np.inf
+            self._status(severity, "dry run: " + why.removesuffix(", HOLD"))
+            return
         cal1, cal3 = ChannelCal.from_params(self.params, 1), ChannelCal.from_params(self.params, 3)
         self._send(self.build.rc_override(*self.vehicle, safe_pwm(cal1.trim_us), safe_pwm(cal3.trim_us)))
         self._send(self.build.set_mode(*self.vehicle, P.MODE_HOLD))

@@ -155,12 +155,16 @@ def test_a_mode_change_releases_every_channel_within_one_decision_period():
     assert h.companion.engaged
 
 
-@pytest.mark.parametrize("goal_north_m, complete", [(13.0, True), (30.0, False)])
-def test_hold_just_short_of_the_last_waypoint_is_the_missions_end(goal_north_m, complete):
+@pytest.mark.parametrize("goal_north_m, simulator, complete", [(13.0, True, True), (30.0, True, False),
+                                                               (13.0, False, False)])
+def test_hold_just_short_of_the_last_waypoint_is_the_missions_end(goal_north_m, simulator, complete):
     """The simulator holds the boat at its goal, by its true position, while the companion's filtered one
     may be a few metres short of the radius (10 m here): that HOLD ends the mission, a HOLD far off is a
-    pilot's."""
-    h = Harness(CompanionConfig())
+    pilot's, and so is any HOLD on a real boat (no SIM_SPEEDUP)."""
+    vehicle = FakeVehicle()
+    if simulator:
+        vehicle.params["SIM_SPEEDUP"] = 1.0
+    h = Harness(CompanionConfig(), vehicle=vehicle)
     h.vehicle.mission = [(goal_north_m, 0.0)]
     h.vehicle.armed = True
     h.run(2.0)
@@ -675,6 +679,30 @@ def test_dry_run_decides_and_reports_but_never_touches_sticks_mode_or_arming(cap
     assert h.link.of_type("NAMED_VALUE_FLOAT")
     assert h.link.of_type("RC_CHANNELS_OVERRIDE") == []
     assert all(m.command not in (176, 400) for m in h.link.of_type("COMMAND_LONG"))
+
+
+@pytest.mark.parametrize("armed_at_start", [False, True])
+def test_dry_run_decides_along_again_after_a_dropout_and_from_a_boat_armed_at_start(armed_at_start):
+    # The pilot drives in MANUAL throughout: nothing would ever "leave MANUAL" to end a latch, so shadow
+    # mode must neither latch after a failsafe nor stand by when started on a boat already armed in MANUAL.
+    vehicle = FakeVehicle()
+    vehicle.mission, vehicle.armed = [(200.0, 0.0)], armed_at_start
+    h = Harness(CompanionConfig(dry_run=True), vehicle=vehicle, heard_disarmed=not armed_at_start)
+    h.vehicle.armed = True
+    h.run(2.0)
+    assert h.companion.engaged
+    start = len(h.link.sent)
+    h.vehicle.send_ranges = False
+    h.run(1.0)
+    assert not h.companion.engaged and h.companion.failsafes == 1
+    texts = [m.text for m in h.link.of_type("STATUSTEXT", start)]
+    assert any(t.startswith("UANOA: dry run: failsafe: rangefinder") for t in texts), texts
+    assert not any("HOLD" in t for t in texts)  # no HOLD was sent, none is reported
+    decisions = h.companion.runtime.decisions
+    h.vehicle.send_ranges = True
+    h.run(2.0)
+    assert h.companion.engaged and h.companion.runtime.decisions > decisions
+    assert h.link.of_type("RC_CHANNELS_OVERRIDE") == []
 
 
 def test_cruise_throttle_option_overrides_the_parameter():
