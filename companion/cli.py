@@ -20,7 +20,8 @@ import sys
 
 from companion.clock import Clock
 from companion.controller import Companion, CompanionConfig
-from companion.help_format import DefaultsHelpFormatter, baud_rate, mavlink_id, percent, positive_float
+from companion.help_format import (DefaultsHelpFormatter, baud_rate, mavlink_id, positive_float, stale_seconds,
+                                   throttle_percent)
 from companion.link import MavlinkLink, connection_problem
 from companion.perception import FanConfig
 from companion.policy_runtime import POLICY_NAMES, PolicyLoadError, PolicyRuntime, load_policy, policy_fan
@@ -77,12 +78,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="range (m) beyond which a return reads 'nothing seen' (default: the range the "
                         f"checkpoint was trained with, else {FanConfig.max_range_m:g})")
     p.add_argument("--seed", type=int, default=0, help="seed of the random policy")
-    p.add_argument("--cruise-throttle", type=percent, default=None, metavar="PCT",
+    p.add_argument("--cruise-throttle", type=throttle_percent, default=None, metavar="PCT",
                    help="throttle (%%) to hold while steering (default: the vehicle's CRUISE_THROTTLE)")
-    p.add_argument("--sensor-stale", type=positive_float, default=None, metavar="S",
+    p.add_argument("--sensor-stale", type=stale_seconds, default=None, metavar="S",
                    help="rangefinder age (s) that triggers the failsafe (default: 0.5, or against a simulator "
                         "at SIM_SPEEDUP k, and without --position-stale, 0.15 s of wall time if longer)")
-    p.add_argument("--position-stale", type=positive_float, default=None, metavar="S",
+    p.add_argument("--position-stale", type=stale_seconds, default=None, metavar="S",
                    help="position age (s) that triggers the failsafe (default: 0.5, widened against a simulator "
                         "as --sensor-stale's when neither is given)")
     p.add_argument("--compid", type=mavlink_id, default=MAV_COMP_ID_ONBOARD_COMPUTER, help="component id to send as")

@@ -37,11 +37,27 @@ def mavlink_id(text: str) -> int:
     return value
 
 
-def percent(text: str) -> float:
-    """argparse type: a percentage from 0 to 100."""
+STALE_RANGE_S = (0.2, 5.0)
+"""Stale limits for a boat (s): below two 10 Hz sensor periods one late message trips the failsafe; above
+5 s the boat sails blind. The field config holds to both; the command line to the first, since a
+sped-up simulator needs longer limits (``companion.controller.stale_limit_s``)."""
+
+
+def throttle_percent(text: str) -> float:
+    """argparse type: a throttle to steer at, above 0 and at most 100 % (0 leaves no steerage way)."""
     value = float(text)
-    if not 0.0 <= value <= 100.0:
-        raise argparse.ArgumentTypeError(f"a percentage lies from 0 to 100, got {text}")
+    if not (math.isfinite(value) and 0.0 < value <= 100.0):
+        raise argparse.ArgumentTypeError(f"must be above 0 and at most 100 percent (a boat at 0 cannot steer), "
+                                         f"got {text}")
+    return value
+
+
+def stale_seconds(text: str) -> float:
+    """argparse type: a stale limit of at least ``STALE_RANGE_S[0]`` seconds."""
+    value = float(text)
+    if not (math.isfinite(value) and value >= STALE_RANGE_S[0]):
+        raise argparse.ArgumentTypeError(f"must be at least {STALE_RANGE_S[0]:g} s, two sensor periods (0.5 s is the "
+                                         f"tested value), got {text}")
     return value
 
 

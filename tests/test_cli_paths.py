@@ -39,7 +39,10 @@ def test_an_output_folder_is_no_file_and_lies_under_folders_only(tmp_path):
     (["--connect", "nonsense"], "--connect: no serial device 'nonsense'; expected one under /dev/"),
     (["--connect", "tcp:127.0.0.1:5760", "--sysid", "300"], "a MAVLink id lies from 1 to 255"),
     (["--connect", "tcp:127.0.0.1:5760", "--compid", "0"], "0 is broadcast"),
-    (["--connect", "tcp:127.0.0.1:5760", "--cruise-throttle", "200"], "a percentage lies from 0 to 100"),
+    (["--connect", "tcp:127.0.0.1:5760", "--cruise-throttle", "200"], "above 0 and at most 100 percent"),
+    (["--connect", "tcp:127.0.0.1:5760", "--cruise-throttle", "0"], "a boat at 0 cannot steer"),
+    (["--connect", "tcp:127.0.0.1:5760", "--sensor-stale", "0.01"], "must be at least 0.2 s"),
+    (["--connect", "tcp:127.0.0.1:5760", "--position-stale", "nan"], "must be at least 0.2 s"),
 ])
 def test_the_companion_refuses_a_bad_link_id_or_throttle_before_connecting(argv, message, capsys):
     from companion.cli import main

@@ -450,6 +450,13 @@ def test_preflight_refuses_bad_options_before_listening(argv, error, capsys):
     assert exit_.value.code == 2 and error in capsys.readouterr().err
 
 
+def test_preflight_refuses_a_connection_string_the_companion_would_refuse(capsys):
+    # a MAVSDK URL: the fix is the same string in pymavlink's form, not a wait on a link that cannot open
+    assert main(["preflight", "--connect", "udpin://0.0.0.0:14540", "--policy", "gap"]) == 2
+    assert '--connect: that is a MAVSDK URL; the companion uses pymavlink strings: "udpin:0.0.0.0:14540"' in \
+        capsys.readouterr().err
+
+
 # ------------------------------------------------------------------------------ preflight on the sim
 @pytest.fixture(scope="module")
 def sim(tmp_path_factory):

@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from companion.help_format import DefaultsHelpFormatter, baud_rate, mavlink_id, positive_float
+from companion.link import connection_problem
 from companion.policy_runtime import POLICY_NAMES
 from sim.cli_paths import output_file
 
@@ -127,6 +128,10 @@ def _preflight(args) -> int:
             kw[key] = value
     if "connection" not in kw:
         print("uanoa-deploy preflight: give --connect CONN or --config FILE", file=sys.stderr)
+        return EXIT_USAGE
+    problem = connection_problem(kw["connection"])
+    if problem:  # as the companion would refuse it, before waiting on a link that cannot open
+        print(f"uanoa-deploy preflight: --connect: {problem}", file=sys.stderr)
         return EXIT_USAGE
     results = run_preflight(PreflightOptions(timeout_s=args.timeout, **kw))
     print(report(results))

@@ -15,6 +15,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 from typing import Any
 
+from companion.help_format import STALE_RANGE_S
 from companion.link import baud_problem, connection_problem, serial_device
 from policies.base import POLICY_NAMES
 
@@ -75,8 +76,6 @@ SCHEMA: tuple[Key, ...] = (
 SECTIONS = tuple(dict.fromkeys(k.section for k in SCHEMA))
 
 SYSID_RANGE = (1, 255)
-STALE_RANGE_S = (0.2, 5.0)
-"""A stale limit below two 10 Hz sensor periods trips on one late message; above 5 s the boat sails blind."""
 
 
 @dataclass(frozen=True)
