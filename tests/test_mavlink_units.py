@@ -81,6 +81,19 @@ def test_rc_override_field_semantics_and_expiry():
     assert rc.value_us(9, overrides_enabled=False) == 1500  # RC_OVERRIDE_TIME 0 disables overrides
 
 
+def test_without_radio_frames_a_lapsed_override_holds_its_last_value():
+    # RC_Channels::read_input updates the channels only on new input: with no radio frames nothing
+    # replaces a lapsed override, so the boat keeps its last rudder and throttle (until a failsafe)
+    rc = RcInput()
+    rc.apply_override([1800, 65535, 1700] + [65535] * 5 + [0] * 10, now_s=10.0)
+    assert rc.expire(13.1, 3.0, radio_frames=False) == [0, 2]
+    assert not rc.any_override() and rc.value_us(1) == 1800 and rc.value_us(3) == 1700
+    rc.apply_override([0, 65535, 65535] + [65535] * 5 + [0] * 10, now_s=14.0)  # a release is new input
+    assert rc.value_us(1) == 1500 and rc.value_us(3) == 1700
+    rc.expire(14.1, 3.0, radio_frames=True)  # the radio is back: its values rule
+    assert rc.value_us(3) == 1500
+
+
 # -------------------------------------------------------------------------------------- params
 def test_params_coercion_limits_and_file_round_trip(tmp_path):
     # AP_Param::set_float: 0.01 away from zero, clamped, truncated
@@ -249,6 +262,7 @@ def test_mission_upload_download_and_errors():
     proto.handle(a, _item(2), 1.7)
     assert a.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_ACCEPTED and changed == [1]
     assert [it.x for it in store.mission] == [634450000, 634450001, 634450002]
+    assert [m.text for m in a.of("STATUSTEXT")] == ["Flight plan received"] and not b.of("STATUSTEXT")
     # download: item 0 is the current home
     proto.handle(b, _msg(mavlink.MAVLink_mission_request_list_message(1, 1, 0)), 2.0)
     assert b.of("MISSION_COUNT")[-1].count == 3
@@ -288,6 +302,7 @@ def test_mission_upload_timeout_disconnect_and_bad_item_keep_the_old_mission():
     proto.handle(a, _item(0), 0.5)
     proto.tick(9.0)  # 8.5 s without progress
     assert a.of("MISSION_ACK")[-1].type == mavlink.MAV_MISSION_OPERATION_CANCELLED
+    assert [(m.severity, m.text) for m in a.of("STATUSTEXT")] == [(4, "Mission upload timeout")]
     assert [it.x for it in store.mission] == [0, 5]
     proto.handle(a, _msg(mavlink.MAVLink_mission_count_message(1, 1, 4, 0)), 10.0)
     proto.handle(a, _item(0), 10.1)
@@ -421,9 +436,15 @@ def test_goal_mission_and_obstacle_distance_encoding(core):
     assert (od.increment_f, od.angle_offset, od.frame, od.max_distance) == (15.0, -90.0, 12, 3000)
     assert od.distances[6] == 2000  # 24 m to the centre − 4 m radius
     assert od.distances[0] == 3001 and od.distances[12] == 3001 and od.distances[13:] == [65535] * 59
+    # DISTANCE_SENSOR: only the sectors that have held an obstacle (send_proximity's ever-valid mask), a
+    # clear one at max_distance
     sectors = {m.orientation: m.current_distance for m in core.telemetry.distance_sensor()}
-    assert sorted(sectors) == [0, 1, 2, 6, 7] and sectors[0] == 2000 and sectors[2] == 3001
-    assert all(m.id == 10 + m.orientation for m in core.telemetry.distance_sensor())
+    assert sectors == {0: 2000}
+    core.plant.state.eta[0] = [150.0, 256.0, 0.0]  # heading north: the buoy on the starboard beam
+    core.plant.measure_laser(noise=False)
+    sectors = {m.orientation: m.current_distance for m in core.telemetry.distance_sensor()}
+    assert sectors[0] == 3000 and 1900 < sectors[2] < 2100 and set(sectors) <= {0, 1, 2}
+    assert all(m.id == 10 + m.orientation and m.max_distance == 3000 for m in core.telemetry.distance_sensor())
     core.plant.state.eta[0] = [w.start_ne_m[0], w.start_ne_m[1], w.start_heading_rad]
 
 
@@ -713,6 +734,54 @@ def test_do_change_speed_needs_a_speed_target_and_lasts_until_the_mode_changes()
     assert v.loiter_target == v.guided_target and change_speed(3.0) == FAILED
 
 
+def test_vfr_hud_throttle_is_signed_as_rovers():
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    _sail(sim, 1.5)
+    assert sim.vehicle.arm(force=True, gps_ok=sim.gps_ok) and sim.vehicle.mode == vh.MANUAL
+    sim.rc.apply_override([65535, 65535, 1100] + [65535] * 5 + [0] * 10, sim.t)  # throttle stick well astern
+    _sail(sim, 0.3)
+    assert sim.vehicle.throttle_pct < -50 and sim.telemetry.vfr_hud().throttle == round(sim.vehicle.throttle_pct)
+
+
+def test_a_mission_uploaded_while_auto_runs_keeps_its_place():
+    # AP_Mission::truncate leaves the running command's index: a live edit does not send the boat back to
+    # item 1; one that leaves no item at the current place completes the mission
+    sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
+    _sail(sim, 1.5)
+    v = sim.vehicle
+
+    start_n, start_e = v._k.north_m, v._k.east_m
+
+    def mission(*north_m: float) -> list:  # waypoints due north of the boat
+        items = [sim._home_item()]
+        for i, n in enumerate(north_m, start=1):
+            lat, lon = sim.origin.to_latlon_e7(start_n + n, start_e)
+            items.append(ms.MissionItem(i, 3, 16, x=lat, y=lon))
+        return items
+
+    sim.missions.replace(0, mission(5.0, 150.0, 300.0))
+    v.mission_changed()
+    assert v.set_mode(vh.AUTO) and v.arm(force=True, gps_ok=sim.gps_ok)
+    _sail(sim, 10.0)
+    assert v.mission_seq == 2 and not v.mission_complete
+    sim.missions.replace(0, mission(5.0, 160.0, 320.0))  # an edit of the legs ahead
+    v.mission_changed()
+    assert v.mission_seq == 2
+    sim.missions.replace(0, mission(5.0))  # cut short before the current item
+    v.mission_changed()
+    _sail(sim, 0.2)
+    assert v.mission_complete
+    v.set_mode(vh.HOLD)
+    sim.missions.replace(0, mission(5.0, 150.0))  # not running: the next AUTO starts at item 1
+    v.mission_changed()
+    assert v.mission_seq == 1 and not v.mission_complete
+    # MISSION_SET_CURRENT is answered with its own seq on the asking link (0 too), and not at all if refused
+    link = FakeLink()
+    for seq in (0, 2, 7):
+        sim._on_mission_set_current(link, mavlink.MAVLink_mission_set_current_message(1, 1, seq))
+    assert [m.seq for m in link.of("MISSION_CURRENT")] == [0, 2]
+
+
 def test_guided_goto_is_checked_and_clear_all_is_refused_while_the_mission_runs():
     sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
     _sail(sim, 1.5)
@@ -795,6 +864,21 @@ def test_mission_frames_as_ardupilot_takes_them():
     delay = ms.MissionItem(seq=2, frame=2, command=93, param1=5.0)
     assert ms.validate_item(delay) == mavlink.MAV_MISSION_ACCEPTED
     assert ms.validate_item(replace(delay, frame=1)) == mavlink.MAV_MISSION_ACCEPTED
+
+
+def test_mission_params_are_checked_as_ardupilot_checks_them():
+    """sanity_check_params: a waypoint's yaw (param4) may be NaN, "unset"; any other NaN, and any infinity,
+    is refused with the code of its param."""
+    nan, inf = float("nan"), float("inf")
+    waypoint = ms.MissionItem(seq=1, frame=3, command=16, x=634450000, y=103760000)
+    assert ms.validate_item(replace(waypoint, param4=nan)) == mavlink.MAV_MISSION_ACCEPTED
+    assert ms.validate_item(replace(waypoint, param1=nan)) == mavlink.MAV_MISSION_INVALID_PARAM1
+    assert ms.validate_item(replace(waypoint, param4=inf)) == mavlink.MAV_MISSION_INVALID_PARAM4
+    assert ms.validate_item(replace(waypoint, z=nan)) == mavlink.MAV_MISSION_INVALID_PARAM7
+    loiter = ms.MissionItem(seq=1, frame=3, command=17, x=634450000, y=103760000, param4=nan)
+    assert ms.validate_item(loiter) == mavlink.MAV_MISSION_INVALID_PARAM4
+    speed = ms.MissionItem(seq=2, frame=2, command=178, param2=-inf)
+    assert ms.validate_item(speed) == mavlink.MAV_MISSION_INVALID_PARAM2
 
 
 def test_a_partial_write_replaces_a_range_of_the_mission():
@@ -881,6 +965,7 @@ def test_distance_sensor_stops_half_a_second_after_the_last_scan():
     DISTANCE_SENSOR: a fan that slows to 1 Hz leaves gaps, as on a real Rover."""
     sim = RoverSitl(SitlConfig(scenario=OPEN_WATER, masters=()))
     sim.params.set("SIM_LASER_HZ", 1)
+    sim.plant.state.eta[0] = [150.0, 256.0, math.pi / 2]  # moored, facing the buoy: a sector holds it
     _sail(sim, 1.5)
     ages = []
     for _ in range(10):

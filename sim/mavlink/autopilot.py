@@ -586,10 +586,11 @@ class RoverSitl:
             link.send(mavlink.MAVLink_timesync_message(int(self.clock_s * 1e9), msg.ts1))
 
     def _on_mission_set_current(self, link: Link, msg) -> None:
+        """GCS_MAVLINK::handle_mission_set_current: MISSION_CURRENT with the asked seq, on the asking link
+        (some ground stations take that echo as the acknowledgement, seq 0 too); nothing on failure."""
         if self.vehicle.set_mission_current(int(msg.seq)):
+            link.send(self.telemetry.mission_current(int(msg.seq)))
             self.process_events()
-        else:
-            link.send(self.telemetry.mission_current())
 
     def _on_mission(self, link: Link, msg) -> None:
         kind = msg.get_type()

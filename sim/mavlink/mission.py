@@ -92,6 +92,12 @@ class MissionItem:
             self.z, self.mission_type)
 
 
+NAN_PARAMS_OK = {16: (4,), 21: (4,), 22: (4,), 84: (4,), 85: (3, 4)}
+"""Params (1-based) that may be NaN, by command: NAV_WAYPOINT, NAV_LAND, NAV_TAKEOFF, NAV_VTOL_TAKEOFF, NAV_VTOL_LAND."""
+INVALID_PARAM = {1: mavlink.MAV_MISSION_INVALID_PARAM1, 2: mavlink.MAV_MISSION_INVALID_PARAM2,
+                 3: mavlink.MAV_MISSION_INVALID_PARAM3, 4: mavlink.MAV_MISSION_INVALID_PARAM4}
+
+
 def _deg_to_e7(value: float) -> int:
     if not math.isfinite(value):
         return 2 ** 31 - 1  # rejected by the validation below
@@ -101,9 +107,14 @@ def _deg_to_e7(value: float) -> int:
 def validate_item(item: MissionItem, guided: bool = False) -> int:
     """MAV_MISSION_RESULT for one uploaded item, or for a ``guided`` goto (current = 2, any seq) whose x/y
     is always the target (0 = accepted)."""
-    values = (item.param1, item.param2, item.param3, item.param4, item.z)
-    if any(not math.isfinite(v) for v in values):
-        return mavlink.MAV_MISSION_INVALID
+    # MissionItemProtocol_Waypoints::sanity_check_params: no infinities, and NaN only where a command
+    # allows it (an unset yaw, param4, of a waypoint, a landing or a take-off)
+    nan_ok = NAN_PARAMS_OK.get(item.command, ())
+    for i, value in enumerate((item.param1, item.param2, item.param3, item.param4), start=1):
+        if math.isinf(value) or (math.isnan(value) and i not in nan_ok):
+            return INVALID_PARAM[i]
+    if not math.isfinite(item.z):
+        return mavlink.MAV_MISSION_INVALID_PARAM7
     if guided or (item.mission_type == MISSION and item.seq > 0 and item.is_position):
         # AP_Mission::mavlink_int_to_mission_cmd: latitude, longitude, then the frame
         if not -900_000_000 <= item.x <= 900_000_000:
@@ -180,6 +191,10 @@ class MissionProtocol:
     # ------------------------------------------------------------------------------------- helpers
     def _ack(self, link, sysid: int, compid: int, mission_type: int, result: int) -> None:
         self.send(link, mavlink.MAVLink_mission_ack_message(sysid, compid, result, mission_type))
+
+    def _text(self, link, severity: int, text: str) -> None:
+        """A STATUSTEXT to one link (ArduPilot's ``GCS_MAVLINK::send_text`` on the uploader's channel)."""
+        self.send(link, mavlink.MAVLink_statustext_message(severity, text.encode()))
 
     def _request(self, up: _Upload, now_s: float) -> None:
         self.send(up.link, mavlink.MAVLink_mission_request_int_message(up.sysid, up.compid, up.next_seq,
@@ -352,6 +367,7 @@ class MissionProtocol:
         log.info("mission upload (type %d) of %d items from %d/%d accepted", mission_type, up.count, sysid, compid)
         self._ack(link, sysid, compid, mission_type, mavlink.MAV_MISSION_ACCEPTED)
         if mission_type == MISSION:
+            self._text(link, mavlink.MAV_SEVERITY_INFO, "Flight plan received")  # MissionItemProtocol_Waypoints::complete
             self.on_mission_changed()
 
     # --------------------------------------------------------------------------------- housekeeping
@@ -363,6 +379,8 @@ class MissionProtocol:
                 log.warning("mission upload from %d/%d timed out at item %d of %d; previous mission kept",
                             up.sysid, up.compid, up.next_seq, up.count)
                 self._ack(up.link, up.sysid, up.compid, mission_type, mavlink.MAV_MISSION_OPERATION_CANCELLED)
+                if mission_type == MISSION:
+                    self._text(up.link, mavlink.MAV_SEVERITY_WARNING, "Mission upload timeout")
             elif now_s - up.last_request_s >= RETRY_S:
                 self._request(up, now_s)
 

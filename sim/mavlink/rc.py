@@ -88,11 +88,16 @@ def throttle_pct_to_pwm(throttle_pct: float, cal: ChannelCal = ChannelCal()) -> 
 
 
 class RcInput:
-    """The 16 RC inputs: simulated radio values plus per-channel overrides with their set times (s)."""
+    """The 16 RC inputs: simulated radio values plus per-channel overrides with their set times (s).
+
+    Without radio frames an override that lapses is not replaced by anything: Rover's channels update only
+    on new input (RC_Channels::read_input), so each keeps its last overridden value (``held_us``) until a
+    frame of the radio or a new override comes."""
 
     def __init__(self, radio_us: list[int] | None = None) -> None:
         self.radio_us = list(radio_us) if radio_us is not None else [1500] * NUM_CHANNELS
         self.override_us: list[int] = [0] * NUM_CHANNELS  # 0 = no override
+        self.held_us: list[int] = [0] * NUM_CHANNELS  # a lapsed override still read, without radio frames
         self.override_time_s: list[float] = [0.0] * NUM_CHANNELS
         self.last_override_s = -1.0e9
         self.overrides_received = 0
@@ -122,20 +127,27 @@ class RcInput:
     def _set(self, i: int, value: int, now_s: float) -> None:
         self.override_us[i] = value
         self.override_time_s[i] = now_s
+        self.held_us[i] = 0  # new input: the channel updates (a release reads the radio's last value)
 
-    def expire(self, now_s: float, override_time_s: float) -> list[int]:
-        """Drop overrides older than ``override_time_s`` (−1: never); return the channels (0-based) dropped."""
+    def expire(self, now_s: float, override_time_s: float, radio_frames: bool = True) -> list[int]:
+        """Drop overrides older than ``override_time_s`` (−1: never); return the channels (0-based) dropped.
+        Without ``radio_frames`` a dropped channel holds its last value; with them, the radio's values rule."""
+        if radio_frames:
+            self.held_us = [0] * NUM_CHANNELS
         if override_time_s < 0:
             return []
         dropped = []
         for i in range(NUM_CHANNELS):
             if self.override_us[i] and now_s - self.override_time_s[i] > override_time_s:
+                if not radio_frames:
+                    self.held_us[i] = self.override_us[i]
                 self.override_us[i] = 0
                 dropped.append(i)
         return dropped
 
     def clear_overrides(self) -> None:
         self.override_us = [0] * NUM_CHANNELS
+        self.held_us = [0] * NUM_CHANNELS
 
     def overridden(self, ch: int) -> bool:
         """True if channel ``ch`` (1-based) currently has an override."""
@@ -145,7 +157,10 @@ class RcInput:
         return any(self.override_us)
 
     def value_us(self, ch: int, overrides_enabled: bool = True) -> int:
-        """Effective PWM of channel ``ch`` (1-based): the override, else the radio's last value."""
+        """Effective PWM of channel ``ch`` (1-based): the override, else a lapsed override held without radio
+        frames, else the radio's last value."""
         if overrides_enabled and self.override_us[ch - 1]:
             return self.override_us[ch - 1]
+        if overrides_enabled and self.held_us[ch - 1]:
+            return self.held_us[ch - 1]
         return self.radio_us[ch - 1]

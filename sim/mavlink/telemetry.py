@@ -3,8 +3,8 @@
 What a client sees is what ArduPilot Rover sends (Rover/GCS_Mavlink.cpp, GCS_Common.cpp), with the
 simulated sensors behind it: GNSS position (scenario noise, held between fixes at SIM_GPS_HZ) in
 GPS_RAW_INT, GLOBAL_POSITION_INT and LOCAL_POSITION_NED; compass heading (with noise) in ATTITUDE,
-GLOBAL_POSITION_INT and VFR_HUD; the laser fan as DISTANCE_SENSOR per covered 45° sector (id 10 +
-orientation), as ArduPilot reports its proximity sensor. ``obstacle_distance`` builds the fan's own
+GLOBAL_POSITION_INT and VFR_HUD; the laser fan as DISTANCE_SENSOR per 45° sector that has held an
+obstacle (id 10 + orientation; a clear one reads max_distance), as ArduPilot reports its proximity sensor. ``obstacle_distance`` builds the fan's own
 OBSTACLE_DISTANCE (§8 of MAVLINK-ROVER.md: BODY_FRD, angle_offset −span/2, increment_f span/(rays−1),
 centimetres, max+1 = nothing seen, 65535 = unused), which the autopilot does not send: its proximity
 sensor's component does, once a scan (``links.LIDAR_COMPID``).
@@ -61,6 +61,7 @@ class Telemetry:
     def __init__(self, core) -> None:
         self.core = core
         self._last_fix_latlon_e7 = (0, 0)  # the last position sent with a fix (degE7), for when it is lost
+        self._proximity_ever_valid: set[int] = set()  # 45° sectors that have held an obstacle (send_proximity)
         self.builders = {
             st.SYS_STATUS: self.sys_status, st.SYSTEM_TIME: self.system_time, st.GPS_RAW_INT: self.gps_raw_int,
             st.ATTITUDE: self.attitude, st.LOCAL_POSITION_NED: self.local_position_ned,
@@ -185,7 +186,8 @@ class Telemetry:
         vn, ve = c.plant.velocity_ne_mps
         speed = float(math.hypot(vn, ve))
         heading = int(round(math.degrees(c.plant.compass_rad))) % 360
-        return mavlink.MAVLink_vfr_hud_message(speed, speed, heading, int(round(abs(c.vehicle.throttle_pct))),
+        # throttle signed, −100…100, as Rover's vfr_hud_throttle (motors' get_throttle): reverse reads negative
+        return mavlink.MAVLink_vfr_hud_message(speed, speed, heading, int(round(c.vehicle.throttle_pct)),
                                                float(c.origin.alt_m), 0.0)
 
     def home_position(self):
@@ -204,7 +206,8 @@ class Telemetry:
                                                          int(round(o.alt_m * 1000)), self.usec)
 
     # ------------------------------------------------------------------------------------ mission
-    def mission_current(self):
+    def mission_current(self, seq: int | None = None):
+        """MISSION_CURRENT; ``seq`` in place of the current item (MISSION_SET_CURRENT's echo)."""
         v = self.core.vehicle
         items = len(self.core.missions.mission)
         if items <= 1:
@@ -215,7 +218,8 @@ class Telemetry:
             state = mavlink.MISSION_STATE_ACTIVE
         else:  # AP_Mission stopped (GCS_MAVLINK::mission_state has no PAUSED)
             state = mavlink.MISSION_STATE_NOT_STARTED
-        return mavlink.MAVLink_mission_current_message(v.mission_seq, max(items - 1, 0), state, 1 if v.mode == 10 else 0)
+        return mavlink.MAVLink_mission_current_message(v.mission_seq if seq is None else seq, max(items - 1, 0), state,
+                                                       1 if v.mode == 10 else 0)
 
     def nav_controller_output(self):
         """As GCS_MAVLINK_Rover::send_nav_controller_output: roll 0, and since this autopilot steers
@@ -257,8 +261,9 @@ class Telemetry:
                                                          float(-cfg.laser_span_deg / 2.0), mavlink.MAV_FRAME_BODY_FRD)
 
     def distance_sensor(self):
-        """One DISTANCE_SENSOR per covered 45° sector, while the last scan is under PROXIMITY_TIMEOUT_S old
-        (AP_Proximity_MAV: no data after 500 ms, and GCS_MAVLINK::send_proximity sends only good data)."""
+        """One DISTANCE_SENSOR per 45° sector of the fan that has ever held an obstacle within range, a clear
+        one at max_distance, while the last scan is under PROXIMITY_TIMEOUT_S old (AP_Proximity_MAV: no data
+        after 500 ms; GCS_MAVLINK::send_proximity sends only good data, and skips a sector never valid)."""
         c = self.core
         if c.t - c.last_laser_s > PROXIMITY_TIMEOUT_S + 1e-9:
             return []
@@ -269,10 +274,11 @@ class Telemetry:
         for a, r in zip(angles, c.plant.ranges_m):
             s = int(round(a / 45.0)) % 8
             sectors[s] = min(sectors.get(s, math.inf), r)
+        self._proximity_ever_valid |= {s for s, r in sectors.items() if np.isfinite(r)}
         out = []
-        for s in sorted(sectors):
+        for s in sorted(self._proximity_ever_valid & set(sectors)):
             r = sectors[s]
-            d = max_cm + 1 if not np.isfinite(r) else int(min(max(round(r * 100), LASER_MIN_CM), max_cm))
+            d = max_cm if not np.isfinite(r) else int(min(max(round(r * 100), LASER_MIN_CM), max_cm))
             out.append(mavlink.MAVLink_distance_sensor_message(self.boot_ms, LASER_MIN_CM, max_cm, d,
                                                                mavlink.MAV_DISTANCE_SENSOR_LASER,
                                                                PROXIMITY_SENSOR_ID0 + s, s, 0))

@@ -290,7 +290,14 @@ class Vehicle:
         return True
 
     def mission_changed(self) -> None:
-        """After an upload or clear: restart at item 1 (or stop if no navigation is left)."""
+        """After an upload or clear. A mission running in AUTO keeps its place, as ArduPilot's upload only
+        truncates the stored list (AP_Mission::truncate leaves the current command's index), so a live edit
+        does not send the boat back to item 1; a place beyond the new mission's end completes it. Otherwise
+        it starts again at item 1 (or stops if no navigation is left)."""
+        running = self.mode == AUTO and not self.mission_complete and self.mission_seq >= 1
+        if running and self.missions.has_navigation():
+            self.events.append(("mission_current", min(self.mission_seq, len(self.missions.mission) - 1)))
+            return
         self.mission_seq = 1 if self.missions.has_navigation() else 0
         self.mission_complete = False
         if self._k is not None:
@@ -314,8 +321,9 @@ class Vehicle:
             self.mode = initial if initial in SUPPORTED_MODES - NEEDS_POSITION else MANUAL
             self.events.append(("mode", (INITIALISING, self.mode)))
             log.info("initialised: mode %s", self.mode_name(self.mode))
-        for ch in self.rc.expire(now_s, self.p["RC_OVERRIDE_TIME"]):
-            log.info("RC override of ch%d expired (RC_OVERRIDE_TIME %.1f s)", ch + 1, self.p["RC_OVERRIDE_TIME"])
+        for ch in self.rc.expire(now_s, self.p["RC_OVERRIDE_TIME"], radio_frames):
+            log.info("RC override of ch%d expired (RC_OVERRIDE_TIME %.1f s)%s", ch + 1, self.p["RC_OVERRIDE_TIME"],
+                     "" if radio_frames else ": no radio frames, it holds its last value")
         self._failsafe(now_s, radio_frames)
         rudder, throttle = self._control(k)
         self.rudder_cmd_deg = float(min(max(rudder, -RUDDER_MAX_DEG), RUDDER_MAX_DEG))
