@@ -884,6 +884,11 @@ class Companion:
         self._home_request_s = now
         self._param_tries.clear()
         self._param_sent_s = -np.inf
+        # after a silence the autopilot may have been reflashed, swapped or reconfigured over USB: what
+        # the overrides rest on is read again before the companion steers (a mirrored RC1_REVERSED would
+        # turn every command into its opposite)
+        for name in (*CALIBRATION_PARAMS, "SYSID_MYGCS", "RC_OVERRIDE_TIME"):
+            self.params.pop(name, None)
         if self._cli_goal is None:
             self._mission_reread = True
 

@@ -805,6 +805,26 @@ def test_it_does_not_engage_while_the_vehicle_would_ignore_its_overrides(param, 
     assert h.companion.engaged
 
 
+def test_after_a_silence_of_the_vehicle_the_rc_calibration_is_read_again():
+    # the autopilot was swapped or reconfigured while it was silent: the old RC1_REVERSED must not be used
+    vehicle = FakeVehicle()
+    vehicle.mission, vehicle.armed = [(200.0, 0.0)], True
+    h = Harness(CompanionConfig(), policy=FixedPolicy(action=12), vehicle=vehicle)  # +30°: hard to starboard
+    h.run(2.0)
+    assert h.companion.engaged and h.link.of_type("RC_CHANNELS_OVERRIDE")[-1].chan1_raw == 2000
+    vehicle.send_heartbeat, vehicle.send_ranges, vehicle.send_position = False, False, False
+    h.run(4.0)
+    assert not h.companion.engaged
+    vehicle.params["RC1_REVERSED"] = 1.0
+    vehicle.send_heartbeat, vehicle.send_ranges, vehicle.send_position = True, True, True
+    vehicle.mode = HOLD  # the pilot hands back to the companion: out of MANUAL and in again
+    h.run(1.0)
+    vehicle.mode = MANUAL
+    h.run(3.0)
+    assert h.companion.params["RC1_REVERSED"] == 1.0
+    assert h.companion.engaged and h.link.of_type("RC_CHANNELS_OVERRIDE")[-1].chan1_raw == 1000
+
+
 def test_it_does_not_steer_without_the_rc_calibration_but_takes_defaults_for_the_rest():
     vehicle = FakeVehicle()
     vehicle.mission, vehicle.armed = [(200.0, 0.0)], True
