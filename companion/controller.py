@@ -206,6 +206,7 @@ class Companion:
         self._mission_reread = cfg.goal_latlon is None
         self._mission_total: int | None = None
         self._mission_read_s = -np.inf
+        self._uploaded = False  # a ground station's upload was acknowledged since the last read
         # engagement and output
         self.engaged = False
         self.latched = False  # after a failsafe or the mission end: wait for the pilot to leave MANUAL
@@ -534,6 +535,7 @@ class Companion:
         if self._cli_goal is None and msg.type == 0 and (msg.target_system, msg.target_component) != \
                 (self.sysid, self.cfg.compid) and getattr(msg, "mission_type", 0) == 0:
             self._mission_reread = True
+            self._uploaded = True  # a finished mission uploaded again is sailed again
 
     def _on_command_ack(self, msg, now: float) -> None:
         if msg.command == P.MAV_CMD_DO_SET_MODE and msg.result == P.MAV_RESULT_ACCEPTED:
@@ -556,7 +558,11 @@ class Companion:
             return
         self._mission_read_s = now
         wps = waypoints_from_items(d.items, self.cfg.wp_radius_m)
-        if self._waypoints is not None and wps == self._waypoints and self.goals is not None:
+        uploaded, self._uploaded = self._uploaded, False
+        if uploaded and self.goals is not None and self.goals.finished:
+            log.info("a ground station uploaded a mission after the last one was finished: sailing it from WP 1")
+            self.goals = None  # nothing to resume: the new upload starts over, even if it is the same
+        elif self._waypoints is not None and wps == self._waypoints and self.goals is not None:
             return
         self._waypoints = wps
         log.info("mission: %d waypoint(s)", len(wps))
@@ -631,9 +637,9 @@ class Companion:
             if self.mode == P.MODE_HOLD and self.armed and self._near_last_waypoint(now):
                 self.goals.advance()
                 self._status(P.SEV_INFO, f"goal reached ({self.goals.index}/{len(self.goals)}): the vehicle holds")
-                self._disengage("mission complete", release=True, severity=P.SEV_INFO)
+                self._disengage("mission complete", severity=P.SEV_INFO)
             elif not in_manual or not self.armed:  # the pilot's, or a failsafe's of the vehicle: it does not say
-                self._disengage("disarmed" if in_manual else f"mode {P.mode_name(self.mode)}", release=True)
+                self._disengage("disarmed" if in_manual else f"mode {P.mode_name(self.mode)}")
             return
         if self.mode is not None and not in_manual:
             self.latched = False
@@ -667,11 +673,11 @@ class Companion:
                      f"engaged, {self.runtime.name} to goal")
         self._decide(now)
 
-    def _disengage(self, why: str, release: bool, severity: int = P.SEV_NOTICE) -> None:
+    def _disengage(self, why: str, severity: int = P.SEV_NOTICE) -> None:
+        """Stop steering and give the channels back at once (the mode changed, or the boat was disarmed)."""
         self.engaged = False
         self.decision_due_s = np.inf
-        if release:
-            self._release(self.clock.now())
+        self._release(self.clock.now())
         self._status(severity, f"disengaged: {why}"[:P.STATUSTEXT_MAX_CHARS - len(PREFIX)])
 
     def _release(self, now: float, repeats: int = 3) -> None:

@@ -144,9 +144,6 @@ class GoalSequence:
     def advance(self) -> None:
         self.index += 1
 
-    def same_as(self, waypoints: list[Waypoint]) -> bool:
-        return waypoints == self.waypoints
-
     def resume_after(self, previous: "GoalSequence") -> None:
         """Carry ``previous``'s progress into this edited mission: the waypoints it had reached are skipped
         while this one starts with them in the same order (by position, 1e-7° apart at most)."""

@@ -447,6 +447,22 @@ def test_a_three_waypoint_mission_is_sailed_in_order_then_hold():
     assert _is_release(ov[-1])
 
 
+def test_a_finished_mission_uploaded_again_by_a_ground_station_is_sailed_again():
+    h = Harness(CompanionConfig(), SeekGoalPolicy())
+    h.vehicle.mission, h.vehicle.armed, h.vehicle.moving = [(40.0, 0.0)], True, True
+    h.run(20.0, dt_s=0.02)
+    assert h.companion.goals.finished and h.vehicle.mode == HOLD
+    h.vehicle.ne[:] = 0.0  # back at the start, the same mission is uploaded again
+    h.run(25.0, dt_s=0.05)  # a poll of the unchanged mission does not restart it
+    assert h.companion.goals.finished
+    h.deliver(h.vehicle.make("mission_ack", 255, 190, 0, 0))  # the vehicle's ACCEPTED to the ground station
+    h.run(1.0)
+    assert not h.companion.goals.finished and h.companion.goals.index == 0
+    h.vehicle.mode = MANUAL
+    h.run(1.0)
+    assert h.companion.engaged
+
+
 def test_a_new_mission_is_read_and_restarts_the_goals():
     h = _engaged_harness()
     assert h.companion.goals.current.seq == 1

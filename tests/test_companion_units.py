@@ -261,9 +261,11 @@ def test_mission_download_walks_the_protocol_and_retries():
 
 
 def test_waypoint_equality_detects_mission_changes():
+    # the companion re-reads the mission and keeps its progress only when the waypoints are equal
     a = [Waypoint(1, 63.0, 10.0, 5.0)]
-    assert GoalSequence(a, DEFAULT_ORIGIN.to_ne).same_as([Waypoint(1, 63.0, 10.0, 5.0)])
-    assert not GoalSequence(a, DEFAULT_ORIGIN.to_ne).same_as([Waypoint(1, 63.0, 10.1, 5.0)])
+    assert GoalSequence(a, DEFAULT_ORIGIN.to_ne).waypoints == [Waypoint(1, 63.0, 10.0, 5.0)]
+    assert GoalSequence(a, DEFAULT_ORIGIN.to_ne).waypoints != [Waypoint(1, 63.0, 10.1, 5.0)]
+    assert a != [Waypoint(1, 63.0, 10.0, 7.0)]  # a new radius is a change too
 
 
 def test_an_edited_mission_resumes_after_the_waypoints_it_starts_with_that_were_reached():
