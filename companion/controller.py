@@ -58,6 +58,7 @@ DEFAULT_CRUISE_THROTTLE_PCT = 50.0  # ArduPilot Rover's CRUISE_THROTTLE default
 VEHICLE_TIMEOUT_S = 3.0  # heartbeat silence after which the vehicle counts as gone (MAVSDK's figure)
 HEADING_KNOWN_VAR = 0.1  # rad², heading variance below which the estimate may steer
 HOLD_RETRIES, HOLD_RETRY_S = 3, 1.0  # after a stop, HOLD is asked again up to 3 times, 1 s apart
+DRY_RUN_RESUME_S = 5.0  # dry run: after a stop it decides along again once the data are back, this much later
 ARM_ATTEMPTS = 10  # --arm: commands (MANUAL, then ARM) sent at most, one a second, before it gives up
 PREFIX = "UANOA: "
 PWM_LIMITS_US = (1000, 2000)
@@ -211,6 +212,7 @@ class Companion:
         self.engaged = False
         self.latched = False  # after a failsafe or the mission end: wait for the pilot to leave MANUAL
         self._latch_reason, self._latch_noted_s = "", -np.inf
+        self._dry_run_resume_s = -np.inf  # dry run: when it may decide along again after a stop
         self._arm_done = not cfg.arm or cfg.dry_run
         self._arm_cmd_s = -np.inf
         self._arm_attempts = 0
@@ -649,7 +651,8 @@ class Companion:
             log.info("standing by after '%s': the pilot re-engages by leaving MANUAL and selecting it again",
                      self._latch_reason)
             self._status(P.SEV_NOTICE, "standing by: leave MANUAL, then select it")
-        if in_manual and self.armed and not self.latched and now - self.vehicle_hb_s <= VEHICLE_TIMEOUT_S:
+        if in_manual and self.armed and not self.latched and now - self.vehicle_hb_s <= VEHICLE_TIMEOUT_S \
+                and now >= self._dry_run_resume_s:
             ok, reason = self._ready(now)
             if ok:
                 self._engage(now)
@@ -697,6 +700,7 @@ class Companion:
         if self.cfg.dry_run:
             self.engaged = False
             self.decision_due_s = np.inf
+            self._dry_run_resume_s = now + DRY_RUN_RESUME_S  # a fault that repeats is told every few s
             self._status(severity, "dry run: " + why.removesuffix(", HOLD"))
             return
         cal1, cal3 = ChannelCal.from_params(self.params, 1), ChannelCal.from_params(self.params, 3)
@@ -892,9 +896,13 @@ class Companion:
         self._param_sent_s = -np.inf
         # after a silence the autopilot may have been reflashed, swapped or reconfigured over USB: what
         # the overrides rest on is read again before the companion steers (a mirrored RC1_REVERSED would
-        # turn every command into its opposite)
+        # turn every command into its opposite), so a link reopened while steering stops first
+        if self.engaged:
+            self.failsafes += 1
+            self._failsafe_like_stop("failsafe: link reopened, HOLD")
         for name in (*CALIBRATION_PARAMS, "SYSID_MYGCS", "RC_OVERRIDE_TIME"):
             self.params.pop(name, None)
+        self._param_first_s, self._param_defaults_logged = None, False  # their timeout starts again
         if self._cli_goal is None:
             self._mission_reread = True
 
@@ -912,11 +920,11 @@ class Companion:
                                  f"at {counts.get(msg_id, 0) / window_s:.1f} Hz" if slow else "absent for 2 s", hz)
                     self._send(self.build.set_message_interval(*self.vehicle, msg_id, 1.0 / hz))
             if now - self._stream_seen_s.get(P.MSG_OBSTACLE_DISTANCE, -np.inf) > 2.0:
-                fallback = now - self.perception.bank.newest_s() <= self.perception.max_age_s
+                fallback = self.perception.ranges(now) is not None
                 log.warning("no OBSTACLE_DISTANCE from system %d for 2 s (the proximity sensor sends it, not the "
                             "autopilot: check that it runs and that its frames are routed to this link); %s",
                             self.vehicle[0], "steering on DISTANCE_SENSOR's 45° sectors, coarser than the fan the "
-                            "policy was trained on" if fallback else "no DISTANCE_SENSOR either")
+                            "policy was trained on" if fallback else "DISTANCE_SENSOR does not make a whole fan either")
         # GPS_RAW_INT gates the position (GPS_FIX_MAX_AGE_S): ask for it again well before that runs out
         if self._gps_fix is not None and now - self._gps_fix[1] > GPS_RAW_INT_REREQUEST_S \
                 and now - self._gps_request_s >= 1.0:
@@ -1016,5 +1024,6 @@ class Companion:
             for _ in range(3):
                 self._send(self.build.rc_release(*self.vehicle))
             self._overriding = False
+            held = hold and not self.cfg.dry_run  # a dry run sends neither HOLD nor overrides
             self._status(P.SEV_CRITICAL if hold else P.SEV_NOTICE,
-                         f"{why}, HOLD, channels released" if hold else f"{why}, channels released")
+                         f"{why}, HOLD, channels released" if held else f"{why}, channels released")

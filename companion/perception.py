@@ -183,10 +183,10 @@ class Perception:
         if not missing.any():
             return None
         if self.short_reach_m is not None and now_s - self.obstacle_time_s <= self.max_age_s:
-            return f"rangefinder max {self.short_reach_m:.0f} m < {self.fan.max_range_m:.0f} m"
+            return f"fan max {self.short_reach_m:.0f} m < {self.fan.max_range_m:.0f} m"
         never = missing & np.isinf(measured_s)
         if never.all():
             return "no rangefinder"
         if never.any():
-            return f"rangefinder lacks {int(never.sum())}/{self.fan.n_rays} rays"
+            return f"fan lacks {int(never.sum())}/{self.fan.n_rays} rays"
         return f"rangefinder {now_s - measured_s[missing].min():.1f}s old"

@@ -716,9 +716,31 @@ def test_dry_run_decides_along_again_after_a_dropout_and_from_a_boat_armed_at_st
     assert not any("HOLD" in t for t in texts)  # no HOLD was sent, none is reported
     decisions = h.companion.runtime.decisions
     h.vehicle.send_ranges = True
-    h.run(2.0)
+    h.run(6.0)  # decides along again, a few seconds after the stop
     assert h.companion.engaged and h.companion.runtime.decisions > decisions
     assert h.link.of_type("RC_CHANNELS_OVERRIDE") == []
+
+
+def test_a_decision_error_that_repeats_in_a_dry_run_is_told_every_few_seconds_not_every_message():
+    class BrokenPolicy(FixedPolicy):
+        def act(self, observation, state):
+            raise RuntimeError("boom")
+
+    h = Harness(CompanionConfig(dry_run=True), policy=BrokenPolicy())
+    h.vehicle.mission, h.vehicle.armed = [(200.0, 0.0)], True
+    h.run(11.0)
+    texts = [m.text for m in h.link.of_type("STATUSTEXT")]
+    errors = [t for t in texts if t == "UANOA: dry run: failsafe: decision error"]
+    assert 2 <= len(errors) <= 3, texts  # at the first engagement, then every 5 s
+
+
+def test_a_link_reopened_while_steering_stops_until_the_calibration_is_read_again():
+    h = _engaged_harness()
+    h.link.generation = getattr(h.link, "generation", 0) + 1  # the link dropped and opened again at once
+    h.run(0.2)
+    assert not h.companion.engaged and h.companion.failsafes == 1
+    assert "UANOA: failsafe: link reopened, HOLD" in [m.text for m in h.link.of_type("STATUSTEXT")]
+    assert "RC1_REVERSED" in h.companion.params  # asked again and answered by the vehicle
 
 
 def test_cruise_throttle_option_overrides_the_parameter():
@@ -788,8 +810,8 @@ def test_a_fan_with_unmeasured_rays_is_no_fan_before_and_after_engaging():
     h = Harness(CompanionConfig(), vehicle=vehicle)
     h.run(3.0)
     assert not h.companion.engaged
-    assert h.companion._ready(h.clock.now()) == (False, "rangefinder lacks 4/13 rays")
-    assert any(m.text == "UANOA: not steering: rangefinder lacks 4/13 rays" for m in h.link.of_type("STATUSTEXT"))
+    assert h.companion._ready(h.clock.now()) == (False, "fan lacks 4/13 rays")
+    assert any(m.text == "UANOA: not steering: fan lacks 4/13 rays" for m in h.link.of_type("STATUSTEXT"))
     vehicle.unmeasured_rays = set()
     h.run(1.0)
     assert h.companion.engaged

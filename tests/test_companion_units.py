@@ -123,7 +123,7 @@ def test_a_ray_no_sensor_measures_is_no_fan_not_open_water():
     # a 120° lidar (elements −60° … +60°) leaves the fan's outer rays unmeasured: no fan, and why
     p = Perception(FanConfig(), 0.5)
     p.handle_obstacle_distance(_obstacle_distance([65535] * 2 + [3001] * 9 + [65535] * 2), 1.0, None)
-    assert p.ranges(1.1) is None and p.problem(1.1) == "rangefinder lacks 4/13 rays"
+    assert p.ranges(1.1) is None and p.problem(1.1) == "fan lacks 4/13 rays"
     assert p.last_update_s() == -np.inf  # the fan as a whole was never measured: stale from the start
     # a single forward DISTANCE_SENSOR does not make up the rest of the fan once OBSTACLE_DISTANCE stops
     p = Perception(FanConfig(), 0.5)
@@ -140,12 +140,24 @@ def test_a_ray_no_sensor_measures_is_no_fan_not_open_water():
     np.testing.assert_allclose(p.ranges(1.2), [np.inf] * 7 + [8.0] * 6)
 
 
+def test_every_reason_for_no_fan_fits_a_statustext_in_each_message_that_carries_it():
+    p = Perception(FanConfig(), 0.5)
+    p.handle_obstacle_distance(_obstacle_distance([3001] * 1 + [65535] * 12), 1.0, None)
+    reasons = [p.problem(1.1), p.problem(9.5)]  # "fan lacks 12/13 rays", "rangefinder 8.5s old"
+    p.handle_obstacle_distance(_obstacle_distance([2901] * 13, max_cm=2900), 10.0, None)
+    reasons.append(p.problem(10.1))  # "fan max 29 m < 30 m"
+    assert None not in reasons
+    for why in reasons:  # the companion's STATUSTEXTs, "UANOA: " first; 50 characters in MAVLink
+        for text in (f"UANOA: not steering: {why}", f"UANOA: failsafe: {why}, HOLD", f"UANOA: dry run: failsafe: {why}"):
+            assert len(text) <= 50, text
+
+
 def test_nothing_seen_by_a_short_sensor_is_not_open_water_to_the_trained_range():
     p = Perception(FanConfig(), 0.5)  # trained on 30 m
     cm = [1201] * 13
     cm[6] = 500  # one obstacle within the sensor's 12 m
     p.handle_obstacle_distance(_obstacle_distance(cm, max_cm=1200), 1.0, None)
-    assert p.ranges(1.1) is None and p.problem(1.1) == "rangefinder max 12 m < 30 m"
+    assert p.ranges(1.1) is None and p.problem(1.1) == "fan max 12 m < 30 m"
     assert p.obstacle_ranges[6] == pytest.approx(5.0)  # its returns are still read
     bank = DistanceSensorBank()
     for o in FORWARD_ORIENTATIONS:

@@ -50,8 +50,9 @@ def test_minimal_config_gets_documented_defaults_and_round_trips(tmp_path):
     assert (cfg.baud, cfg.companion_sysid, cfg.companion_compid, cfg.policy, cfg.dry_run) == \
         (921600, 255, 191, "uanoa", False)
     full = DeployConfig("/dev/ttyACM0", 57600, 2, 1, 42, 191, True, "dqn", "/opt/x.pt", 40.0, 0.6, 0.7,
-                        "/var/log/uanoa", "boat", 3.0, "/opt/venv/bin/uanoa-companion")
+                        "/var/log/uanoa", "boat", 3.0, "/opt/venv/bin/uanoa-companion", max_range_m=25.0)
     assert parse_config(tomllib.loads(to_toml(full, "header"))) == full
+    assert "--max-range 25" in " ".join(companion_argv(full, ALL_HOOKS | {"--max-range"}))
 
 
 def test_relative_checkpoint_is_taken_from_the_config_folder(tmp_path):
@@ -430,6 +431,16 @@ def test_preflight_reads_the_fan_as_the_companion_does(distances_cm, max_cm, ok,
     probe = pf.Probe(obstacle_times=[0.1 * i for i in range(16)], obstacle_last=frames[-1])
     res = pf.check_rangefinder(probe, pf.PreflightOptions("tcp:127.0.0.1:9"))
     assert res.ok == ok and expect in res.detail + (res.fix or ""), res
+
+
+def test_preflight_takes_the_fan_the_companion_will_read_with_max_range():
+    opts = pf.PreflightOptions("tcp:127.0.0.1:9", policy="gap", max_range_m=12.0)
+    fan = pf.preflight_fan(opts)
+    assert fan.max_range_m == 12.0 and fan.n_rays == 13
+    frames = [_fan_frame([1201] * 13, 1200) for _ in range(16)]
+    probe = pf.Probe(obstacle_times=[0.1 * i for i in range(16)], obstacle_last=frames[-1])
+    assert pf.check_rangefinder(probe, opts, fan).ok  # a 12 m sensor, accepted as the companion would
+    assert not pf.check_rangefinder(probe, opts).ok  # against the trained 30 m fan it is refused
 
 
 def test_preflight_without_a_vehicle_fails_fast(tmp_path):

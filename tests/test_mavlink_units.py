@@ -445,6 +445,9 @@ def test_goal_mission_and_obstacle_distance_encoding(core):
     sectors = {m.orientation: m.current_distance for m in core.telemetry.distance_sensor()}
     assert sectors[0] == 3000 and 1900 < sectors[2] < 2100 and set(sectors) <= {0, 1, 2}
     assert all(m.id == 10 + m.orientation and m.max_distance == 3000 for m in core.telemetry.distance_sensor())
+    core.plant.state.eta[0] = [150.0, 256.0, -math.pi / 2]  # heading west, the buoy astern: nothing sent
+    core.plant.measure_laser(noise=False)
+    assert np.isinf(core.plant.ranges_m).all() and core.telemetry.distance_sensor() == []
     core.plant.state.eta[0] = [w.start_ne_m[0], w.start_ne_m[1], w.start_heading_rad]
 
 

@@ -121,7 +121,7 @@ def _preflight(args) -> int:
         kw = dict(connection=cfg.connection, baud=cfg.baud, companion_sysid=cfg.companion_sysid,
                   companion_compid=cfg.companion_compid, vehicle_sysid=cfg.vehicle_sysid,
                   vehicle_compid=cfg.vehicle_compid, policy=cfg.policy, checkpoint=cfg.checkpoint,
-                  signing_key=cfg.signing_key)
+                  signing_key=cfg.signing_key, max_range_m=cfg.max_range_m)
     for key, value in (("connection", args.connect), ("baud", args.baud), ("companion_sysid", args.sysid),
                        ("policy", args.policy), ("checkpoint", args.checkpoint)):
         if value is not None:

@@ -63,6 +63,9 @@ SCHEMA: tuple[Key, ...] = (
         "default: the shipped policies/pretrained/{name}.pt"),
     Key("policy", "cruise_throttle_pct", "cruise_throttle_pct", float, None,
         "throttle (%) while steering, 0 < x <= 100; default: the vehicle's CRUISE_THROTTLE"),
+    Key("policy", "max_range_m", "max_range_m", float, None,
+        "the rangefinder's reach (m) where it is short of the range the policy was trained on, which the "
+        "companion otherwise refuses; the policy then reads ranges it never saw in training"),
     Key("failsafe", "sensor_stale_s", "sensor_stale_s", float, 0.5,
         "rangefinder older than this (s): rudder amidships, HOLD, channels released"),
     Key("failsafe", "position_stale_s", "position_stale_s", float, 0.5,
@@ -100,6 +103,7 @@ class DeployConfig:
     exec_path: str | None = None
     signing_key: str | None = None
     require_signing: bool = False
+    max_range_m: float | None = None
 
     @property
     def serial_device(self) -> str | None:
@@ -218,6 +222,9 @@ def parse_config(data: dict[str, Any], path: str | Path = "<config>", base_dir: 
         if not (math.isfinite(v) and 0 < v <= 100):
             raise fail("cruise_throttle_pct", v, "must be in (0, 100] percent; remove it to use the vehicle's "
                                                  "CRUISE_THROTTLE")
+    if "max_range_m" in values and not (math.isfinite(values["max_range_m"]) and values["max_range_m"] > 0):
+        raise fail("max_range_m", values["max_range_m"], "must be a reach in metres above 0; remove it to use "
+                                                         "the range the policy was trained on")
     for field in ("sensor_stale_s", "position_stale_s"):
         v = values.get(field, keys[field].default)
         if not (math.isfinite(v) and STALE_RANGE_S[0] <= v <= STALE_RANGE_S[1]):

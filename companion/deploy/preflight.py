@@ -74,6 +74,7 @@ class PreflightOptions:
     min_rate_hz: float = 8.0
     decision_budget_s: float = 0.5  # the decision period (sim.vector_env.DECISION_PERIOD_S)
     signing_key: str | None = None  # key file: sign what preflight sends, as the companion will
+    max_range_m: float | None = None  # the companion's --max-range ([policy] max_range_m)
 
 
 @dataclass
@@ -330,7 +331,19 @@ def measured_rate_hz(times: list[float], window_s: float) -> float:
     return n / window_s
 
 
-def check_rangefinder(probe: Probe, opts: PreflightOptions) -> CheckResult:
+def preflight_fan(opts: PreflightOptions) -> FanConfig:
+    """The fan the companion will read for this policy (``policy_fan``), or the paper's if it does not load
+    (the policy check then says why)."""
+    from companion.policy_runtime import PolicyLoadError, policy_fan
+
+    try:
+        return policy_fan(load_like_companion(opts.policy, opts.checkpoint), opts.max_range_m)
+    except PolicyLoadError:
+        fan = FanConfig()
+        return fan if opts.max_range_m is None else FanConfig(fan.n_rays, fan.span_deg, opts.max_range_m)
+
+
+def check_rangefinder(probe: Probe, opts: PreflightOptions, fan: FanConfig = FanConfig()) -> CheckResult:
     name = "rangefinder rate"
     fix = ("check the proximity sensor driver (PRX1_TYPE) or the program that sends OBSTACLE_DISTANCE, and that "
            "the autopilot forwards it to this port")
@@ -338,18 +351,19 @@ def check_rangefinder(probe: Probe, opts: PreflightOptions) -> CheckResult:
         return CheckResult(name, False, "no OBSTACLE_DISTANCE received from any component of the vehicle's system",
                            fix)
     rate = measured_rate_hz(probe.obstacle_times, opts.rate_window_s)
-    covered, layout = _fan_coverage(probe.obstacle_last)
+    covered, layout = _fan_coverage(probe.obstacle_last, fan)
     detail = (f"OBSTACLE_DISTANCE from compid {probe.obstacle_last.get_srcComponent()}: {rate:.1f} Hz over "
-              f"{opts.rate_window_s:g} s ({layout}; {covered}/{FanConfig().n_rays} rays covered)")
+              f"{opts.rate_window_s:g} s ({layout}; {covered}/{fan.n_rays} rays covered)")
     if rate < opts.min_rate_hz:
         return CheckResult(name, False, detail + f", below {opts.min_rate_hz:g} Hz",
                            "the sensor sets its own rate: raise it in its driver, or use a faster link "
                            "(SERIAL2_BAUD=921) or a faster sensor; the policy decides on 10 Hz data")
-    if not reaches_fan(probe.obstacle_last.max_distance, FanConfig()):
-        return CheckResult(name, False, detail, f"the policy was trained on a {FanConfig().max_range_m:g} m fan: use a "
-                                                "sensor that reaches as far, or accept the shorter reach with the "
-                                                "companion's --max-range (ranges the policy never saw in training)")
-    if covered < FanConfig().n_rays:
+    if not reaches_fan(probe.obstacle_last.max_distance, fan):
+        return CheckResult(name, False, detail, f"the companion reads a {fan.max_range_m:g} m fan for this policy: "
+                                                "use a sensor that reaches as far, or accept the shorter reach with "
+                                                "[policy] max_range_m (--max-range; ranges the policy never saw in "
+                                                "training)")
+    if covered < fan.n_rays:
         return CheckResult(name, False, detail, "the sensor must cover -90°..+90° from the bow in the body frame "
                                                 "(MAV_FRAME_BODY_FRD); check its orientation settings")
     return CheckResult(name, True, detail)
@@ -525,7 +539,7 @@ def run_preflight(opts: PreflightOptions, clock: Callable[[], float] = time.mono
     probe = probe_vehicle(opts, clock)
     link = check_link(probe, opts)
     vehicle_checks = [
-        lambda: check_gnss(probe, opts), lambda: check_rangefinder(probe, opts),
+        lambda: check_gnss(probe, opts), lambda: check_rangefinder(probe, opts, preflight_fan(opts)),
         lambda: check_frame_class(probe, opts), lambda: check_sysid(probe, opts),
         lambda: check_override_time(probe, opts), lambda: check_rc_options(probe, opts),
         lambda: check_rc_channel(probe, opts, STEERING_CH, "steering", "RCMAP_ROLL"),

@@ -78,6 +78,7 @@ def _companion_options() -> set[str]:
 HOOKED_OPTIONS = (
     ("dry_run", "--dry-run", False, True),
     ("cruise_throttle_pct", "--cruise-throttle", None, True),
+    ("max_range_m", "--max-range", None, True),
     ("sensor_stale_s", "--sensor-stale", 0.5, True),
     ("position_stale_s", "--position-stale", 0.5, True),
     ("companion_compid", "--compid", 191, True),

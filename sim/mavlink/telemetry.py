@@ -262,8 +262,9 @@ class Telemetry:
 
     def distance_sensor(self):
         """One DISTANCE_SENSOR per 45° sector of the fan that has ever held an obstacle within range, a clear
-        one at max_distance, while the last scan is under PROXIMITY_TIMEOUT_S old (AP_Proximity_MAV: no data
-        after 500 ms; GCS_MAVLINK::send_proximity sends only good data, and skips a sector never valid)."""
+        one at max_distance, while the last scan is under PROXIMITY_TIMEOUT_S old and holds an obstacle in
+        some sector (AP_Proximity_MAV: no data after 500 ms; GCS_MAVLINK::send_proximity sends only good
+        data, none when no sector is valid, and skips a sector never valid)."""
         c = self.core
         if c.t - c.last_laser_s > PROXIMITY_TIMEOUT_S + 1e-9:
             return []
@@ -274,7 +275,10 @@ class Telemetry:
         for a, r in zip(angles, c.plant.ranges_m):
             s = int(round(a / 45.0)) % 8
             sectors[s] = min(sectors.get(s, math.inf), r)
-        self._proximity_ever_valid |= {s for s, r in sectors.items() if np.isfinite(r)}
+        valid = {s for s, r in sectors.items() if np.isfinite(r)}
+        if not valid:  # get_horizontal_distances fails on a scan without a valid sector: nothing is sent
+            return []
+        self._proximity_ever_valid |= valid
         out = []
         for s in sorted(self._proximity_ever_valid & set(sectors)):
             r = sectors[s]

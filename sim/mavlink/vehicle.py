@@ -296,7 +296,8 @@ class Vehicle:
         it starts again at item 1 (or stops if no navigation is left)."""
         running = self.mode == AUTO and not self.mission_complete and self.mission_seq >= 1
         if running and self.missions.has_navigation():
-            self.events.append(("mission_current", min(self.mission_seq, len(self.missions.mission) - 1)))
+            if self.mission_seq < len(self.missions.mission):  # beyond the end, AUTO completes and says so
+                self.events.append(("mission_current", self.mission_seq))
             return
         self.mission_seq = 1 if self.missions.has_navigation() else 0
         self.mission_complete = False
