@@ -102,11 +102,13 @@ class DistanceSensorBank:
     """Latest DISTANCE_SENSOR reading per horizontal orientation: {orientation: (current_cm, max_cm, time_s)}."""
 
     readings: dict[int, tuple[float, float, float]] = field(default_factory=dict)
+    version: int = 0  # grows with every reading taken
 
     def add(self, msg, now_s: float) -> bool:
         if not 0 <= msg.orientation <= 7:  # only the eight horizontal yaw orientations
             return False
         self.readings[int(msg.orientation)] = (float(msg.current_distance), float(msg.max_distance), now_s)
+        self.version += 1
         return True
 
     def rays(self, fan: FanConfig, now_s: float, max_age_s: float) -> tuple[np.ndarray, np.ndarray]:
@@ -138,6 +140,8 @@ class Perception:
         self.obstacle_time_s = -np.inf  # the newest OBSTACLE_DISTANCE frame (s)
         self.short_reach_m: float | None = None  # the last frame's reach when short of the fan's range (m)
         self.bank = DistanceSensorBank()
+        self._obstacle_frames = 0  # OBSTACLE_DISTANCE frames taken
+        self._last_update = (None, -np.inf)  # (the readings it was worked out from, last_update_s)
 
     def handle_obstacle_distance(self, msg, now_s: float, heading_deg: float | None) -> bool:
         ranges = ranges_from_obstacle_distance(msg, self.fan, heading_deg)
@@ -146,6 +150,7 @@ class Perception:
         measured = ~np.isnan(ranges)
         self.obstacle_ranges[measured], self.obstacle_ray_s[measured] = ranges[measured], now_s
         self.obstacle_time_s = now_s
+        self._obstacle_frames += 1
         short = None if reaches_fan(msg.max_distance, self.fan) else msg.max_distance / 100.0
         if short is not None and short != self.short_reach_m:
             log.warning("OBSTACLE_DISTANCE reaches %g m (max_distance), the policy's fan %g m: its open water "
@@ -164,20 +169,30 @@ class Perception:
         fresh = now_s - self.obstacle_ray_s <= self.max_age_s
         return np.where(fresh, self.obstacle_ranges, sensor_m), np.maximum(self.obstacle_ray_s, sensor_s)
 
+    def _key(self) -> tuple[int, int]:
+        return self._obstacle_frames, self.bank.version
+
     def last_update_s(self) -> float:
-        """When the whole fan was last measured: the stalest ray's newest reading (s)."""
-        return float(self._rays(np.inf)[1].min())
+        """When the whole fan was last measured: the stalest ray's newest reading (s). Worked out once per
+        new reading: the event loop asks for it after every message."""
+        if self._last_update[0] != self._key():
+            self._last_update = (self._key(), float(self._rays(np.inf)[1].min()))
+        return self._last_update[1]
 
     def age_s(self, now_s: float) -> float:
         return now_s - self.last_update_s()
 
     def ranges(self, now_s: float) -> np.ndarray | None:
         """The current fan (n_rays,) in m, or None unless every ray has a fresh reading."""
+        if np.all(now_s - self.obstacle_ray_s <= self.max_age_s):  # the usual case: OBSTACLE_DISTANCE alone
+            return self.obstacle_ranges.copy()
         ranges, _ = self._rays(now_s)
         return None if np.isnan(ranges).any() else ranges
 
     def problem(self, now_s: float) -> str | None:
         """Why there is no fan now (None: there is one), short enough for a STATUSTEXT."""
+        if np.all(now_s - self.obstacle_ray_s <= self.max_age_s):
+            return None
         ranges, measured_s = self._rays(now_s)
         missing = np.isnan(ranges)
         if not missing.any():
